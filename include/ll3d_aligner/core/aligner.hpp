@@ -1,0 +1,96 @@
+// Scan-to-grid ICP: voxel-lookup association (eq. 2-6) + closed-form steps (Algorithm 1) with the
+// optional pitch/roll regularizer (eq. 7-15).
+#pragma once
+
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "ll3d_aligner/core/closed_form.hpp"
+#include "ll3d_aligner/core/types.hpp"
+#include "ll3d_aligner/core/voxel_grid.hpp"
+
+namespace ll3d_aligner {
+
+/// Parameters of the ICP loop.
+struct AlignerParams {
+  int max_iterations = 50;              ///< cap on ICP steps per sweep (both stages together).
+  double translation_tolerance = 1e-4;  ///< stop when a step moves T by less than this [m] ...
+  double rotation_tolerance = 1e-5;     ///< ... and rotates it by less than this [rad].
+  /// λ of eq. 13, independent of the number of points [cost m² per point per unit of (1 − ζ)];
+  /// 0 disables the regularizer.
+  double pitch_roll_weight = 10.0;
+  /// Points used for alignment (a spread random subset; all points are still inserted).
+  /// 0 uses every point.
+  int max_alignment_points = 20000;
+  /// Second stage: after the ungated ICP converges, continue keeping only associations with
+  /// point-to-surfel distance below this [m]. 0 disables the second stage.
+  double gate_distance = 0.1;
+  /// Besl & McKay's accelerated ICP ([1] of the formulation, section IV-C): when three successive
+  /// steps point the same way (within 10°), the geometric tail of the sequence is extrapolated
+  /// (at most 25 steps ahead) and kept only if it does not raise C(T). Each step stays the exact
+  /// Algorithm 1; this only removes the slow linear convergence along planes.
+  bool accelerate = true;
+  std::uint32_t subsample_seed = 1;  ///< seed of the deterministic subsampling.
+};
+
+std::string validate(const AlignerParams& p);
+
+/// The outcome of one alignment.
+struct AlignResult {
+  Eigen::Isometry3d grid_from_cloud = Eigen::Isometry3d::Identity();
+  int iterations = 0;        ///< closed-form steps taken
+  bool converged = false;    ///< the last stage stopped on the tolerances (not on the cap)
+  std::size_t num_points = 0;      ///< N: finite points used for alignment
+  std::size_t num_associated = 0;  ///< |I| at the final transform (eq. 4)
+  double inlier_fraction = 0.0;    ///< |I| / N at the final transform
+  double cost = 0.0;               ///< C(T) of eq. 5 at the final transform [m²]
+  bool regularized = false;        ///< the pitch/roll regularizer was on
+  double regularized_cost = 0.0;   ///< C̄(T) of eq. 13 (equals cost when not regularized) [m²]
+  std::vector<double> iteration_costs;  ///< C(T*) at the start of each step [m²]
+  int extrapolations = 0;               ///< accepted accelerations (AlignerParams::accelerate)
+  double association_seconds = 0.0;     ///< time spent in voxel lookups and sums
+  double solve_seconds = 0.0;           ///< time spent in the closed-form steps
+};
+
+/// Aligns sweeps to a VoxelGrid. Holds scratch buffers only (no per-call allocation once warm);
+/// one instance per thread.
+class Aligner {
+ public:
+  explicit Aligner(const AlignerParams& params = AlignerParams()) : params_(params) {}
+  const AlignerParams& params() const { return params_; }
+  void setParams(const AlignerParams& params) { params_ = params; }
+
+  /// Aligns `points_in_cloud` to `grid` starting from `initial_grid_from_cloud`.
+  /// `gravity_up_in_cloud` is u = R_L^C ẑ (eq. 9); when absent or when the weight is 0 the
+  /// regularizer is off. Non-finite points are ignored. An empty cloud or an empty grid returns
+  /// the initial transform with converged = false.
+  AlignResult align(const VoxelGrid& grid, const PointVector& points_in_cloud,
+                    const Eigen::Isometry3d& initial_grid_from_cloud,
+                    const std::optional<Eigen::Vector3d>& gravity_up_in_cloud = std::nullopt);
+
+  /// C(T) of eq. 5 for the alignment subset of the last call (for tests and tools).
+  double cost(const VoxelGrid& grid, const Eigen::Isometry3d& grid_from_cloud) const;
+
+ private:
+  struct Association {
+    CorrespondenceSums sums;
+    double cost = 0.0;  // C(T) of eq. 5, ungated
+    std::size_t associated = 0;  // |I| ungated
+  };
+  void selectPoints(const PointVector& points);
+  void associate(const VoxelGrid& grid, const Eigen::Isometry3d& T, double gate,
+                 Association* out) const;
+
+  AlignerParams params_;
+  PointVector selected_;
+};
+
+/// Convenience: one-shot alignment with a temporary Aligner.
+AlignResult align(const VoxelGrid& grid, const PointVector& points_in_cloud,
+                  const Eigen::Isometry3d& initial_grid_from_cloud,
+                  const std::optional<Eigen::Vector3d>& gravity_up_in_cloud,
+                  const AlignerParams& params);
+
+}  // namespace ll3d_aligner

@@ -1,0 +1,164 @@
+// The voxel grid G = (H, P) of the formulation (section II) over the bounded LL3D volume.
+#pragma once
+
+#include <cmath>
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "ll3d_aligner/core/types.hpp"
+
+namespace ll3d_aligner {
+
+/// Parameters of the voxel grid and of its bounded volume. Units: metres.
+struct GridParams {
+  double voxel_size = 0.5;       ///< s, voxel edge [m]; l = √3·s is the voxel diagonal (eq. 2).
+  double half_extent_xy = 50.0;  ///< x/y half-width of the box that follows the vehicle [m].
+  double z_min = -20.0;          ///< lower z bound of the volume in the grid frame [m].
+  double z_max = 30.0;           ///< upper z bound of the volume in the grid frame [m].
+  int min_points = 5;            ///< points a voxel needs before it may hold a surfel.
+  /// Planarity test: a surfel is valid when λ0 < max_planarity_ratio·λ1 (smallest vs middle
+  /// eigenvalue of the voxel's covariance).
+  double max_planarity_ratio = 0.1;
+  /// Cap on the points a voxel counts. Past it each new point enters with weight
+  /// 1/max_points_per_voxel (an exponential moving average), so a voxel keeps adapting to a
+  /// changing world instead of freezing after its first thousand points.
+  int max_points_per_voxel = 100;
+};
+
+/// Returns an empty string when `p` is valid, else a message naming the bad field and its range.
+std::string validate(const GridParams& p);
+
+/// A surfel in the grid's local coordinates (relative to VoxelGrid::localOrigin()):
+/// the plane {x : normal·x = offset}.
+struct Surfel {
+  Eigen::Vector3f normal;
+  float offset;
+};
+
+/// Moments of one voxel, in the grid frame (for tests, inspection and serialization).
+struct VoxelMoments {
+  Eigen::Vector3i key;
+  double count = 0.0;  ///< weight of the points counted (capped at max_points_per_voxel)
+  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+  Eigen::Matrix3d covariance = Eigen::Matrix3d::Zero();
+  bool has_surfel = false;
+};
+
+/// A voxel grid over a box of (2·half_extent_xy)² × (z_max − z_min) that follows the vehicle.
+/// Storage is a dense ring-buffer index over the box (no hashing; O(1) lookup), so memory is
+/// bounded by the box, not by the distance driven. Voxels leaving the box when the centre moves
+/// are dropped.
+class VoxelGrid {
+ public:
+  explicit VoxelGrid(const GridParams& params = GridParams());
+
+  const GridParams& params() const { return params_; }
+  double voxelSize() const { return s_; }
+  /// l², the cost of a point in a voxel without a surfel (eq. 2, Theorem 1).
+  double diagonalSquared() const { return 3.0 * s_ * s_; }
+
+  /// Moves the box so that its x/y centre is near `centre_in_grid` (z bounds are fixed).
+  /// Voxels that leave the box are dropped.
+  void recenter(const Eigen::Vector3d& centre_in_grid);
+  /// Centre of the current box in the grid frame.
+  Eigen::Vector3d centre() const;
+
+  /// Inserts the points (cloud frame) under `grid_from_cloud`, skipping non-finite points and
+  /// points outside the box, then refreshes the surfels of the voxels that changed.
+  /// Returns the number of points inserted.
+  std::size_t insert(const PointVector& points_in_cloud, const Eigen::Isometry3d& grid_from_cloud);
+
+  /// Drops every voxel; keeps the box where it is.
+  void clear();
+
+  /// Grid coordinates of local coordinate 0 (a corner of the box; a multiple of the voxel size).
+  /// Per-point work is done relative to it so that float stays exact far from the grid origin.
+  const Eigen::Vector3d& localOrigin() const { return origin_; }
+
+  /// The surfel of the voxel containing `q_local` (local coordinates), or nullptr when that voxel
+  /// is outside the box or has no valid surfel (v(p) ∉ H, eq. 2).
+  const Surfel* surfelAtLocal(const Eigen::Vector3f& q_local) const {
+    const std::int32_t slot = slotOfLocal(q_local);
+    if (slot < 0) return nullptr;
+    const std::int32_t v = slot_to_voxel_[static_cast<std::size_t>(slot)];
+    if (v < 0 || !voxels_[static_cast<std::size_t>(v)].has_surfel) return nullptr;
+    return &surfels_[static_cast<std::size_t>(v)];
+  }
+  /// Same in grid coordinates, with the plane returned in grid coordinates (for tests/tools).
+  std::optional<Eigen::Vector4d> surfelPlaneAt(const Eigen::Vector3d& p_grid) const;
+
+  /// v(p) = floor(p / s) (eq. 2).
+  Eigen::Vector3i keyOf(const Eigen::Vector3d& p_grid) const {
+    return Eigen::Vector3i(static_cast<int>(std::floor(p_grid.x() / s_)),
+                           static_cast<int>(std::floor(p_grid.y() / s_)),
+                           static_cast<int>(std::floor(p_grid.z() / s_)));
+  }
+  bool contains(const Eigen::Vector3i& key) const;
+  std::optional<VoxelMoments> moments(const Eigen::Vector3i& key) const;
+  /// All voxels (order unspecified).
+  std::vector<VoxelMoments> allVoxels() const;
+
+  /// Timing of the last insert() (for benchmarks and diagnostics).
+  struct InsertStats {
+    double insert_seconds = 0.0;   ///< moment updates
+    double refresh_seconds = 0.0;  ///< surfel refresh of the changed voxels
+    std::size_t refreshed = 0;     ///< voxels refreshed
+  };
+  const InsertStats& lastInsertStats() const { return stats_; }
+
+  std::size_t numVoxels() const { return voxels_.size() - free_.size(); }
+  std::size_t numSurfels() const { return num_surfels_; }
+  /// Bytes held by the grid's containers (capacity, not size).
+  std::size_t memoryBytes() const;
+
+ private:
+  struct Voxel {
+    Eigen::Vector3i key;
+    float count;          // capped weight
+    Eigen::Vector3f mean;  // relative to the voxel centre
+    float cov[6];         // covariance xx xy xz yy yz zz
+    bool has_surfel;
+    bool dirty;
+    bool alive;
+  };
+
+  std::int32_t slotOfLocal(const Eigen::Vector3f& q) const {
+    // Local coordinates put the box at [0, nx·s) × [0, ny·s) × [0, nz·s).
+    // Range checks on the floats before any cast (a cast of an out-of-range float is UB).
+    const float fx = q.x() * inv_s_, fy = q.y() * inv_s_, fz = q.z() * inv_s_;
+    if (!(fx >= 0.f && fy >= 0.f && fz >= 0.f && fx < fnx_ && fy < fny_ && fz < fnz_)) {
+      return -1;  // also rejects NaN
+    }
+    return slotOfRelative(static_cast<int>(fx), static_cast<int>(fy), static_cast<int>(fz));
+  }
+  std::int32_t slotOfRelative(int ix, int iy, int iz) const {
+    int sx = ix + ring_x_, sy = iy + ring_y_;
+    if (sx >= nx_) sx -= nx_;
+    if (sy >= ny_) sy -= ny_;
+    return (sx * ny_ + sy) * nz_ + iz;
+  }
+  std::int32_t slotOfKey(const Eigen::Vector3i& key) const;
+  void dropSlot(std::size_t slot);
+  void refreshSurfel(std::size_t v);
+  void setWindow(int kx0, int ky0);
+
+  GridParams params_;
+  double s_;
+  float inv_s_;
+  int nx_, ny_, nz_;
+  float fnx_, fny_, fnz_;  // the same as floats
+  int kx0_, ky0_, kz0_;    // key of the box's minimum corner
+  int ring_x_, ring_y_;    // kx0 mod nx, ky0 mod ny
+  Eigen::Vector3d origin_;  // (kx0, ky0, kz0)·s
+  std::vector<std::int32_t> slot_to_voxel_;
+  std::vector<Voxel> voxels_;
+  std::vector<Surfel> surfels_;  // parallel to voxels_
+  std::vector<std::int32_t> free_;
+  std::vector<std::int32_t> dirty_;
+  std::size_t num_surfels_ = 0;
+  InsertStats stats_;
+};
+
+}  // namespace ll3d_aligner

@@ -1,0 +1,268 @@
+#include "ll3d_aligner/core/aligner.hpp"
+
+#include <chrono>
+#include <cmath>
+#include <sstream>
+
+namespace ll3d_aligner {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double secondsSince(Clock::time_point t0) {
+  return std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
+double rotationAngle(const Eigen::Matrix3d& R) {
+  const Eigen::Quaterniond q(R);
+  return 2.0 * std::atan2(q.vec().norm(), std::abs(q.w()));
+}
+
+std::uint32_t xorshift32(std::uint32_t& s) {
+  s ^= s << 13;
+  s ^= s >> 17;
+  s ^= s << 5;
+  return s;
+}
+
+// Increment Δ = A⁻¹B in the cloud frame as a 6-vector (rotation vector scaled by a length, so
+// that rotation and translation weigh alike in the direction test; translation).
+constexpr double kAccelLength = 10.0;  // [m]
+using Vector6d = Eigen::Matrix<double, 6, 1>;
+Vector6d increment(const Eigen::Isometry3d& A, const Eigen::Isometry3d& B) {
+  const Eigen::Isometry3d D = A.inverse() * B;
+  const Eigen::AngleAxisd aa(D.linear());
+  Vector6d xi;
+  xi.head<3>() = aa.angle() * aa.axis() * kAccelLength;
+  xi.tail<3>() = D.translation();
+  return xi;
+}
+Eigen::Isometry3d applyIncrement(const Eigen::Isometry3d& T, const Vector6d& xi) {
+  Eigen::Isometry3d D = Eigen::Isometry3d::Identity();
+  const Eigen::Vector3d w = xi.head<3>() / kAccelLength;
+  if (w.norm() > 0.0) D.linear() = Eigen::AngleAxisd(w.norm(), w.normalized()).toRotationMatrix();
+  D.translation() = xi.tail<3>();
+  return T * D;
+}
+
+Eigen::Isometry3d translated(const Eigen::Vector3d& shift, const Eigen::Isometry3d& T) {
+  Eigen::Isometry3d out = T;
+  out.translation() += shift;
+  return out;
+}
+
+}  // namespace
+
+std::string validate(const AlignerParams& p) {
+  std::ostringstream e;
+  if (p.max_iterations < 1 || p.max_iterations > 10000) {
+    e << "max_iterations must be in [1, 10000] (got " << p.max_iterations << ")";
+  } else if (!(p.translation_tolerance > 0.0) || !std::isfinite(p.translation_tolerance)) {
+    e << "translation_tolerance must be finite and > 0 m (got " << p.translation_tolerance << ")";
+  } else if (!(p.rotation_tolerance > 0.0) || !std::isfinite(p.rotation_tolerance)) {
+    e << "rotation_tolerance must be finite and > 0 rad (got " << p.rotation_tolerance << ")";
+  } else if (!(p.pitch_roll_weight >= 0.0) || !std::isfinite(p.pitch_roll_weight)) {
+    e << "pitch_roll_weight must be finite and >= 0 (got " << p.pitch_roll_weight << ")";
+  } else if (p.max_alignment_points < 0) {
+    e << "max_alignment_points must be >= 0 (0 = all points) (got " << p.max_alignment_points
+      << ")";
+  } else if (!(p.gate_distance >= 0.0) || !std::isfinite(p.gate_distance)) {
+    e << "gate_distance must be finite and >= 0 m (0 = no second stage) (got " << p.gate_distance
+      << ")";
+  }
+  return e.str();
+}
+
+void Aligner::selectPoints(const PointVector& points) {
+  selected_.clear();
+  std::size_t finite = 0;
+  for (const Eigen::Vector3f& p : points) finite += p.allFinite() ? 1 : 0;
+  const std::size_t want = params_.max_alignment_points > 0
+                               ? static_cast<std::size_t>(params_.max_alignment_points)
+                               : finite;
+  selected_.reserve(std::min(want, finite));
+  if (finite <= want) {
+    for (const Eigen::Vector3f& p : points)
+      if (p.allFinite()) selected_.push_back(p);
+    return;
+  }
+  // Jittered stride over the finite points: one random point out of each block of finite/want,
+  // spread over the whole sweep (a plain stride can alias with the ring pattern).
+  const double block = static_cast<double>(finite) / static_cast<double>(want);
+  std::uint32_t rng = params_.subsample_seed != 0 ? params_.subsample_seed : 1u;
+  std::size_t k = 0;  // index among finite points
+  double next_start = 0.0;
+  std::size_t pick = 0;
+  std::size_t picked = 0;
+  auto draw = [&]() {
+    const double u = (xorshift32(rng) & 0xFFFFFF) / static_cast<double>(0x1000000);
+    pick = static_cast<std::size_t>(next_start + u * block);
+  };
+  draw();
+  for (const Eigen::Vector3f& p : points) {
+    if (!p.allFinite()) continue;
+    if (k == pick && picked < want) {
+      selected_.push_back(p);
+      ++picked;
+      next_start = static_cast<double>(picked) * block;
+      draw();
+      if (pick <= k) pick = k + 1;
+    }
+    ++k;
+  }
+}
+
+void Aligner::associate(const VoxelGrid& grid, const Eigen::Isometry3d& T, double gate,
+                        Association* out) const {
+  // Local coordinates (grid minus localOrigin) keep the float per-point work exact.
+  const Eigen::Vector3d t_local = T.translation() - grid.localOrigin();
+  const Eigen::Matrix3f R = T.linear().cast<float>();
+  const Eigen::Vector3f t = t_local.cast<float>();
+  const float gate2 = gate > 0.0 ? static_cast<float>(gate * gate) : INFINITY;
+  out->sums = CorrespondenceSums(t_local);
+  double cost = 0.0;
+  std::size_t associated = 0;
+  for (const Eigen::Vector3f& p : selected_) {
+    const Eigen::Vector3f q = R * p + t;  // g(p_i, T*)
+    const Surfel* s = grid.surfelAtLocal(q);
+    if (s == nullptr) continue;  // v_i ∉ H: cost l² (eq. 2), counted below
+    const float dist = s->normal.dot(q) - s->offset;
+    const float d2 = dist * dist;
+    cost += d2;
+    ++associated;
+    if (d2 > gate2) continue;
+    const Eigen::Vector3f r = q - dist * s->normal;  // closest point on the surfel (eq. 3)
+    out->sums.add(r.cast<double>(), p.cast<double>());
+  }
+  out->associated = associated;
+  out->cost = cost + static_cast<double>(selected_.size() - associated) * grid.diagonalSquared();
+}
+
+double Aligner::cost(const VoxelGrid& grid, const Eigen::Isometry3d& grid_from_cloud) const {
+  Association a;
+  associate(grid, grid_from_cloud, 0.0, &a);
+  return a.cost;
+}
+
+AlignResult Aligner::align(const VoxelGrid& grid, const PointVector& points,
+                           const Eigen::Isometry3d& initial,
+                           const std::optional<Eigen::Vector3d>& up) {
+  AlignResult res;
+  res.grid_from_cloud = initial;
+  if (!initial.matrix().allFinite()) return res;
+  selectPoints(points);
+  const std::size_t N = selected_.size();
+  res.num_points = N;
+  if (N == 0) return res;
+
+  PitchRollRegularizer reg;
+  const bool use_reg = params_.pitch_roll_weight > 0.0 && up.has_value() && up->allFinite() &&
+                       up->norm() > 1e-9;
+  if (use_reg) {
+    reg.weight = params_.pitch_roll_weight;
+    reg.up_in_cloud = up->normalized();
+    reg.num_points = N;
+  }
+  res.regularized = use_reg;
+
+  const Eigen::Vector3d& o = grid.localOrigin();
+  const double gate = params_.gate_distance;
+  bool gated_stage = false;  // two-stage gate: converge ungated first, then gated
+  Eigen::Isometry3d T = initial;
+  Association a;
+  res.iteration_costs.reserve(static_cast<std::size_t>(params_.max_iterations));
+  // Acceleration state ([1] section IV-C).
+  const double cos_aligned = std::cos(10.0 * M_PI / 180.0);
+  Vector6d xi_prev = Vector6d::Zero();
+  int aligned_steps = 0;
+  bool extrapolated = false;
+  double cost_before_extrapolation = 0.0;
+  Eigen::Isometry3d fallback = T;
+  for (int it = 0; it < params_.max_iterations; ++it) {
+    auto t0 = Clock::now();
+    associate(grid, T, gated_stage ? gate : 0.0, &a);
+    if (extrapolated && a.cost > cost_before_extrapolation) {
+      // The extrapolated pose raised the cost: step from the plain result instead.
+      T = fallback;
+      associate(grid, T, gated_stage ? gate : 0.0, &a);
+      --res.extrapolations;
+      aligned_steps = 0;
+    }
+    extrapolated = false;
+    res.association_seconds += secondsSince(t0);
+    res.iteration_costs.push_back(a.cost);
+    if (a.sums.count == 0) break;  // I = ∅: T* is returned unchanged (Algorithm 1)
+    t0 = Clock::now();
+    // The step is solved in local coordinates: g(p, T) − o = R p + (t − o).
+    const Eigen::Isometry3d Tn =
+        translated(o, solveStep(a.sums, translated(-o, T), use_reg ? &reg : nullptr));
+    res.solve_seconds += secondsSince(t0);
+    ++res.iterations;
+    const double dt = (Tn.translation() - T.translation()).norm();
+    const double dr = rotationAngle(Tn.linear() * T.linear().transpose());
+    if (dt < params_.translation_tolerance && dr < params_.rotation_tolerance) {
+      T = Tn;
+      if (gate > 0.0 && !gated_stage) {
+        gated_stage = true;
+        aligned_steps = 0;
+        continue;
+      }
+      res.converged = true;
+      break;
+    }
+    if (params_.accelerate) {
+      const Vector6d xi = increment(T, Tn);
+      const double nx = xi.norm(), np = xi_prev.norm();
+      aligned_steps = (np > 0.0 && nx > 0.0 && xi.dot(xi_prev) > cos_aligned * nx * np)
+                          ? aligned_steps + 1
+                          : 0;
+      xi_prev = xi;
+      if (aligned_steps >= 2 && nx < np) {
+        // Linear convergence with ratio ρ leaves Σ_{j≥1} ρ^j = ρ/(1−ρ) steps of this size.
+        const double rho = nx / np;
+        const double ahead = std::min(rho / (1.0 - rho), 25.0);
+        fallback = Tn;
+        cost_before_extrapolation = a.cost;
+        T = applyIncrement(Tn, ahead * xi);
+        extrapolated = true;
+        aligned_steps = 0;
+        xi_prev.setZero();
+        ++res.extrapolations;
+        continue;
+      }
+    }
+    T = Tn;
+  }
+  if (extrapolated) {  // the loop ended on an unverified extrapolation
+    Association check;
+    associate(grid, T, gated_stage ? gate : 0.0, &check);
+    if (check.cost > cost_before_extrapolation) {
+      T = fallback;
+      --res.extrapolations;
+    }
+  }
+  res.grid_from_cloud = T;
+
+  auto t0 = Clock::now();
+  associate(grid, T, 0.0, &a);
+  res.association_seconds += secondsSince(t0);
+  res.cost = a.cost;
+  res.num_associated = a.associated;
+  res.inlier_fraction = static_cast<double>(a.associated) / static_cast<double>(N);
+  res.regularized_cost = res.cost;
+  if (use_reg) {
+    // eq. 13: C̄ = C − λN(ζ − 1)
+    const double zeta = gravityAlignment(T.linear(), reg.up_in_cloud);
+    res.regularized_cost -= reg.weight * static_cast<double>(N) * (zeta - 1.0);
+  }
+  return res;
+}
+
+AlignResult align(const VoxelGrid& grid, const PointVector& points,
+                  const Eigen::Isometry3d& initial, const std::optional<Eigen::Vector3d>& up,
+                  const AlignerParams& params) {
+  Aligner a(params);
+  return a.align(grid, points, initial, up);
+}
+
+}  // namespace ll3d_aligner

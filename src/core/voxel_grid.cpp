@@ -1,0 +1,275 @@
+#include "ll3d_aligner/core/voxel_grid.hpp"
+
+#include <Eigen/Eigenvalues>
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <sstream>
+
+namespace ll3d_aligner {
+namespace {
+
+int floorMod(int a, int n) {
+  const int m = a % n;
+  return m < 0 ? m + n : m;
+}
+
+constexpr double kMaxSlots = 256.0 * 1024.0 * 1024.0;  // 1 GiB of int32 index
+
+}  // namespace
+
+std::string validate(const GridParams& p) {
+  std::ostringstream e;
+  if (!(p.voxel_size > 0.0) || !std::isfinite(p.voxel_size)) {
+    e << "voxel_size must be finite and > 0 m (got " << p.voxel_size << ")";
+  } else if (!(p.half_extent_xy >= p.voxel_size) || !std::isfinite(p.half_extent_xy)) {
+    e << "half_extent_xy must be finite and >= voxel_size (" << p.voxel_size << " m) (got "
+      << p.half_extent_xy << ")";
+  } else if (!std::isfinite(p.z_min) || !std::isfinite(p.z_max) ||
+             !(p.z_max - p.z_min >= p.voxel_size)) {
+    e << "z_min/z_max must be finite with z_max - z_min >= voxel_size (got z_min " << p.z_min
+      << ", z_max " << p.z_max << ")";
+  } else if (p.min_points < 3) {
+    e << "min_points must be >= 3 (a plane needs three points) (got " << p.min_points << ")";
+  } else if (!(p.max_planarity_ratio > 0.0 && p.max_planarity_ratio <= 1.0)) {
+    e << "max_planarity_ratio must be in (0, 1] (got " << p.max_planarity_ratio << ")";
+  } else if (p.max_points_per_voxel < p.min_points) {
+    e << "max_points_per_voxel must be >= min_points (" << p.min_points << ") (got "
+      << p.max_points_per_voxel << ")";
+  } else {
+    const double n = 2.0 * std::ceil(p.half_extent_xy / p.voxel_size);
+    const double nz = std::ceil(p.z_max / p.voxel_size) - std::floor(p.z_min / p.voxel_size);
+    if (n * n * nz > kMaxSlots) {
+      e << "the volume holds " << n * n * nz << " voxels, more than the " << kMaxSlots
+        << " allowed: raise voxel_size or shrink half_extent_xy / z_min..z_max";
+    }
+  }
+  return e.str();
+}
+
+VoxelGrid::VoxelGrid(const GridParams& params) : params_(params), s_(params.voxel_size) {
+  inv_s_ = static_cast<float>(1.0 / s_);
+  const int half = static_cast<int>(std::ceil(params_.half_extent_xy / s_));
+  nx_ = ny_ = 2 * half;
+  kz0_ = static_cast<int>(std::floor(params_.z_min / s_));
+  nz_ = static_cast<int>(std::ceil(params_.z_max / s_)) - kz0_;
+  fnx_ = static_cast<float>(nx_);
+  fny_ = static_cast<float>(ny_);
+  fnz_ = static_cast<float>(nz_);
+  slot_to_voxel_.assign(static_cast<std::size_t>(nx_) * ny_ * nz_, -1);
+  setWindow(-half, -half);
+}
+
+void VoxelGrid::setWindow(int kx0, int ky0) {
+  kx0_ = kx0;
+  ky0_ = ky0;
+  ring_x_ = floorMod(kx0, nx_);
+  ring_y_ = floorMod(ky0, ny_);
+  origin_ = Eigen::Vector3d(kx0_, ky0_, kz0_) * s_;
+}
+
+Eigen::Vector3d VoxelGrid::centre() const {
+  return Eigen::Vector3d((kx0_ + nx_ / 2) * s_, (ky0_ + ny_ / 2) * s_,
+                         0.5 * (params_.z_min + params_.z_max));
+}
+
+void VoxelGrid::dropSlot(std::size_t slot) {
+  const std::int32_t v = slot_to_voxel_[slot];
+  if (v < 0) return;
+  Voxel& vox = voxels_[static_cast<std::size_t>(v)];
+  if (vox.has_surfel) --num_surfels_;
+  vox.alive = vox.has_surfel = vox.dirty = false;
+  free_.push_back(v);
+  slot_to_voxel_[slot] = -1;
+}
+
+void VoxelGrid::clear() {
+  std::fill(slot_to_voxel_.begin(), slot_to_voxel_.end(), -1);
+  voxels_.clear();
+  surfels_.clear();
+  free_.clear();
+  dirty_.clear();
+  num_surfels_ = 0;
+}
+
+void VoxelGrid::recenter(const Eigen::Vector3d& c) {
+  if (!std::isfinite(c.x()) || !std::isfinite(c.y())) return;
+  const double kx = std::floor(c.x() / s_) - nx_ / 2, ky = std::floor(c.y() / s_) - ny_ / 2;
+  // Keys beyond int range cannot be represented: keep the box (the caller gates such poses).
+  if (std::abs(kx) > 1e9 || std::abs(ky) > 1e9) return;
+  const int nkx0 = static_cast<int>(kx), nky0 = static_cast<int>(ky);
+  const int dx = nkx0 - kx0_, dy = nky0 - ky0_;
+  if (dx == 0 && dy == 0) return;
+  const std::size_t plane_yz = static_cast<std::size_t>(ny_) * nz_;
+  if (std::abs(dx) >= nx_ || std::abs(dy) >= ny_) {
+    clear();
+  } else {
+    // Columns whose x key leaves the box: [kx0, nkx0) when moving +x, [nkx0+nx, kx0+nx) when −x.
+    const int x_lo = dx > 0 ? kx0_ : nkx0 + nx_, x_hi = dx > 0 ? nkx0 : kx0_ + nx_;
+    for (int k = x_lo; k < x_hi; ++k) {
+      const std::size_t base = static_cast<std::size_t>(floorMod(k, nx_)) * plane_yz;
+      for (std::size_t i = 0; i < plane_yz; ++i) dropSlot(base + i);
+    }
+    const int y_lo = dy > 0 ? ky0_ : nky0 + ny_, y_hi = dy > 0 ? nky0 : ky0_ + ny_;
+    for (int k = y_lo; k < y_hi; ++k) {
+      const std::size_t sy = static_cast<std::size_t>(floorMod(k, ny_));
+      for (int sx = 0; sx < nx_; ++sx) {
+        const std::size_t base = (static_cast<std::size_t>(sx) * ny_ + sy) * nz_;
+        for (int iz = 0; iz < nz_; ++iz) dropSlot(base + static_cast<std::size_t>(iz));
+      }
+    }
+  }
+  const Eigen::Vector3d old_origin = origin_;
+  setWindow(nkx0, nky0);
+  // Surfel planes are stored in local coordinates: n·x_local = d, x_local = x_grid − origin.
+  const Eigen::Vector3f shift = (origin_ - old_origin).cast<float>();
+  for (std::size_t v = 0; v < voxels_.size(); ++v) {
+    if (voxels_[v].alive) surfels_[v].offset -= surfels_[v].normal.dot(shift);
+  }
+}
+
+std::int32_t VoxelGrid::slotOfKey(const Eigen::Vector3i& key) const {
+  const long ix = static_cast<long>(key.x()) - kx0_, iy = static_cast<long>(key.y()) - ky0_,
+             iz = static_cast<long>(key.z()) - kz0_;
+  if (ix < 0 || iy < 0 || iz < 0 || ix >= nx_ || iy >= ny_ || iz >= nz_) return -1;
+  return slotOfRelative(static_cast<int>(ix), static_cast<int>(iy), static_cast<int>(iz));
+}
+
+bool VoxelGrid::contains(const Eigen::Vector3i& key) const { return slotOfKey(key) >= 0; }
+
+std::size_t VoxelGrid::insert(const PointVector& points, const Eigen::Isometry3d& grid_from_cloud) {
+  using Clock = std::chrono::steady_clock;
+  stats_ = InsertStats();
+  if (!grid_from_cloud.matrix().allFinite()) return 0;
+  const auto t0 = Clock::now();
+  const Eigen::Matrix3f R = grid_from_cloud.linear().cast<float>();
+  const Eigen::Vector3f t = (grid_from_cloud.translation() - origin_).cast<float>();
+  const float cap = static_cast<float>(params_.max_points_per_voxel);
+  const float s = static_cast<float>(s_);
+  std::size_t inserted = 0;
+  for (const Eigen::Vector3f& p : points) {
+    if (!p.allFinite()) continue;
+    const Eigen::Vector3f q = R * p + t;
+    const std::int32_t slot = slotOfLocal(q);
+    if (slot < 0) continue;
+    std::int32_t& v = slot_to_voxel_[static_cast<std::size_t>(slot)];
+    const int ix = static_cast<int>(q.x() * inv_s_), iy = static_cast<int>(q.y() * inv_s_),
+              iz = static_cast<int>(q.z() * inv_s_);
+    if (v < 0) {
+      if (!free_.empty()) {
+        v = free_.back();
+        free_.pop_back();
+      } else {
+        v = static_cast<std::int32_t>(voxels_.size());
+        voxels_.emplace_back();
+        surfels_.emplace_back();
+      }
+      Voxel& nv = voxels_[static_cast<std::size_t>(v)];
+      nv.key = Eigen::Vector3i(ix + kx0_, iy + ky0_, iz + kz0_);
+      nv.count = 0.f;
+      nv.mean.setZero();
+      std::fill(std::begin(nv.cov), std::end(nv.cov), 0.f);
+      nv.has_surfel = nv.dirty = false;
+      nv.alive = true;
+    }
+    Voxel& vox = voxels_[static_cast<std::size_t>(v)];
+    // Welford / exponential update relative to the voxel centre: with w = 1/n,
+    // mean += w·δ and C ← (1 − w)(C + w·δδᵀ); for n ≤ cap this is the exact sample covariance.
+    const Eigen::Vector3f x = q - (Eigen::Vector3f(ix, iy, iz) + Eigen::Vector3f::Constant(0.5f)) * s;
+    vox.count = std::min(vox.count + 1.f, cap);
+    const float w = 1.f / vox.count;
+    const Eigen::Vector3f d = x - vox.mean;
+    vox.mean += w * d;
+    const float a = 1.f - w, b = w;
+    float* c = vox.cov;
+    c[0] = a * (c[0] + b * d.x() * d.x());
+    c[1] = a * (c[1] + b * d.x() * d.y());
+    c[2] = a * (c[2] + b * d.x() * d.z());
+    c[3] = a * (c[3] + b * d.y() * d.y());
+    c[4] = a * (c[4] + b * d.y() * d.z());
+    c[5] = a * (c[5] + b * d.z() * d.z());
+    if (!vox.dirty) {
+      vox.dirty = true;
+      dirty_.push_back(v);
+    }
+    ++inserted;
+  }
+  const auto t1 = Clock::now();
+  for (const std::int32_t v : dirty_) refreshSurfel(static_cast<std::size_t>(v));
+  stats_.refreshed = dirty_.size();
+  dirty_.clear();
+  stats_.insert_seconds = std::chrono::duration<double>(t1 - t0).count();
+  stats_.refresh_seconds = std::chrono::duration<double>(Clock::now() - t1).count();
+  return inserted;
+}
+
+void VoxelGrid::refreshSurfel(std::size_t v) {
+  Voxel& vox = voxels_[v];
+  vox.dirty = false;
+  if (!vox.alive) return;
+  const bool had = vox.has_surfel;
+  vox.has_surfel = false;
+  if (vox.count >= static_cast<float>(params_.min_points)) {
+    const float* c = vox.cov;
+    Eigen::Matrix3d C;
+    C << c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5];
+    // The iterative solver: computeDirect (closed-form cubic) loses ~1e-3 rad on the normal of
+    // thin surfels, whose smallest eigenvalue is 1e-3 of the others (test SurfelIsLeastSquaresPlane).
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(C);
+    const Eigen::Vector3d ev = es.eigenvalues();  // increasing
+    if (ev(1) > 0.0 && ev(0) < params_.max_planarity_ratio * ev(1)) {
+      // The least-squares plane: through the mean, normal = smallest eigenvector (Theorem 1).
+      const Eigen::Vector3f n = es.eigenvectors().col(0).cast<float>().normalized();
+      const Eigen::Vector3f centre =
+          ((vox.key - Eigen::Vector3i(kx0_, ky0_, kz0_)).cast<float>() +
+           Eigen::Vector3f::Constant(0.5f)) *
+          static_cast<float>(s_);
+      if (n.allFinite()) {
+        surfels_[v].normal = n;
+        surfels_[v].offset = n.dot(centre + vox.mean);
+        vox.has_surfel = true;
+      }
+    }
+  }
+  if (had != vox.has_surfel) num_surfels_ += vox.has_surfel ? 1 : std::size_t(-1);
+}
+
+std::optional<Eigen::Vector4d> VoxelGrid::surfelPlaneAt(const Eigen::Vector3d& p_grid) const {
+  const Eigen::Vector3d l = p_grid - origin_;
+  const Surfel* s = surfelAtLocal(l.cast<float>());
+  if (s == nullptr) return std::nullopt;
+  const Eigen::Vector3d n = s->normal.cast<double>();
+  return Eigen::Vector4d(n.x(), n.y(), n.z(), static_cast<double>(s->offset) + n.dot(origin_));
+}
+
+std::optional<VoxelMoments> VoxelGrid::moments(const Eigen::Vector3i& key) const {
+  const std::int32_t slot = slotOfKey(key);
+  if (slot < 0) return std::nullopt;
+  const std::int32_t v = slot_to_voxel_[static_cast<std::size_t>(slot)];
+  if (v < 0) return std::nullopt;
+  const Voxel& vox = voxels_[static_cast<std::size_t>(v)];
+  VoxelMoments m;
+  m.key = vox.key;
+  m.count = vox.count;
+  m.mean = (vox.key.cast<double>() + Eigen::Vector3d::Constant(0.5)) * s_ + vox.mean.cast<double>();
+  const float* c = vox.cov;
+  m.covariance << c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5];
+  m.has_surfel = vox.has_surfel;
+  return m;
+}
+
+std::vector<VoxelMoments> VoxelGrid::allVoxels() const {
+  std::vector<VoxelMoments> out;
+  out.reserve(numVoxels());
+  for (const Voxel& v : voxels_) {
+    if (v.alive) out.push_back(*moments(v.key));
+  }
+  return out;
+}
+
+std::size_t VoxelGrid::memoryBytes() const {
+  return slot_to_voxel_.capacity() * sizeof(std::int32_t) + voxels_.capacity() * sizeof(Voxel) +
+         surfels_.capacity() * sizeof(Surfel) + (free_.capacity() + dirty_.capacity()) * sizeof(std::int32_t);
+}
+
+}  // namespace ll3d_aligner

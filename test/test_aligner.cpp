@@ -1,0 +1,202 @@
+// End-to-end alignment on synthetic scenes, the regularizer's effect, and degenerate inputs.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <limits>
+
+#include "ll3d_aligner/core/aligner.hpp"
+#include "ll3d_aligner/sim/scene.hpp"
+
+using namespace ll3d_aligner;
+
+namespace {
+
+constexpr double kDeg = M_PI / 180.0;
+
+Eigen::Isometry3d pose(double x, double y, double z, double roll, double pitch, double yaw) {
+  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+  T.translation() = Eigen::Vector3d(x, y, z);
+  T.linear() = (Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()) *
+                Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitY()) *
+                Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitX()))
+                   .toRotationMatrix();
+  return T;
+}
+
+double rotationErrorDeg(const Eigen::Isometry3d& a, const Eigen::Isometry3d& b) {
+  return Eigen::AngleAxisd(a.linear() * b.linear().transpose()).angle() / kDeg;
+}
+
+// Pitch of the cloud frame's gravity-up seen in the grid (deg): 0 when level.
+double tiltDeg(const Eigen::Isometry3d& grid_from_cloud, const Eigen::Vector3d& up_in_cloud) {
+  return std::acos(std::min(1.0, (grid_from_cloud.linear() * up_in_cloud).z())) / kDeg;
+}
+
+}  // namespace
+
+TEST(Aligner, ParamsValidation) {
+  EXPECT_EQ(validate(AlignerParams()), "");
+  AlignerParams p;
+  p.max_iterations = 0;
+  EXPECT_NE(validate(p).find("max_iterations"), std::string::npos);
+  p = AlignerParams();
+  p.pitch_roll_weight = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_NE(validate(p).find("pitch_roll_weight"), std::string::npos);
+  p = AlignerParams();
+  p.translation_tolerance = -1.0;
+  EXPECT_NE(validate(p).find("translation_tolerance"), std::string::npos);
+  p = AlignerParams();
+  p.max_alignment_points = -5;
+  EXPECT_NE(validate(p).find("max_alignment_points"), std::string::npos);
+}
+
+class StructuredScene : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    scene_ = sim::makeStructuredScene(1);
+    truth_ = pose(0.0, 0.0, 1.8, 0.0, 0.0, 0.0);
+    sim::LidarModel m;
+    m.range_noise = 0.01;
+    points_ = sim::sweepPoints(sim::simulateSweep(scene_, truth_, m, 1));
+    grid_.insert(points_, truth_);
+  }
+  sim::Scene scene_;
+  Eigen::Isometry3d truth_;
+  PointVector points_;
+  VoxelGrid grid_;
+};
+
+TEST_F(StructuredScene, SweepHasRealisticSize) {
+  EXPECT_GT(points_.size(), 60000u);
+  EXPECT_GT(grid_.numSurfels(), 3000u);
+}
+
+TEST_F(StructuredScene, AlignsPerturbedSweepBack) {
+  AlignerParams p;
+  p.max_iterations = 100;
+  p.pitch_roll_weight = 0.0;  // geometry alone
+  Aligner aligner(p);
+  const Eigen::Isometry3d perturbations[] = {
+      pose(0.5, 0.0, 0.0, 0.0, 0.0, 3.0 * kDeg), pose(-0.4, 0.3, 0.1, 1.0 * kDeg, -1.0 * kDeg, -3.0 * kDeg),
+      pose(0.3, -0.4, -0.1, 0.0, 2.0 * kDeg, 2.5 * kDeg)};
+  for (const Eigen::Isometry3d& d : perturbations) {
+    const Eigen::Isometry3d init = truth_ * d;
+    ASSERT_GE((init.translation() - truth_.translation()).norm(), 0.5);
+    ASSERT_GE(rotationErrorDeg(init, truth_), 3.0);
+    const AlignResult r = aligner.align(grid_, points_, init);
+    std::printf("iterations %d converged %d dt %.4f m dr %.4f deg\n", r.iterations, r.converged,
+                (r.grid_from_cloud.translation() - truth_.translation()).norm(),
+                rotationErrorDeg(r.grid_from_cloud, truth_));
+    EXPECT_LT((r.grid_from_cloud.translation() - truth_.translation()).norm(), 0.01);
+    EXPECT_LT(rotationErrorDeg(r.grid_from_cloud, truth_), 0.05);
+    EXPECT_TRUE(r.converged);
+    EXPECT_GT(r.inlier_fraction, 0.8);
+    EXPECT_FALSE(r.regularized);
+    EXPECT_EQ(r.num_points, 20000u);
+    EXPECT_EQ(static_cast<int>(r.iteration_costs.size()), r.iterations);
+    EXPECT_LT(r.cost, r.iteration_costs.front());
+    EXPECT_DOUBLE_EQ(r.cost, aligner.cost(grid_, r.grid_from_cloud));
+    EXPECT_DOUBLE_EQ(r.regularized_cost, r.cost);
+  }
+}
+
+TEST_F(StructuredScene, IsDeterministic) {
+  const Eigen::Isometry3d init = truth_ * pose(0.5, 0.2, 0.0, 0.0, 0.0, 3.0 * kDeg);
+  const AlignResult a = align(grid_, points_, init, std::nullopt, AlignerParams());
+  const AlignResult b = align(grid_, points_, init, std::nullopt, AlignerParams());
+  EXPECT_EQ(a.grid_from_cloud.matrix(), b.grid_from_cloud.matrix());
+  EXPECT_EQ(a.iteration_costs, b.iteration_costs);
+}
+
+TEST_F(StructuredScene, NonFinitePointsAreIgnored) {
+  AlignerParams p;
+  p.max_alignment_points = 0;  // all points, so the subsets are identical
+  PointVector with_nan = points_;
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  for (std::size_t i = 0; i < with_nan.size(); i += 97) with_nan.insert(with_nan.begin() + i, {nan, 1.f, 2.f});
+  with_nan.push_back({std::numeric_limits<float>::infinity(), 0.f, 0.f});
+  const Eigen::Isometry3d init = truth_ * pose(0.3, 0.0, 0.0, 0.0, 0.0, 1.0 * kDeg);
+  const AlignResult a = align(grid_, points_, init, std::nullopt, p);
+  const AlignResult b = align(grid_, with_nan, init, std::nullopt, p);
+  EXPECT_EQ(a.grid_from_cloud.matrix(), b.grid_from_cloud.matrix());
+  EXPECT_EQ(a.num_points, b.num_points);
+}
+
+TEST_F(StructuredScene, RegularizedCostMatchesEquation13) {
+  AlignerParams p;
+  p.pitch_roll_weight = 50.0;
+  const Eigen::Vector3d up = truth_.linear().transpose() * Eigen::Vector3d::UnitZ();
+  const AlignResult r = align(grid_, points_, truth_ * pose(0.2, 0, 0, 0, 0, 0.01), up, p);
+  ASSERT_TRUE(r.regularized);
+  const double zeta = (r.grid_from_cloud.linear() * up).z();
+  EXPECT_DOUBLE_EQ(r.regularized_cost, r.cost - 50.0 * r.num_points * (zeta - 1.0));
+  EXPECT_LT((r.grid_from_cloud.translation() - truth_.translation()).norm(), 0.01);
+}
+
+TEST(AlignerDegenerate, EmptyInputsGiveDefinedResults) {
+  VoxelGrid grid;
+  const Eigen::Isometry3d init = pose(1, 2, 3, 0.1, 0.2, 0.3);
+  // Empty grid.
+  PointVector pts = {{1.f, 2.f, 3.f}, {4.f, 5.f, 0.f}};
+  AlignResult r = align(grid, pts, init, std::nullopt, AlignerParams());
+  EXPECT_EQ(r.grid_from_cloud.matrix(), init.matrix());
+  EXPECT_FALSE(r.converged);
+  EXPECT_EQ(r.inlier_fraction, 0.0);
+  EXPECT_DOUBLE_EQ(r.cost, 2.0 * grid.diagonalSquared());  // eq. 5: every point costs l²
+  // Empty cloud.
+  sim::Scene scene = sim::makeStructuredScene(2);
+  const Eigen::Isometry3d truth = pose(0, 0, 1.8, 0, 0, 0);
+  grid.insert(sim::sweepPoints(sim::simulateSweep(scene, truth, sim::LidarModel(), 3)), truth);
+  r = align(grid, PointVector(), init, std::nullopt, AlignerParams());
+  EXPECT_EQ(r.grid_from_cloud.matrix(), init.matrix());
+  EXPECT_EQ(r.num_points, 0u);
+  EXPECT_FALSE(r.converged);
+  // All non-finite.
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  r = align(grid, PointVector(100, Eigen::Vector3f(nan, nan, nan)), init, std::nullopt, AlignerParams());
+  EXPECT_EQ(r.grid_from_cloud.matrix(), init.matrix());
+  EXPECT_EQ(r.num_points, 0u);
+  // A cloud entirely outside the volume.
+  r = align(grid, PointVector(100, Eigen::Vector3f(500.f, 0.f, 0.f)), truth, std::nullopt, AlignerParams());
+  EXPECT_EQ(r.grid_from_cloud.matrix(), truth.matrix());
+  EXPECT_EQ(r.inlier_fraction, 0.0);
+  EXPECT_FALSE(r.converged);
+  // A non-finite initial guess.
+  Eigen::Isometry3d bad = init;
+  bad.translation().x() = nan;
+  r = align(grid, pts, bad, std::nullopt, AlignerParams());
+  EXPECT_FALSE(r.converged);
+  // A non-finite or zero gravity vector disables the regularizer instead of poisoning M.
+  r = align(grid, pts, truth, Eigen::Vector3d(nan, 0, 1), AlignerParams());
+  EXPECT_FALSE(r.regularized);
+  r = align(grid, pts, truth, Eigen::Vector3d::Zero(), AlignerParams());
+  EXPECT_FALSE(r.regularized);
+}
+
+// A street canyon: two long facades with normals ±y and no ground. A rotation about y maps both
+// facades onto themselves, so the geometry leaves pitch unconstrained.
+TEST(AlignerRegularizer, KeepsPitchLevelWhereGeometryDoesNot) {
+  sim::Scene canyon;
+  canyon.removeGround();
+  canyon.addBox({{0.0, 10.0, 5.0}, {300.0, 2.0, 10.0}, 0.0});
+  canyon.addBox({{0.0, -11.0, 5.0}, {300.0, 2.0, 10.0}, 0.0});
+  const Eigen::Isometry3d truth = pose(0, 0, 1.8, 0, 0, 0);
+  sim::LidarModel m;
+  m.range_noise = 0.01;
+  const PointVector pts = sim::sweepPoints(sim::simulateSweep(canyon, truth, m, 4));
+  VoxelGrid grid;
+  grid.insert(pts, truth);
+  const Eigen::Vector3d up = truth.linear().transpose() * Eigen::Vector3d::UnitZ();
+  const Eigen::Isometry3d init = truth * pose(0.2, 0.1, 0.1, 0.0, 3.0 * kDeg, 0.0);
+
+  AlignerParams p;
+  p.max_iterations = 100;
+  p.pitch_roll_weight = 0.0;
+  const AlignResult plain = align(grid, pts, init, up, p);
+  p.pitch_roll_weight = 100.0;
+  const AlignResult reg = align(grid, pts, init, up, p);
+  EXPECT_FALSE(plain.regularized);
+  EXPECT_TRUE(reg.regularized);
+  EXPECT_GT(tiltDeg(plain.grid_from_cloud, up), 2.0);  // stays tilted by the perturbation
+  EXPECT_LT(tiltDeg(reg.grid_from_cloud, up), 0.05);   // levelled by eq. 7-15
+}

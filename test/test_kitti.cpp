@@ -1,0 +1,84 @@
+// Real HDL-64E sweeps (KITTI 00, ../shared/data/kitti_00_scans): consecutive steps of the aligner
+// agree with an independent registration (PCL's GICP) run here.
+#include <gtest/gtest.h>
+
+#include <pcl/filters/voxel_grid.h>
+#include <pcl/point_types.h>
+#include <pcl/registration/gicp.h>
+
+#include <cstdio>
+#include <string>
+#include <vector>
+
+#include "ll3d_aligner/core/aligner.hpp"
+#include "ll3d_aligner/io/kitti_bin.hpp"
+
+using namespace ll3d_aligner;
+
+namespace {
+
+pcl::PointCloud<pcl::PointXYZ>::Ptr downsampled(const PointVector& pts, float leaf) {
+  pcl::PointCloud<pcl::PointXYZ>::Ptr raw(new pcl::PointCloud<pcl::PointXYZ>);
+  for (const auto& p : pts)
+    if (p.norm() > 3.0f && p.norm() < 60.0f) raw->push_back(pcl::PointXYZ(p.x(), p.y(), p.z()));
+  pcl::PointCloud<pcl::PointXYZ>::Ptr out(new pcl::PointCloud<pcl::PointXYZ>);
+  pcl::VoxelGrid<pcl::PointXYZ> vg;
+  vg.setLeafSize(leaf, leaf, leaf);
+  vg.setInputCloud(raw);
+  vg.filter(*out);
+  return out;
+}
+
+// T_prev_curr: pose of sweep k in the frame of sweep k−1, by GICP (target k−1, source k).
+Eigen::Isometry3d gicpStep(const PointVector& prev, const PointVector& curr) {
+  pcl::GeneralizedIterativeClosestPoint<pcl::PointXYZ, pcl::PointXYZ> gicp;
+  gicp.setInputTarget(downsampled(prev, 0.25f));
+  gicp.setInputSource(downsampled(curr, 0.25f));
+  gicp.setMaxCorrespondenceDistance(1.5);
+  gicp.setMaximumIterations(100);
+  gicp.setTransformationEpsilon(1e-9);
+  pcl::PointCloud<pcl::PointXYZ> aligned;
+  gicp.align(aligned);
+  EXPECT_TRUE(gicp.hasConverged());
+  Eigen::Isometry3d T(gicp.getFinalTransformation().cast<double>());
+  return T;
+}
+
+double angleDeg(const Eigen::Matrix3d& R) { return Eigen::AngleAxisd(R).angle() * 180.0 / M_PI; }
+
+}  // namespace
+
+TEST(Kitti, ConsecutiveStepsAgreeWithGicp) {
+  std::vector<PointVector> sweeps(6);
+  for (int i = 0; i < 6; ++i) {
+    char name[64];
+    std::snprintf(name, sizeof(name), "/kitti_00_scans/%06d.bin", i);
+    ASSERT_EQ(io::readKittiBin(io::sharedDataDir() + name, &sweeps[i]), "");
+    ASSERT_GT(sweeps[i].size(), 100000u);
+  }
+  VoxelGrid grid;
+  Aligner aligner;
+  std::vector<Eigen::Isometry3d> poses = {Eigen::Isometry3d::Identity()};
+  grid.insert(sweeps[0], poses[0]);
+  for (int k = 1; k < 6; ++k) {
+    // Constant-velocity prediction; the first step starts from standing still.
+    const Eigen::Isometry3d step = k >= 2 ? poses[k - 2].inverse() * poses[k - 1] : Eigen::Isometry3d::Identity();
+    const AlignResult r = aligner.align(grid, sweeps[k], poses[k - 1] * step);
+    EXPECT_GT(r.inlier_fraction, 0.5) << "sweep " << k;
+    poses.push_back(r.grid_from_cloud);
+    grid.recenter(r.grid_from_cloud.translation());
+    grid.insert(sweeps[k], r.grid_from_cloud);
+  }
+  for (int k = 1; k < 6; ++k) {
+    const Eigen::Isometry3d ours = poses[k - 1].inverse() * poses[k];
+    const Eigen::Isometry3d ref = gicpStep(sweeps[k - 1], sweeps[k]);
+    const double dt = (ours.translation() - ref.translation()).norm();
+    const double dr = angleDeg(ours.linear() * ref.linear().transpose());
+    std::printf("step %d: ours t=(%.3f %.3f %.3f) gicp t=(%.3f %.3f %.3f)  |dt|=%.4f m  dr=%.4f deg\n",
+                k, ours.translation().x(), ours.translation().y(), ours.translation().z(),
+                ref.translation().x(), ref.translation().y(), ref.translation().z(), dt, dr);
+    EXPECT_GT(ref.translation().norm(), 0.3);  // the vehicle moves: no trivial agreement
+    EXPECT_LT(dt, 0.05) << "step " << k;
+    EXPECT_LT(dr, 0.2) << "step " << k;
+  }
+}

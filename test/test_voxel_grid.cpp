@@ -1,0 +1,260 @@
+// The voxel grid G = (H, P): moments, surfels (Theorem 1), the bounded volume.
+#include <gtest/gtest.h>
+
+#include <Eigen/Eigenvalues>
+#include <cmath>
+#include <limits>
+#include <random>
+
+#include "ll3d_aligner/core/voxel_grid.hpp"
+
+using namespace ll3d_aligner;
+
+namespace {
+
+// Noisy points of the plane through `c` with normal `n`, inside the voxel [lo, lo + s)³.
+PointVector planarPointsInVoxel(std::mt19937& rng, const Eigen::Vector3d& lo, double s,
+                                const Eigen::Vector3d& c, const Eigen::Vector3d& n, int count,
+                                double noise) {
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  std::normal_distribution<double> e(0.0, noise);
+  PointVector out;
+  while (static_cast<int>(out.size()) < count) {
+    Eigen::Vector3d p = lo + s * Eigen::Vector3d(u(rng), u(rng), u(rng));
+    p -= n * n.dot(p - c);
+    p += n * e(rng);
+    if (((p - lo).array() >= 0.0).all() && ((p - lo).array() < s).all()) out.push_back(p.cast<float>());
+  }
+  return out;
+}
+
+}  // namespace
+
+TEST(VoxelGrid, ParamsValidation) {
+  EXPECT_EQ(validate(GridParams()), "");
+  GridParams p;
+  p.voxel_size = -1.0;
+  EXPECT_NE(validate(p).find("voxel_size"), std::string::npos);
+  p = GridParams();
+  p.voxel_size = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_NE(validate(p).find("voxel_size"), std::string::npos);
+  p = GridParams();
+  p.half_extent_xy = 0.1;
+  EXPECT_NE(validate(p).find("half_extent_xy"), std::string::npos);
+  p = GridParams();
+  p.z_max = p.z_min;
+  EXPECT_NE(validate(p).find("z_min"), std::string::npos);
+  p = GridParams();
+  p.min_points = 2;
+  EXPECT_NE(validate(p).find("min_points"), std::string::npos);
+  p = GridParams();
+  p.max_planarity_ratio = 0.0;
+  EXPECT_NE(validate(p).find("max_planarity_ratio"), std::string::npos);
+  p = GridParams();
+  p.voxel_size = 0.01;
+  EXPECT_NE(validate(p).find("voxels"), std::string::npos);
+}
+
+TEST(VoxelGrid, MomentsEqualBatchMeanAndCovariance) {
+  VoxelGrid grid;
+  std::mt19937 rng(1);
+  const Eigen::Vector3d lo(10.0, -3.5, 1.0);  // voxel key (20, -7, 2)
+  const PointVector pts = planarPointsInVoxel(rng, lo, 0.5, lo + Eigen::Vector3d(0.25, 0.25, 0.25),
+                                              Eigen::Vector3d(0.2, 0.1, 1.0).normalized(), 50, 0.01);
+  EXPECT_EQ(grid.insert(pts, Eigen::Isometry3d::Identity()), pts.size());
+  const auto m = grid.moments(Eigen::Vector3i(20, -7, 2));
+  ASSERT_TRUE(m.has_value());
+  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+  for (const auto& p : pts) mean += p.cast<double>();
+  mean /= pts.size();
+  Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
+  for (const auto& p : pts) cov += (p.cast<double>() - mean) * (p.cast<double>() - mean).transpose();
+  cov /= pts.size();  // population covariance, as the least-squares plane uses
+  EXPECT_DOUBLE_EQ(m->count, 50.0);
+  EXPECT_LT((m->mean - mean).norm(), 1e-6);
+  EXPECT_LT((m->covariance - cov).norm(), 1e-7);
+  EXPECT_TRUE(m->has_surfel);
+  EXPECT_EQ(grid.numVoxels(), 1u);
+  EXPECT_EQ(grid.numSurfels(), 1u);
+}
+
+TEST(VoxelGrid, SurfelIsLeastSquaresPlane) {
+  GridParams gp;
+  gp.max_points_per_voxel = 1000;  // exact sample moments for all 200 points
+  VoxelGrid grid(gp);
+  std::mt19937 rng(2);
+  const Eigen::Vector3d lo(0.0, 0.0, 0.0);
+  const Eigen::Vector3d n_true = Eigen::Vector3d(1.0, -0.4, 0.3).normalized();
+  const PointVector pts =
+      planarPointsInVoxel(rng, lo, 0.5, Eigen::Vector3d(0.2, 0.3, 0.25), n_true, 200, 0.005);
+  grid.insert(pts, Eigen::Isometry3d::Identity());
+  const auto plane = grid.surfelPlaneAt(Eigen::Vector3d(0.25, 0.25, 0.25));
+  ASSERT_TRUE(plane.has_value());
+  // Independent least squares: mean and the smallest singular vector of the centred points.
+  Eigen::MatrixXd A(pts.size(), 3);
+  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+  for (const auto& p : pts) mean += p.cast<double>();
+  mean /= pts.size();
+  for (std::size_t i = 0; i < pts.size(); ++i) A.row(i) = (pts[i].cast<double>() - mean).transpose();
+  Eigen::JacobiSVD<Eigen::MatrixXd> svd(A, Eigen::ComputeThinV);
+  const Eigen::Vector3d n_ls = svd.matrixV().col(2);
+  const Eigen::Vector3d n = plane->head<3>();
+  EXPECT_GT(std::abs(n.dot(n_ls)), 1.0 - 1e-6);
+  EXPECT_NEAR(n.dot(mean), plane->w(), 1e-6);  // through the mean
+  EXPECT_NEAR(n.norm(), 1.0, 1e-6);
+}
+
+TEST(VoxelGrid, Theorem1DistanceToSurfelBoundedByDiagonal) {
+  VoxelGrid grid;
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  std::normal_distribution<double> g(0.0, 1.0);
+  const double s = grid.voxelSize();
+  int checked = 0;
+  for (int v = 0; v < 100; ++v) {
+    const Eigen::Vector3d lo = s * Eigen::Vector3d(v % 10, (v / 10) % 10, 3 + v % 3);
+    const Eigen::Vector3d n = Eigen::Vector3d(g(rng), g(rng), g(rng)).normalized();
+    const Eigen::Vector3d c = lo + s * Eigen::Vector3d(u(rng), u(rng), u(rng));
+    grid.insert(planarPointsInVoxel(rng, lo, s, c, n, 30, 0.002), Eigen::Isometry3d::Identity());
+    const auto plane = grid.surfelPlaneAt(lo + Eigen::Vector3d::Constant(0.5 * s));
+    if (!plane) continue;
+    for (int k = 0; k < 1000; ++k) {  // corners included
+      const Eigen::Vector3d p =
+          k < 8 ? Eigen::Vector3d(lo + s * Eigen::Vector3d(k & 1, (k >> 1) & 1, (k >> 2) & 1))
+                : Eigen::Vector3d(lo + s * Eigen::Vector3d(u(rng), u(rng), u(rng)));
+      const double d = plane->head<3>().dot(p) - plane->w();
+      ASSERT_LE(d * d, grid.diagonalSquared());
+      ++checked;
+    }
+  }
+  EXPECT_GT(checked, 50000);
+}
+
+TEST(VoxelGrid, MinPointsAndPlanarityGateTheSurfel) {
+  GridParams p;
+  p.min_points = 5;
+  VoxelGrid grid(p);
+  std::mt19937 rng(4);
+  PointVector pts = planarPointsInVoxel(rng, Eigen::Vector3d::Zero(), 0.5,
+                                        Eigen::Vector3d::Constant(0.25), Eigen::Vector3d::UnitZ(), 5, 0.001);
+  grid.insert(PointVector(pts.begin(), pts.begin() + 4), Eigen::Isometry3d::Identity());
+  EXPECT_EQ(grid.numSurfels(), 0u);  // 4 < min_points
+  grid.insert(PointVector(pts.begin() + 4, pts.end()), Eigen::Isometry3d::Identity());
+  EXPECT_EQ(grid.numSurfels(), 1u);  // refreshed because the voxel changed
+
+  // A blob filling a voxel is not planar.
+  std::uniform_real_distribution<double> u(0.0, 0.5);
+  PointVector blob;
+  for (int i = 0; i < 200; ++i) blob.emplace_back(2.0 + u(rng), u(rng), u(rng));
+  grid.insert(blob, Eigen::Isometry3d::Identity());
+  EXPECT_EQ(grid.numVoxels(), 2u);
+  EXPECT_EQ(grid.numSurfels(), 1u);
+  EXPECT_FALSE(grid.surfelPlaneAt(Eigen::Vector3d(2.25, 0.25, 0.25)).has_value());
+
+  // Identical points: no plane.
+  grid.insert(PointVector(10, Eigen::Vector3f(4.1f, 0.1f, 0.1f)), Eigen::Isometry3d::Identity());
+  EXPECT_FALSE(grid.surfelPlaneAt(Eigen::Vector3d(4.25, 0.25, 0.25)).has_value());
+}
+
+TEST(VoxelGrid, CountCapKeepsVoxelsAdapting) {
+  GridParams p;
+  p.max_points_per_voxel = 20;
+  VoxelGrid grid(p);
+  std::mt19937 rng(5);
+  // A horizontal plane at z = 0.1, then the world changes: the plane is at z = 0.4.
+  grid.insert(planarPointsInVoxel(rng, Eigen::Vector3d::Zero(), 0.5, Eigen::Vector3d(0, 0, 0.1),
+                                  Eigen::Vector3d::UnitZ(), 1000, 0.0),
+              Eigen::Isometry3d::Identity());
+  auto m = grid.moments(Eigen::Vector3i::Zero());
+  EXPECT_FLOAT_EQ(m->count, 20.0);
+  EXPECT_NEAR(m->mean.z(), 0.1, 1e-6);
+  grid.insert(planarPointsInVoxel(rng, Eigen::Vector3d::Zero(), 0.5, Eigen::Vector3d(0, 0, 0.4),
+                                  Eigen::Vector3d::UnitZ(), 200, 0.0),
+              Eigen::Isometry3d::Identity());
+  m = grid.moments(Eigen::Vector3i::Zero());
+  // After 200 points at weight 1/20 the old plane keeps (19/20)^200 ≈ 3.5e-5 of its weight.
+  EXPECT_NEAR(m->mean.z(), 0.4, 1e-4);
+  const auto plane = grid.surfelPlaneAt(Eigen::Vector3d(0.25, 0.25, 0.25));
+  ASSERT_TRUE(plane.has_value());
+  EXPECT_NEAR(std::abs(plane->w()), 0.4, 1e-3);
+}
+
+TEST(VoxelGrid, SkipsNonFiniteAndOutsidePoints) {
+  GridParams p;
+  p.half_extent_xy = 10.0;
+  p.z_min = -2.0;
+  p.z_max = 5.0;
+  VoxelGrid grid(p);
+  const float nan = std::numeric_limits<float>::quiet_NaN(), inf = std::numeric_limits<float>::infinity();
+  PointVector pts = {{nan, 0, 0}, {0, inf, 0}, {0, 0, -inf}, {11.f, 0, 0}, {0, -10.5f, 0},
+                     {0, 0, 5.5f}, {0, 0, -2.5f}, {1e30f, 0, 0}, {1.f, 1.f, 1.f}};
+  EXPECT_EQ(grid.insert(pts, Eigen::Isometry3d::Identity()), 1u);
+  EXPECT_EQ(grid.numVoxels(), 1u);
+  Eigen::Isometry3d bad = Eigen::Isometry3d::Identity();
+  bad.translation().x() = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_EQ(grid.insert(pts, bad), 0u);
+}
+
+TEST(VoxelGrid, BoxFollowsCentreAndDropsLeavingVoxels) {
+  GridParams p;
+  p.half_extent_xy = 10.0;
+  VoxelGrid grid(p);
+  grid.insert({{5.1f, 0.1f, 0.1f}, {-9.9f, 0.1f, 0.1f}, {0.1f, 9.9f, 0.1f}}, Eigen::Isometry3d::Identity());
+  EXPECT_EQ(grid.numVoxels(), 3u);
+  grid.recenter(Eigen::Vector3d(3.0, 0.0, 0.0));  // x from −7 to 13: the voxel at −9.9 leaves
+  EXPECT_EQ(grid.numVoxels(), 2u);
+  EXPECT_FALSE(grid.moments(grid.keyOf({-9.9, 0.1, 0.1})).has_value());
+  EXPECT_TRUE(grid.moments(grid.keyOf({5.1, 0.1, 0.1})).has_value());
+  grid.recenter(Eigen::Vector3d(3.0, -4.0, 0.0));  // y from −14 to 6: the voxel at y 9.9 leaves
+  EXPECT_EQ(grid.numVoxels(), 1u);
+  grid.recenter(Eigen::Vector3d(-3.0, 4.0, 0.0));  // back: the remaining voxel stays
+  EXPECT_EQ(grid.numVoxels(), 1u);
+  EXPECT_TRUE(grid.moments(grid.keyOf({5.1, 0.1, 0.1})).has_value());
+  grid.recenter(Eigen::Vector3d(1000.0, 0.0, 0.0));  // teleport: everything leaves
+  EXPECT_EQ(grid.numVoxels(), 0u);
+}
+
+TEST(VoxelGrid, SurfelsStayExactFarFromOriginAndAcrossRecentering) {
+  GridParams p;
+  p.half_extent_xy = 20.0;
+  VoxelGrid grid(p);
+  std::mt19937 rng(6);
+  const Eigen::Vector3d far(12345.0, -6789.0, 0.0);
+  grid.recenter(far);
+  const Eigen::Vector3d lo = far + Eigen::Vector3d(0.0, 0.0, 1.0);
+  const Eigen::Vector3d n = Eigen::Vector3d(0.3, 0.1, 1.0).normalized();
+  const Eigen::Vector3d c = lo + Eigen::Vector3d::Constant(0.25);
+  // Insert in the grid frame through a transform whose translation carries the far offset.
+  PointVector local = planarPointsInVoxel(rng, Eigen::Vector3d(0, 0, 1), 0.5,
+                                          Eigen::Vector3d(0.25, 0.25, 1.25), n, 100, 0.0);
+  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+  T.translation() = far;
+  grid.insert(local, T);
+  auto plane = grid.surfelPlaneAt(c);
+  ASSERT_TRUE(plane.has_value());
+  EXPECT_NEAR(plane->head<3>().dot(c) - plane->w(), 0.0, 1e-4);
+  grid.recenter(far + Eigen::Vector3d(7.3, -4.1, 0.0));  // origin moves; plane must not
+  plane = grid.surfelPlaneAt(c);
+  ASSERT_TRUE(plane.has_value());
+  EXPECT_NEAR(plane->head<3>().dot(c) - plane->w(), 0.0, 1e-4);
+}
+
+TEST(VoxelGrid, MemoryIsBoundedByTheBoxNotTheDistance) {
+  GridParams p;
+  p.half_extent_xy = 30.0;
+  VoxelGrid grid(p);
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> u(-30.0, 30.0);
+  PointVector ground;
+  for (int i = 0; i < 4000; ++i) ground.emplace_back(u(rng), u(rng), 0.05f * std::sin(i));
+  std::size_t bytes_500 = 0;
+  for (int step = 0; step <= 2500; ++step) {  // 2 m steps: 5 km
+    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+    T.translation() = Eigen::Vector3d(1.9 * step, 0.6 * step, 0.0);
+    grid.recenter(T.translation());
+    grid.insert(ground, T);
+    if (step == 250) bytes_500 = grid.memoryBytes();
+  }
+  EXPECT_LE(grid.memoryBytes(), bytes_500 * 11 / 10);
+  EXPECT_LE(grid.numVoxels(), static_cast<std::size_t>(120 * 120 * 2));
+}
