@@ -24,7 +24,8 @@ catkin_package(
 add_library(ll3d_aligner_core STATIC
   src/core/closed_form.cpp
   src/core/voxel_grid.cpp
-  src/core/aligner.cpp)
+  src/core/aligner.cpp
+  src/core/tracker.cpp)
 target_include_directories(ll3d_aligner_core PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> ${EIGEN3_INCLUDE_DIRS})
 

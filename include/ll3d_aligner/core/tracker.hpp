@@ -1,0 +1,86 @@
+// The per-sweep pipeline shared by the nodelet and the offline tools: motion prediction, alignment,
+// quality gate, insertion into the bounded grid, and resets. ROS-free.
+#pragma once
+
+#include <cstdint>
+#include <optional>
+#include <string>
+
+#include "ll3d_aligner/core/aligner.hpp"
+
+namespace ll3d_aligner {
+
+/// Parameters of the per-sweep pipeline.
+struct TrackerParams {
+  /// Quality gate: a sweep with |I|/N below this is not inserted (its prediction is used).
+  double min_inlier_fraction = 0.3;
+  /// Quality gate: reject a result farther than this from the prediction [m] ...
+  double max_jump_translation = 2.0;
+  /// ... or rotated more than this from it [rad].
+  double max_jump_rotation = 0.17;
+  /// Quality gate: reject a sweep whose ICP stopped on max_iterations.
+  bool require_convergence = true;
+  /// After this many consecutive rejected sweeps the grid is rebuilt from the next sweep.
+  int max_consecutive_failures = 10;
+};
+
+std::string validate(const TrackerParams& p);
+
+/// What happened to one sweep.
+struct SweepResult {
+  enum class Status { kStarted, kAligned, kRejected, kSkipped };
+  Status status = Status::kSkipped;
+  Eigen::Isometry3d grid_from_cloud = Eigen::Isometry3d::Identity();  ///< published pose
+  Eigen::Isometry3d prediction = Eigen::Isometry3d::Identity();
+  AlignResult alignment;     ///< valid for kAligned and kRejected
+  std::size_t inserted = 0;  ///< points inserted into the grid
+  bool reset = false;        ///< the grid was reset before this sweep
+  std::string message;       ///< why it was rejected / skipped / reset
+};
+
+/// Keeps a VoxelGrid and the trajectory of the sweeps aligned to it.
+class Tracker {
+ public:
+  Tracker(const GridParams& grid, const AlignerParams& aligner, const TrackerParams& tracker);
+
+  /// Processes one sweep (cloud-frame points) stamped `stamp` [s].
+  /// `gravity_up_in_cloud`: u = R_L^C ẑ (eq. 9) when the gravity reference is available.
+  /// `motion_hint`: cloud_prev_from_cloud from an odometry source; when absent the prediction is
+  /// constant velocity.
+  SweepResult process(const PointVector& points_in_cloud, double stamp,
+                      const std::optional<Eigen::Vector3d>& gravity_up_in_cloud = std::nullopt,
+                      const std::optional<Eigen::Isometry3d>& motion_hint = std::nullopt);
+
+  /// Drops the grid and the trajectory; the next sweep starts a new grid.
+  void reset();
+
+  const VoxelGrid& grid() const { return grid_; }
+  bool started() const { return started_; }
+  const Eigen::Isometry3d& lastPose() const { return last_pose_; }
+  double lastStamp() const { return last_stamp_; }
+  std::uint64_t sweepsAligned() const { return aligned_; }
+  std::uint64_t sweepsRejected() const { return rejected_; }
+  std::uint64_t resets() const { return resets_; }
+
+ private:
+  Eigen::Isometry3d predict(double stamp, const std::optional<Eigen::Isometry3d>& hint) const;
+
+  GridParams grid_params_;
+  AlignerParams aligner_params_;
+  TrackerParams params_;
+  VoxelGrid grid_;
+  Aligner aligner_;
+  bool started_ = false;
+  Eigen::Isometry3d last_pose_ = Eigen::Isometry3d::Identity();
+  double last_stamp_ = 0.0;
+  // Constant velocity: the last accepted increment cloud_prev_from_cloud and its duration.
+  Eigen::Isometry3d last_increment_ = Eigen::Isometry3d::Identity();
+  double last_increment_dt_ = 0.0;
+  int consecutive_failures_ = 0;
+  std::uint64_t aligned_ = 0, rejected_ = 0, resets_ = 0;
+};
+
+/// Scales a rigid increment by `f` (rotation angle and translation; exact for f = 0 and 1).
+Eigen::Isometry3d scaleIncrement(const Eigen::Isometry3d& D, double f);
+
+}  // namespace ll3d_aligner

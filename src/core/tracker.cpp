@@ -1,0 +1,135 @@
+#include "ll3d_aligner/core/tracker.hpp"
+
+#include <cmath>
+#include <sstream>
+
+namespace ll3d_aligner {
+
+std::string validate(const TrackerParams& p) {
+  std::ostringstream e;
+  if (!(p.min_inlier_fraction >= 0.0 && p.min_inlier_fraction <= 1.0)) {
+    e << "min_inlier_fraction must be in [0, 1] (got " << p.min_inlier_fraction << ")";
+  } else if (!(p.max_jump_translation > 0.0) || !std::isfinite(p.max_jump_translation)) {
+    e << "max_jump_translation must be finite and > 0 m (got " << p.max_jump_translation << ")";
+  } else if (!(p.max_jump_rotation > 0.0 && p.max_jump_rotation <= M_PI)) {
+    e << "max_jump_rotation must be in (0, pi] rad (got " << p.max_jump_rotation << ")";
+  } else if (p.max_consecutive_failures < 1) {
+    e << "max_consecutive_failures must be >= 1 (got " << p.max_consecutive_failures << ")";
+  }
+  return e.str();
+}
+
+Eigen::Isometry3d scaleIncrement(const Eigen::Isometry3d& D, double f) {
+  const Eigen::AngleAxisd aa(D.linear());
+  Eigen::Isometry3d out = Eigen::Isometry3d::Identity();
+  out.linear() = Eigen::AngleAxisd(f * aa.angle(), aa.axis()).toRotationMatrix();
+  out.translation() = f * D.translation();
+  return out;
+}
+
+Tracker::Tracker(const GridParams& grid, const AlignerParams& aligner, const TrackerParams& tracker)
+    : grid_params_(grid), aligner_params_(aligner), params_(tracker), grid_(grid), aligner_(aligner) {}
+
+void Tracker::reset() {
+  grid_.clear();
+  started_ = false;
+  last_pose_ = Eigen::Isometry3d::Identity();
+  last_increment_ = Eigen::Isometry3d::Identity();
+  last_increment_dt_ = 0.0;
+  consecutive_failures_ = 0;
+  ++resets_;
+}
+
+Eigen::Isometry3d Tracker::predict(double stamp, const std::optional<Eigen::Isometry3d>& hint) const {
+  if (hint && hint->matrix().allFinite()) return last_pose_ * *hint;
+  const double dt = stamp - last_stamp_;
+  if (last_increment_dt_ <= 0.0 || !(dt > 0.0)) return last_pose_;
+  // Constant velocity, scaled to this sweep's interval (capped: a long gap is no reason to fly).
+  const double f = std::min(dt / last_increment_dt_, 3.0);
+  return last_pose_ * scaleIncrement(last_increment_, f);
+}
+
+SweepResult Tracker::process(const PointVector& points, double stamp,
+                             const std::optional<Eigen::Vector3d>& up,
+                             const std::optional<Eigen::Isometry3d>& hint) {
+  SweepResult out;
+  if (!std::isfinite(stamp)) {
+    out.message = "non-finite stamp";
+    return out;
+  }
+  if (started_ && stamp < last_stamp_) {
+    std::ostringstream m;
+    m << "stamp went backwards by " << (last_stamp_ - stamp) << " s: grid reset";
+    reset();
+    out.reset = true;
+    out.message = m.str();
+  }
+  const bool up_ok = up && up->allFinite() && up->norm() > 1e-9;
+  if (!started_) {
+    // The first sweep starts the grid at the cloud's origin, level when gravity is known.
+    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+    if (up_ok) T.linear() = levellingRotation(*up).toRotationMatrix();
+    grid_.recenter(T.translation());
+    out.inserted = grid_.insert(points, T);
+    if (out.inserted == 0) {
+      out.status = SweepResult::Status::kSkipped;
+      out.message = "no finite point inside the volume: the grid was not started";
+      return out;
+    }
+    started_ = true;
+    last_pose_ = T;
+    last_stamp_ = stamp;
+    out.status = SweepResult::Status::kStarted;
+    out.grid_from_cloud = out.prediction = T;
+    return out;
+  }
+  out.prediction = predict(stamp, hint);
+  out.alignment = aligner_.align(grid_, points, out.prediction,
+                                 up_ok ? up : std::optional<Eigen::Vector3d>());
+  const AlignResult& a = out.alignment;
+  const Eigen::Isometry3d jump = out.prediction.inverse() * a.grid_from_cloud;
+  const double jump_t = jump.translation().norm();
+  const double jump_r = Eigen::AngleAxisd(jump.linear()).angle();
+  std::ostringstream why;
+  if (a.num_points == 0) {
+    why << "no finite point";
+  } else if (a.inlier_fraction < params_.min_inlier_fraction) {
+    why << "|I|/N " << a.inlier_fraction << " < min_inlier_fraction " << params_.min_inlier_fraction;
+  } else if (params_.require_convergence && !a.converged) {
+    why << "not converged in " << a.iterations << " iterations";
+  } else if (jump_t > params_.max_jump_translation) {
+    why << "jump of " << jump_t << " m from the prediction > max_jump_translation";
+  } else if (jump_r > params_.max_jump_rotation) {
+    why << "jump of " << jump_r << " rad from the prediction > max_jump_rotation";
+  }
+  const double dt = stamp - last_stamp_;
+  if (!why.str().empty()) {
+    // Quality gate: the map is not touched; dead-reckon on the prediction.
+    out.status = SweepResult::Status::kRejected;
+    out.message = why.str();
+    out.grid_from_cloud = out.prediction;
+    ++rejected_;
+    if (++consecutive_failures_ >= params_.max_consecutive_failures) {
+      reset();
+      out.reset = true;
+      out.message += "; too many consecutive failures: grid reset";
+      return out;
+    }
+  } else {
+    out.status = SweepResult::Status::kAligned;
+    out.grid_from_cloud = a.grid_from_cloud;
+    consecutive_failures_ = 0;
+    ++aligned_;
+    grid_.recenter(a.grid_from_cloud.translation());
+    out.inserted = grid_.insert(points, a.grid_from_cloud);
+  }
+  if (dt > 0.0) {
+    last_increment_ = last_pose_.inverse() * out.grid_from_cloud;
+    last_increment_dt_ = dt;
+  }
+  last_pose_ = out.grid_from_cloud;
+  last_stamp_ = stamp;
+  return out;
+}
+
+}  // namespace ll3d_aligner
