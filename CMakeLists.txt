@@ -55,6 +55,7 @@ if(CATKIN_ENABLE_TESTING)
   ll3d_add_gtest(test_closed_form ll3d_aligner_core)
   ll3d_add_gtest(test_voxel_grid ll3d_aligner_core ll3d_aligner_sim)
   ll3d_add_gtest(test_aligner ll3d_aligner_core ll3d_aligner_sim)
+  ll3d_add_gtest(test_tracker ll3d_aligner_core ll3d_aligner_sim)
 
   # PCL's CMake config drags in VTK, whose Debian config fails without MPI targets: find the
   # few PCL libraries the test needs directly.

@@ -53,9 +53,9 @@ std::vector<Sample> runSequence(const std::vector<PointVector>& sweeps,
       const double ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
       poses.push_back(r.grid_from_cloud);
       const auto& st = grid.lastInsertStats();
-      out.push_back({ms, 1e3 * r.association_seconds, 1e3 * r.solve_seconds, 1e3 * st.insert_seconds,
-                     1e3 * st.refresh_seconds, r.iterations, sweeps[k].size(), r.num_points,
-                     r.inlier_fraction});
+      out.push_back({ms, 1e3 * r.association_seconds, 1e3 * r.solve_seconds,
+                     1e3 * st.insert_seconds, 1e3 * st.refresh_seconds, r.iterations,
+                     sweeps[k].size(), r.num_points, r.inlier_fraction});
     }
   }
   return out;
@@ -80,9 +80,9 @@ void report(const char* label, const std::vector<Sample>& s) {
               pts / s.size(), s.empty() ? 0 : s[0].align_points);
   std::printf("  align+insert ms: median %7.2f  p95 %7.2f\n", percentile(total, 0.5),
               percentile(total, 0.95));
-  std::printf("  split (median ms): association %.2f  solve %.3f  insert %.2f  surfel refresh %.2f\n",
-              percentile(assoc, 0.5), percentile(solve, 0.5), percentile(ins, 0.5),
-              percentile(refr, 0.5));
+  std::printf(
+      "  split (median ms): association %.2f  solve %.3f  insert %.2f  surfel refresh %.2f\n",
+      percentile(assoc, 0.5), percentile(solve, 0.5), percentile(ins, 0.5), percentile(refr, 0.5));
   std::printf("  iterations: median %.0f  p95 %.0f   association ns/point/iteration: median %.1f\n",
               percentile(iters, 0.5), percentile(iters, 0.95), percentile(nspi, 0.5));
   std::printf("  |I|/N median %.3f\n", percentile(inl, 0.5));
@@ -98,8 +98,9 @@ int main(int argc, char** argv) {
   }
   const AlignerParams ap;
   const GridParams gp;
-  std::printf("ll3d_bench_core: one thread; voxel %.2f m, max_alignment_points %d, max_iterations %d\n",
-              gp.voxel_size, ap.max_alignment_points, ap.max_iterations);
+  std::printf(
+      "ll3d_bench_core: one thread; voxel %.2f m, max_alignment_points %d, max_iterations %d\n",
+      gp.voxel_size, ap.max_alignment_points, ap.max_iterations);
 
   // Real scans.
   std::vector<PointVector> kitti(6);
@@ -113,7 +114,9 @@ int main(int argc, char** argv) {
       have_kitti = false;
     }
   }
-  if (have_kitti) report("KITTI 00 (real, 6 sweeps)", runSequence(kitti, Eigen::Isometry3d::Identity(), repeats, ap, gp));
+  if (have_kitti)
+    report("KITTI 00 (real, 6 sweeps)",
+           runSequence(kitti, Eigen::Isometry3d::Identity(), repeats, ap, gp));
 
   // Synthetic drive: 10 m/s at 10 Hz down the structured street.
   const sim::Scene scene = sim::makeStructuredScene(1);
@@ -126,6 +129,7 @@ int main(int argc, char** argv) {
     T.translation().x() += 1.0 * k;
     sim_sweeps.push_back(sim::sweepPoints(sim::simulateSweep(scene, T, lm, 100 + k)));
   }
-  report("synthetic HDL-64 street", runSequence(sim_sweeps, start, std::max(1, repeats / 2), ap, gp));
+  report("synthetic HDL-64 street",
+         runSequence(sim_sweeps, start, std::max(1, repeats / 2), ap, gp));
   return 0;
 }

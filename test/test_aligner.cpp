@@ -77,7 +77,8 @@ TEST_F(StructuredScene, AlignsPerturbedSweepBack) {
   p.pitch_roll_weight = 0.0;  // geometry alone
   Aligner aligner(p);
   const Eigen::Isometry3d perturbations[] = {
-      pose(0.5, 0.0, 0.0, 0.0, 0.0, 3.0 * kDeg), pose(-0.4, 0.3, 0.1, 1.0 * kDeg, -1.0 * kDeg, -3.0 * kDeg),
+      pose(0.5, 0.0, 0.0, 0.0, 0.0, 3.0 * kDeg),
+      pose(-0.4, 0.3, 0.1, 1.0 * kDeg, -1.0 * kDeg, -3.0 * kDeg),
       pose(0.3, -0.4, -0.1, 0.0, 2.0 * kDeg, 2.5 * kDeg)};
   for (const Eigen::Isometry3d& d : perturbations) {
     const Eigen::Isometry3d init = truth_ * d;
@@ -113,7 +114,8 @@ TEST_F(StructuredScene, NonFinitePointsAreIgnored) {
   p.max_alignment_points = 0;  // all points, so the subsets are identical
   PointVector with_nan = points_;
   const float nan = std::numeric_limits<float>::quiet_NaN();
-  for (std::size_t i = 0; i < with_nan.size(); i += 97) with_nan.insert(with_nan.begin() + i, {nan, 1.f, 2.f});
+  for (std::size_t i = 0; i < with_nan.size(); i += 97)
+    with_nan.insert(with_nan.begin() + i, {nan, 1.f, 2.f});
   with_nan.push_back({std::numeric_limits<float>::infinity(), 0.f, 0.f});
   const Eigen::Isometry3d init = truth_ * pose(0.3, 0.0, 0.0, 0.0, 0.0, 1.0 * kDeg);
   const AlignResult a = align(grid_, points_, init, std::nullopt, p);
@@ -153,11 +155,13 @@ TEST(AlignerDegenerate, EmptyInputsGiveDefinedResults) {
   EXPECT_FALSE(r.converged);
   // All non-finite.
   const float nan = std::numeric_limits<float>::quiet_NaN();
-  r = align(grid, PointVector(100, Eigen::Vector3f(nan, nan, nan)), init, std::nullopt, AlignerParams());
+  r = align(grid, PointVector(100, Eigen::Vector3f(nan, nan, nan)), init, std::nullopt,
+            AlignerParams());
   EXPECT_EQ(r.grid_from_cloud.matrix(), init.matrix());
   EXPECT_EQ(r.num_points, 0u);
   // A cloud entirely outside the volume.
-  r = align(grid, PointVector(100, Eigen::Vector3f(500.f, 0.f, 0.f)), truth, std::nullopt, AlignerParams());
+  r = align(grid, PointVector(100, Eigen::Vector3f(500.f, 0.f, 0.f)), truth, std::nullopt,
+            AlignerParams());
   EXPECT_EQ(r.grid_from_cloud.matrix(), truth.matrix());
   EXPECT_EQ(r.inlier_fraction, 0.0);
   EXPECT_FALSE(r.converged);

@@ -78,7 +78,8 @@ TEST(ClosedForm, RecoversExactTransformFromNoiseFreeCorrespondences) {
                                         M_PI, Eigen::Vector3d(u(rng), u(rng), u(rng)).normalized()))
                                   : randomRotationUpTo(rng, M_PI))
                      .toRotationMatrix();
-    T.translation() = Eigen::Vector3d(u(rng), u(rng), u(rng)).normalized() * 50.0 * std::abs(u(rng));
+    T.translation() =
+        Eigen::Vector3d(u(rng), u(rng), u(rng)).normalized() * 50.0 * std::abs(u(rng));
     const std::vector<Pair> pairs = noisyPairs(rng, T, 50, 0.0);
     const Eigen::Isometry3d Th = solveStep(sumsOf(pairs), Eigen::Isometry3d::Identity());
     worst_r = std::max(worst_r, (Th.linear() - T.linear()).norm() / T.linear().norm());
@@ -132,7 +133,8 @@ TEST(ClosedForm, Theorem2StepIsGlobalMinimumOfFixedAssociationCost) {
     Ttrue.translation() = 20.0 * Eigen::Vector3d(u(rng), u(rng), u(rng));
     // Correspondences that no rigid transform explains exactly (noise of 1 m; outliers).
     std::vector<Pair> pairs = noisyPairs(rng, Ttrue, 40 + 10 * set, 1.0);
-    for (int k = 0; k < 5; ++k) pairs[k].r += Eigen::Vector3d(30 * u(rng), 30 * u(rng), 30 * u(rng));
+    for (int k = 0; k < 5; ++k)
+      pairs[k].r += Eigen::Vector3d(30 * u(rng), 30 * u(rng), 30 * u(rng));
     const Eigen::Isometry3d Th = solveStep(sumsOf(pairs), Eigen::Isometry3d::Identity());
     const double c_hat = fixedCost(pairs, Th);
     for (int k = 0; k < 200; ++k) {
@@ -140,9 +142,10 @@ TEST(ClosedForm, Theorem2StepIsGlobalMinimumOfFixedAssociationCost) {
       if (k % 2 == 0) {  // near T̂: perturbations from 1e-6 to 1e-1
         const double scale = std::pow(10.0, -6.0 + 5.0 * (k % 10) / 9.0);
         const Eigen::Vector3d w(small(rng), small(rng), small(rng));
-        T.linear() = Eigen::AngleAxisd(scale * w.norm(), w.normalized()).toRotationMatrix() *
-                     Th.linear();
-        T.translation() = Th.translation() + scale * Eigen::Vector3d(small(rng), small(rng), small(rng));
+        T.linear() =
+            Eigen::AngleAxisd(scale * w.norm(), w.normalized()).toRotationMatrix() * Th.linear();
+        T.translation() =
+            Th.translation() + scale * Eigen::Vector3d(small(rng), small(rng), small(rng));
       } else {  // far: anywhere
         T.linear() = randomUnitQuaternion(rng).toRotationMatrix();
         T.translation() = 100.0 * Eigen::Vector3d(u(rng), u(rng), u(rng));
@@ -219,7 +222,7 @@ TEST(ClosedForm, RegularizedStepEqualsIndependentMinimizer) {
     // Gravity-up in the cloud frame, tilted from the cloud's z by up to ~20°.
     const Eigen::Vector3d u =
         (Eigen::Vector3d::UnitZ() + 0.35 * Eigen::Vector3d(uu(rng), uu(rng), 0.0)).normalized();
-    const std::size_t N = 90;  // 30 unassociated points
+    const std::size_t N = 90;                           // 30 unassociated points
     const double lambda = std::pow(10.0, trial - 2.0);  // 0.01 ... 1000
     PitchRollRegularizer reg{lambda, u, N};
     const Eigen::Isometry3d Th = solveStep(sumsOf(pairs), Eigen::Isometry3d::Identity(), &reg);

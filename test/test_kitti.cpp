@@ -62,7 +62,8 @@ TEST(Kitti, ConsecutiveStepsAgreeWithGicp) {
   grid.insert(sweeps[0], poses[0]);
   for (int k = 1; k < 6; ++k) {
     // Constant-velocity prediction; the first step starts from standing still.
-    const Eigen::Isometry3d step = k >= 2 ? poses[k - 2].inverse() * poses[k - 1] : Eigen::Isometry3d::Identity();
+    const Eigen::Isometry3d step =
+        k >= 2 ? poses[k - 2].inverse() * poses[k - 1] : Eigen::Isometry3d::Identity();
     const AlignResult r = aligner.align(grid, sweeps[k], poses[k - 1] * step);
     EXPECT_GT(r.inlier_fraction, 0.5) << "sweep " << k;
     poses.push_back(r.grid_from_cloud);
@@ -74,9 +75,10 @@ TEST(Kitti, ConsecutiveStepsAgreeWithGicp) {
     const Eigen::Isometry3d ref = gicpStep(sweeps[k - 1], sweeps[k]);
     const double dt = (ours.translation() - ref.translation()).norm();
     const double dr = angleDeg(ours.linear() * ref.linear().transpose());
-    std::printf("step %d: ours t=(%.3f %.3f %.3f) gicp t=(%.3f %.3f %.3f)  |dt|=%.4f m  dr=%.4f deg\n",
-                k, ours.translation().x(), ours.translation().y(), ours.translation().z(),
-                ref.translation().x(), ref.translation().y(), ref.translation().z(), dt, dr);
+    std::printf(
+        "step %d: ours t=(%.3f %.3f %.3f) gicp t=(%.3f %.3f %.3f)  |dt|=%.4f m  dr=%.4f deg\n", k,
+        ours.translation().x(), ours.translation().y(), ours.translation().z(),
+        ref.translation().x(), ref.translation().y(), ref.translation().z(), dt, dr);
     EXPECT_GT(ref.translation().norm(), 0.3);  // the vehicle moves: no trivial agreement
     EXPECT_LT(dt, 0.05) << "step " << k;
     EXPECT_LT(dr, 0.2) << "step " << k;

@@ -23,7 +23,8 @@ PointVector planarPointsInVoxel(std::mt19937& rng, const Eigen::Vector3d& lo, do
     Eigen::Vector3d p = lo + s * Eigen::Vector3d(u(rng), u(rng), u(rng));
     p -= n * n.dot(p - c);
     p += n * e(rng);
-    if (((p - lo).array() >= 0.0).all() && ((p - lo).array() < s).all()) out.push_back(p.cast<float>());
+    if (((p - lo).array() >= 0.0).all() && ((p - lo).array() < s).all())
+      out.push_back(p.cast<float>());
   }
   return out;
 }
@@ -59,8 +60,9 @@ TEST(VoxelGrid, MomentsEqualBatchMeanAndCovariance) {
   VoxelGrid grid;
   std::mt19937 rng(1);
   const Eigen::Vector3d lo(10.0, -3.5, 1.0);  // voxel key (20, -7, 2)
-  const PointVector pts = planarPointsInVoxel(rng, lo, 0.5, lo + Eigen::Vector3d(0.25, 0.25, 0.25),
-                                              Eigen::Vector3d(0.2, 0.1, 1.0).normalized(), 50, 0.01);
+  const PointVector pts =
+      planarPointsInVoxel(rng, lo, 0.5, lo + Eigen::Vector3d(0.25, 0.25, 0.25),
+                          Eigen::Vector3d(0.2, 0.1, 1.0).normalized(), 50, 0.01);
   EXPECT_EQ(grid.insert(pts, Eigen::Isometry3d::Identity()), pts.size());
   const auto m = grid.moments(Eigen::Vector3i(20, -7, 2));
   ASSERT_TRUE(m.has_value());
@@ -68,7 +70,8 @@ TEST(VoxelGrid, MomentsEqualBatchMeanAndCovariance) {
   for (const auto& p : pts) mean += p.cast<double>();
   mean /= pts.size();
   Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
-  for (const auto& p : pts) cov += (p.cast<double>() - mean) * (p.cast<double>() - mean).transpose();
+  for (const auto& p : pts)
+    cov += (p.cast<double>() - mean) * (p.cast<double>() - mean).transpose();
   cov /= pts.size();  // population covariance, as the least-squares plane uses
   EXPECT_DOUBLE_EQ(m->count, 50.0);
   EXPECT_LT((m->mean - mean).norm(), 1e-6);
@@ -95,7 +98,8 @@ TEST(VoxelGrid, SurfelIsLeastSquaresPlane) {
   Eigen::Vector3d mean = Eigen::Vector3d::Zero();
   for (const auto& p : pts) mean += p.cast<double>();
   mean /= pts.size();
-  for (std::size_t i = 0; i < pts.size(); ++i) A.row(i) = (pts[i].cast<double>() - mean).transpose();
+  for (std::size_t i = 0; i < pts.size(); ++i)
+    A.row(i) = (pts[i].cast<double>() - mean).transpose();
   Eigen::JacobiSVD<Eigen::MatrixXd> svd(A, Eigen::ComputeThinV);
   const Eigen::Vector3d n_ls = svd.matrixV().col(2);
   const Eigen::Vector3d n = plane->head<3>();
@@ -135,8 +139,9 @@ TEST(VoxelGrid, MinPointsAndPlanarityGateTheSurfel) {
   p.min_points = 5;
   VoxelGrid grid(p);
   std::mt19937 rng(4);
-  PointVector pts = planarPointsInVoxel(rng, Eigen::Vector3d::Zero(), 0.5,
-                                        Eigen::Vector3d::Constant(0.25), Eigen::Vector3d::UnitZ(), 5, 0.001);
+  PointVector pts =
+      planarPointsInVoxel(rng, Eigen::Vector3d::Zero(), 0.5, Eigen::Vector3d::Constant(0.25),
+                          Eigen::Vector3d::UnitZ(), 5, 0.001);
   grid.insert(PointVector(pts.begin(), pts.begin() + 4), Eigen::Isometry3d::Identity());
   EXPECT_EQ(grid.numSurfels(), 0u);  // 4 < min_points
   grid.insert(PointVector(pts.begin() + 4, pts.end()), Eigen::Isometry3d::Identity());
@@ -185,8 +190,9 @@ TEST(VoxelGrid, SkipsNonFiniteAndOutsidePoints) {
   p.z_min = -2.0;
   p.z_max = 5.0;
   VoxelGrid grid(p);
-  const float nan = std::numeric_limits<float>::quiet_NaN(), inf = std::numeric_limits<float>::infinity();
-  PointVector pts = {{nan, 0, 0}, {0, inf, 0}, {0, 0, -inf}, {11.f, 0, 0}, {0, -10.5f, 0},
+  const float nan = std::numeric_limits<float>::quiet_NaN(),
+              inf = std::numeric_limits<float>::infinity();
+  PointVector pts = {{nan, 0, 0},  {0, inf, 0},   {0, 0, -inf},  {11.f, 0, 0},   {0, -10.5f, 0},
                      {0, 0, 5.5f}, {0, 0, -2.5f}, {1e30f, 0, 0}, {1.f, 1.f, 1.f}};
   EXPECT_EQ(grid.insert(pts, Eigen::Isometry3d::Identity()), 1u);
   EXPECT_EQ(grid.numVoxels(), 1u);
@@ -199,7 +205,8 @@ TEST(VoxelGrid, BoxFollowsCentreAndDropsLeavingVoxels) {
   GridParams p;
   p.half_extent_xy = 10.0;
   VoxelGrid grid(p);
-  grid.insert({{5.1f, 0.1f, 0.1f}, {-9.9f, 0.1f, 0.1f}, {0.1f, 9.9f, 0.1f}}, Eigen::Isometry3d::Identity());
+  grid.insert({{5.1f, 0.1f, 0.1f}, {-9.9f, 0.1f, 0.1f}, {0.1f, 9.9f, 0.1f}},
+              Eigen::Isometry3d::Identity());
   EXPECT_EQ(grid.numVoxels(), 3u);
   grid.recenter(Eigen::Vector3d(3.0, 0.0, 0.0));  // x from −7 to 13: the voxel at −9.9 leaves
   EXPECT_EQ(grid.numVoxels(), 2u);
@@ -257,4 +264,37 @@ TEST(VoxelGrid, MemoryIsBoundedByTheBoxNotTheDistance) {
   }
   EXPECT_LE(grid.memoryBytes(), bytes_500 * 11 / 10);
   EXPECT_LE(grid.numVoxels(), static_cast<std::size_t>(120 * 120 * 2));
+}
+
+TEST(VoxelGrid, CoarsenedMomentsAreTheExactUnion) {
+  GridParams p;
+  p.max_points_per_voxel = 100000;  // no forgetting: moments are plain sample moments
+  VoxelGrid grid(p);
+  std::mt19937 rng(8);
+  std::uniform_real_distribution<double> u(0.0, 2.0);
+  PointVector pts;  // a tilted plane through the coarse voxel [2, 4) x [0, 2) x [0, 2)
+  for (int i = 0; i < 3000; ++i) {
+    const double x = 2.0 + u(rng), y = u(rng);
+    pts.emplace_back(x, y, 1.0 + 0.2 * (x - 3.0) - 0.1 * (y - 1.0));
+  }
+  grid.insert(pts, Eigen::Isometry3d::Identity());
+  const VoxelGrid coarse = grid.coarsened(4);
+  EXPECT_DOUBLE_EQ(coarse.voxelSize(), 2.0);
+  const auto m = coarse.moments(Eigen::Vector3i(1, 0, 0));
+  ASSERT_TRUE(m.has_value());
+  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+  for (const auto& q : pts) mean += q.cast<double>();
+  mean /= pts.size();
+  Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
+  for (const auto& q : pts)
+    cov += (q.cast<double>() - mean) * (q.cast<double>() - mean).transpose();
+  cov /= pts.size();
+  EXPECT_NEAR(m->count, 3000.0, 1e-9);
+  EXPECT_LT((m->mean - mean).norm(), 1e-5);
+  EXPECT_LT((m->covariance - cov).norm(), 1e-5);
+  EXPECT_TRUE(m->has_surfel);
+  const auto plane = coarse.surfelPlaneAt(mean);
+  ASSERT_TRUE(plane.has_value());
+  EXPECT_GT(std::abs(plane->head<3>().dot(Eigen::Vector3d(-0.2, 0.1, 1.0).normalized())),
+            1.0 - 1e-6);
 }

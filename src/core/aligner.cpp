@@ -156,8 +156,8 @@ AlignResult Aligner::align(const VoxelGrid& grid, const PointVector& points,
   if (N == 0) return res;
 
   PitchRollRegularizer reg;
-  const bool use_reg = params_.pitch_roll_weight > 0.0 && up.has_value() && up->allFinite() &&
-                       up->norm() > 1e-9;
+  const bool use_reg =
+      params_.pitch_roll_weight > 0.0 && up.has_value() && up->allFinite() && up->norm() > 1e-9;
   if (use_reg) {
     reg.weight = params_.pitch_roll_weight;
     reg.up_in_cloud = up->normalized();
@@ -213,9 +213,8 @@ AlignResult Aligner::align(const VoxelGrid& grid, const PointVector& points,
     if (params_.accelerate) {
       const Vector6d xi = increment(T, Tn);
       const double nx = xi.norm(), np = xi_prev.norm();
-      aligned_steps = (np > 0.0 && nx > 0.0 && xi.dot(xi_prev) > cos_aligned * nx * np)
-                          ? aligned_steps + 1
-                          : 0;
+      aligned_steps =
+          (np > 0.0 && nx > 0.0 && xi.dot(xi_prev) > cos_aligned * nx * np) ? aligned_steps + 1 : 0;
       xi_prev = xi;
       if (aligned_steps >= 2 && nx < np) {
         // Linear convergence with ratio ρ leaves Σ_{j≥1} ρ^j = ρ/(1−ρ) steps of this size.

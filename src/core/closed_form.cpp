@@ -28,8 +28,8 @@ Eigen::Matrix4d buildQ(const Eigen::Matrix3d& M) {
   const double m31 = M(2, 0), m32 = M(2, 1), m33 = M(2, 2);
   Eigen::Matrix4d Q;
   Q << m11 + m22 + m33, m32 - m23, m13 - m31, m21 - m12,  //
-      m32 - m23, m11 - m22 - m33, m12 + m21, m13 + m31,    //
-      m13 - m31, m12 + m21, -m11 + m22 - m33, m23 + m32,   //
+      m32 - m23, m11 - m22 - m33, m12 + m21, m13 + m31,   //
+      m13 - m31, m12 + m21, -m11 + m22 - m33, m23 + m32,  //
       m21 - m12, m13 + m31, m23 + m32, -m11 - m22 + m33;
   return Q;
 }
@@ -51,13 +51,13 @@ Eigen::Isometry3d solveStep(const CorrespondenceSums& sums, const Eigen::Isometr
   Eigen::Matrix3d M = sums.M();
   if (reg != nullptr && reg->weight > 0.0) {
     // eq. 14: λ ← λN/(2|I|); eq. 15: M_3j ← M_3j + λ u_j (the last row gains λ ẑ uᵀ, eq. 12).
-    const double lambda =
-        reg->weight * static_cast<double>(reg->num_points) / (2.0 * static_cast<double>(sums.count));
+    const double lambda = reg->weight * static_cast<double>(reg->num_points) /
+                          (2.0 * static_cast<double>(sums.count));
     M.row(2) += lambda * reg->up_in_cloud.transpose();
   }
   const Eigen::Quaterniond q = largestEigenQuaternion(buildQ(M));
   Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
-  T.linear() = q.toRotationMatrix();                             // line 11, eq. 35
+  T.linear() = q.toRotationMatrix();                           // line 11, eq. 35
   T.translation() = sums.meanR() - T.linear() * sums.meanP();  // line 12, eq. 29-30
   return T;
 }

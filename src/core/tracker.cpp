@@ -13,6 +13,8 @@ std::string validate(const TrackerParams& p) {
     e << "max_jump_translation must be finite and > 0 m (got " << p.max_jump_translation << ")";
   } else if (!(p.max_jump_rotation > 0.0 && p.max_jump_rotation <= M_PI)) {
     e << "max_jump_rotation must be in (0, pi] rad (got " << p.max_jump_rotation << ")";
+  } else if (p.coarse_voxel_factor < 1 || p.coarse_voxel_factor > 16) {
+    e << "coarse_voxel_factor must be in [1, 16] (got " << p.coarse_voxel_factor << ")";
   } else if (p.max_consecutive_failures < 1) {
     e << "max_consecutive_failures must be >= 1 (got " << p.max_consecutive_failures << ")";
   }
@@ -28,7 +30,11 @@ Eigen::Isometry3d scaleIncrement(const Eigen::Isometry3d& D, double f) {
 }
 
 Tracker::Tracker(const GridParams& grid, const AlignerParams& aligner, const TrackerParams& tracker)
-    : grid_params_(grid), aligner_params_(aligner), params_(tracker), grid_(grid), aligner_(aligner) {}
+    : grid_params_(grid),
+      aligner_params_(aligner),
+      params_(tracker),
+      grid_(grid),
+      aligner_(aligner) {}
 
 void Tracker::reset() {
   grid_.clear();
@@ -37,10 +43,12 @@ void Tracker::reset() {
   last_increment_ = Eigen::Isometry3d::Identity();
   last_increment_dt_ = 0.0;
   consecutive_failures_ = 0;
+  have_velocity_ = false;
   ++resets_;
 }
 
-Eigen::Isometry3d Tracker::predict(double stamp, const std::optional<Eigen::Isometry3d>& hint) const {
+Eigen::Isometry3d Tracker::predict(double stamp,
+                                   const std::optional<Eigen::Isometry3d>& hint) const {
   if (hint && hint->matrix().allFinite()) return last_pose_ * *hint;
   const double dt = stamp - last_stamp_;
   if (last_increment_dt_ <= 0.0 || !(dt > 0.0)) return last_pose_;
@@ -84,8 +92,15 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     return out;
   }
   out.prediction = predict(stamp, hint);
-  out.alignment = aligner_.align(grid_, points, out.prediction,
-                                 up_ok ? up : std::optional<Eigen::Vector3d>());
+  const std::optional<Eigen::Vector3d> gravity = up_ok ? up : std::optional<Eigen::Vector3d>();
+  Eigen::Isometry3d init = out.prediction;
+  if (!have_velocity_ && !hint && params_.coarse_voxel_factor > 1) {
+    AlignerParams coarse_params = aligner_params_;
+    coarse_params.gate_distance = 0.0;  // the gate is a fine-scale refinement
+    const VoxelGrid coarse = grid_.coarsened(params_.coarse_voxel_factor);
+    init = Aligner(coarse_params).align(coarse, points, init, gravity).grid_from_cloud;
+  }
+  out.alignment = aligner_.align(grid_, points, init, gravity);
   const AlignResult& a = out.alignment;
   const Eigen::Isometry3d jump = out.prediction.inverse() * a.grid_from_cloud;
   const double jump_t = jump.translation().norm();
@@ -94,7 +109,8 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   if (a.num_points == 0) {
     why << "no finite point";
   } else if (a.inlier_fraction < params_.min_inlier_fraction) {
-    why << "|I|/N " << a.inlier_fraction << " < min_inlier_fraction " << params_.min_inlier_fraction;
+    why << "|I|/N " << a.inlier_fraction << " < min_inlier_fraction "
+        << params_.min_inlier_fraction;
   } else if (params_.require_convergence && !a.converged) {
     why << "not converged in " << a.iterations << " iterations";
   } else if (jump_t > params_.max_jump_translation) {
@@ -108,6 +124,7 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     out.status = SweepResult::Status::kRejected;
     out.message = why.str();
     out.grid_from_cloud = out.prediction;
+    have_velocity_ = false;
     ++rejected_;
     if (++consecutive_failures_ >= params_.max_consecutive_failures) {
       reset();
@@ -119,6 +136,7 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     out.status = SweepResult::Status::kAligned;
     out.grid_from_cloud = a.grid_from_cloud;
     consecutive_failures_ = 0;
+    have_velocity_ = true;
     ++aligned_;
     grid_.recenter(a.grid_from_cloud.translation());
     out.inserted = grid_.insert(points, a.grid_from_cloud);

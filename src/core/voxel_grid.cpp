@@ -175,7 +175,8 @@ std::size_t VoxelGrid::insert(const PointVector& points, const Eigen::Isometry3d
     Voxel& vox = voxels_[static_cast<std::size_t>(v)];
     // Welford / exponential update relative to the voxel centre: with w = 1/n,
     // mean += w·δ and C ← (1 − w)(C + w·δδᵀ); for n ≤ cap this is the exact sample covariance.
-    const Eigen::Vector3f x = q - (Eigen::Vector3f(ix, iy, iz) + Eigen::Vector3f::Constant(0.5f)) * s;
+    const Eigen::Vector3f x =
+        q - (Eigen::Vector3f(ix, iy, iz) + Eigen::Vector3f::Constant(0.5f)) * s;
     vox.count = std::min(vox.count + 1.f, cap);
     const float w = 1.f / vox.count;
     const Eigen::Vector3f d = x - vox.mean;
@@ -214,16 +215,16 @@ void VoxelGrid::refreshSurfel(std::size_t v) {
     Eigen::Matrix3d C;
     C << c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5];
     // The iterative solver: computeDirect (closed-form cubic) loses ~1e-3 rad on the normal of
-    // thin surfels, whose smallest eigenvalue is 1e-3 of the others (test SurfelIsLeastSquaresPlane).
+    // thin surfels, whose smallest eigenvalue is 1e-3 of the others (test
+    // SurfelIsLeastSquaresPlane).
     const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(C);
     const Eigen::Vector3d ev = es.eigenvalues();  // increasing
     if (ev(1) > 0.0 && ev(0) < params_.max_planarity_ratio * ev(1)) {
       // The least-squares plane: through the mean, normal = smallest eigenvector (Theorem 1).
       const Eigen::Vector3f n = es.eigenvectors().col(0).cast<float>().normalized();
-      const Eigen::Vector3f centre =
-          ((vox.key - Eigen::Vector3i(kx0_, ky0_, kz0_)).cast<float>() +
-           Eigen::Vector3f::Constant(0.5f)) *
-          static_cast<float>(s_);
+      const Eigen::Vector3f centre = ((vox.key - Eigen::Vector3i(kx0_, ky0_, kz0_)).cast<float>() +
+                                      Eigen::Vector3f::Constant(0.5f)) *
+                                     static_cast<float>(s_);
       if (n.allFinite()) {
         surfels_[v].normal = n;
         surfels_[v].offset = n.dot(centre + vox.mean);
@@ -232,6 +233,90 @@ void VoxelGrid::refreshSurfel(std::size_t v) {
     }
   }
   if (had != vox.has_surfel) num_surfels_ += vox.has_surfel ? 1 : std::size_t(-1);
+}
+
+bool VoxelGrid::setVoxel(const VoxelMoments& m) {
+  if (!(m.count > 0.0) || !std::isfinite(m.count) || !m.mean.allFinite() ||
+      !m.covariance.allFinite()) {
+    return false;
+  }
+  const std::int32_t slot = slotOfKey(m.key);
+  if (slot < 0) return false;
+  std::int32_t& v = slot_to_voxel_[static_cast<std::size_t>(slot)];
+  if (v < 0) {
+    if (!free_.empty()) {
+      v = free_.back();
+      free_.pop_back();
+    } else {
+      v = static_cast<std::int32_t>(voxels_.size());
+      voxels_.emplace_back();
+      surfels_.emplace_back();
+    }
+    voxels_[static_cast<std::size_t>(v)].has_surfel = false;
+  }
+  Voxel& vox = voxels_[static_cast<std::size_t>(v)];
+  vox.key = m.key;
+  vox.alive = true;
+  vox.count =
+      static_cast<float>(std::min(m.count, static_cast<double>(params_.max_points_per_voxel)));
+  vox.mean = (m.mean - (m.key.cast<double>() + Eigen::Vector3d::Constant(0.5)) * s_).cast<float>();
+  const Eigen::Matrix3d& C = m.covariance;
+  const float cov[6] = {float(C(0, 0)), float(C(0, 1)), float(C(0, 2)),
+                        float(C(1, 1)), float(C(1, 2)), float(C(2, 2))};
+  std::copy(std::begin(cov), std::end(cov), std::begin(vox.cov));
+  refreshSurfel(static_cast<std::size_t>(v));
+  return true;
+}
+
+VoxelGrid VoxelGrid::coarsened(int factor) const {
+  GridParams p = params_;
+  p.voxel_size = s_ * factor;
+  p.max_points_per_voxel = params_.max_points_per_voxel * factor * factor * factor;
+  VoxelGrid out(p);
+  out.recenter(centre());
+  // Raw moments relative to each coarse voxel's centre c: S0 = Σn, S1 = Σn(μ−c),
+  // S2 = Σn(C + (μ−c)(μ−c)ᵀ); then mean = c + S1/S0, cov = S2/S0 − (S1/S0)(S1/S0)ᵀ.
+  struct Acc {
+    double n = 0.0;
+    Eigen::Vector3d s1 = Eigen::Vector3d::Zero();
+    Eigen::Matrix3d s2 = Eigen::Matrix3d::Zero();
+  };
+  std::vector<Acc> acc;
+  std::vector<Eigen::Vector3i> keys;
+  std::vector<std::int32_t> index(out.slot_to_voxel_.size(), -1);
+  for (const Voxel& v : voxels_) {
+    if (!v.alive) continue;
+    const Eigen::Vector3d mean =
+        (v.key.cast<double>() + Eigen::Vector3d::Constant(0.5)) * s_ + v.mean.cast<double>();
+    const Eigen::Vector3i ck = out.keyOf(mean);
+    const std::int32_t slot = out.slotOfKey(ck);
+    if (slot < 0) continue;
+    std::int32_t& i = index[static_cast<std::size_t>(slot)];
+    if (i < 0) {
+      i = static_cast<std::int32_t>(acc.size());
+      acc.emplace_back();
+      keys.push_back(ck);
+    }
+    Acc& a = acc[static_cast<std::size_t>(i)];
+    const Eigen::Vector3d d =
+        mean - (ck.cast<double>() + Eigen::Vector3d::Constant(0.5)) * p.voxel_size;
+    const float* c = v.cov;
+    Eigen::Matrix3d C;
+    C << c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5];
+    a.n += v.count;
+    a.s1 += v.count * d;
+    a.s2 += v.count * (C + d * d.transpose());
+  }
+  for (std::size_t i = 0; i < acc.size(); ++i) {
+    VoxelMoments m;
+    m.key = keys[i];
+    m.count = acc[i].n;
+    const Eigen::Vector3d mu = acc[i].s1 / acc[i].n;
+    m.mean = (keys[i].cast<double>() + Eigen::Vector3d::Constant(0.5)) * p.voxel_size + mu;
+    m.covariance = acc[i].s2 / acc[i].n - mu * mu.transpose();
+    out.setVoxel(m);
+  }
+  return out;
 }
 
 std::optional<Eigen::Vector4d> VoxelGrid::surfelPlaneAt(const Eigen::Vector3d& p_grid) const {
@@ -269,7 +354,8 @@ std::vector<VoxelMoments> VoxelGrid::allVoxels() const {
 
 std::size_t VoxelGrid::memoryBytes() const {
   return slot_to_voxel_.capacity() * sizeof(std::int32_t) + voxels_.capacity() * sizeof(Voxel) +
-         surfels_.capacity() * sizeof(Surfel) + (free_.capacity() + dirty_.capacity()) * sizeof(std::int32_t);
+         surfels_.capacity() * sizeof(Surfel) +
+         (free_.capacity() + dirty_.capacity()) * sizeof(std::int32_t);
 }
 
 }  // namespace ll3d_aligner

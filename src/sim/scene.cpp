@@ -160,8 +160,8 @@ std::vector<SimPoint> simulateSweep(const Scene& scene, const Eigen::Isometry3d&
   const Eigen::Vector3d o = world_from_sensor.translation();
   std::vector<double> ce(static_cast<std::size_t>(m.beams)), se(ce.size());
   for (int b = 0; b < m.beams; ++b) {
-    const double e = (m.elevation_min_deg + (m.elevation_max_deg - m.elevation_min_deg) * b /
-                                                std::max(1, m.beams - 1)) *
+    const double e = (m.elevation_min_deg +
+                      (m.elevation_max_deg - m.elevation_min_deg) * b / std::max(1, m.beams - 1)) *
                      M_PI / 180.0;
     ce[static_cast<std::size_t>(b)] = std::cos(e);
     se[static_cast<std::size_t>(b)] = std::sin(e);
@@ -206,7 +206,8 @@ Scene makeStructuredScene(std::uint32_t seed) {
   for (int i = -4; i <= 4; ++i) {
     const double x = i * 14.0;
     s.addBox({{x, 13.0 + 3.0 * u(rng), 6.0}, {5.0 + 1.5 * u(rng), 2.5, 6.0 + 4.0 * u(rng)}, 0.0});
-    s.addBox({{x + 4.0, -14.0 - 3.0 * u(rng), 5.0}, {5.0 + 1.5 * u(rng), 2.5, 5.0 + 3.0 * u(rng)}, 0.0});
+    s.addBox(
+        {{x + 4.0, -14.0 - 3.0 * u(rng), 5.0}, {5.0 + 1.5 * u(rng), 2.5, 5.0 + 3.0 * u(rng)}, 0.0});
   }
   s.addBox({{45.0, 0.0, 8.0}, {2.0, 8.0, 8.0}, 0.0});
   s.addBox({{-42.0, 3.0, 6.0}, {2.0, 6.0, 6.0}, 0.3});

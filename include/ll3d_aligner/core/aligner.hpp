@@ -40,8 +40,8 @@ std::string validate(const AlignerParams& p);
 /// The outcome of one alignment.
 struct AlignResult {
   Eigen::Isometry3d grid_from_cloud = Eigen::Isometry3d::Identity();
-  int iterations = 0;        ///< closed-form steps taken
-  bool converged = false;    ///< the last stage stopped on the tolerances (not on the cap)
+  int iterations = 0;              ///< closed-form steps taken
+  bool converged = false;          ///< the last stage stopped on the tolerances (not on the cap)
   std::size_t num_points = 0;      ///< N: finite points used for alignment
   std::size_t num_associated = 0;  ///< |I| at the final transform (eq. 4)
   double inlier_fraction = 0.0;    ///< |I| / N at the final transform
@@ -76,7 +76,7 @@ class Aligner {
  private:
   struct Association {
     CorrespondenceSums sums;
-    double cost = 0.0;  // C(T) of eq. 5, ungated
+    double cost = 0.0;           // C(T) of eq. 5, ungated
     std::size_t associated = 0;  // |I| ungated
   };
   void selectPoints(const PointVector& points);

@@ -20,6 +20,10 @@ struct TrackerParams {
   double max_jump_rotation = 0.17;
   /// Quality gate: reject a sweep whose ICP stopped on max_iterations.
   bool require_convergence = true;
+  /// Coarse-to-fine: a sweep without a velocity estimate (the first after a start, a reset or a
+  /// rejected sweep) is first aligned to the grid coarsened by this factor (voxels of
+  /// factor·voxel_size), widening the basin of the voxel-lookup association. 1 disables it.
+  int coarse_voxel_factor = 4;
   /// After this many consecutive rejected sweeps the grid is rebuilt from the next sweep.
   int max_consecutive_failures = 10;
 };
@@ -77,6 +81,7 @@ class Tracker {
   Eigen::Isometry3d last_increment_ = Eigen::Isometry3d::Identity();
   double last_increment_dt_ = 0.0;
   int consecutive_failures_ = 0;
+  bool have_velocity_ = false;
   std::uint64_t aligned_ = 0, rejected_ = 0, resets_ = 0;
 };
 

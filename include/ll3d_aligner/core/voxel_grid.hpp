@@ -73,6 +73,14 @@ class VoxelGrid {
   /// Drops every voxel; keeps the box where it is.
   void clear();
 
+  /// Sets the moments of the voxel `m.key` (grid frame; count > 0) and refreshes its surfel.
+  /// Returns false when the key is outside the box or the moments are not finite.
+  bool setVoxel(const VoxelMoments& m);
+
+  /// A grid over the same box with voxels `factor` times larger, whose moments are the exact
+  /// union of this grid's voxels (parallel-axis combination). For coarse-to-fine alignment.
+  VoxelGrid coarsened(int factor) const;
+
   /// Grid coordinates of local coordinate 0 (a corner of the box; a multiple of the voxel size).
   /// Per-point work is done relative to it so that float stays exact far from the grid origin.
   const Eigen::Vector3d& localOrigin() const { return origin_; }
@@ -116,9 +124,9 @@ class VoxelGrid {
  private:
   struct Voxel {
     Eigen::Vector3i key;
-    float count;          // capped weight
+    float count;           // capped weight
     Eigen::Vector3f mean;  // relative to the voxel centre
-    float cov[6];         // covariance xx xy xz yy yz zz
+    float cov[6];          // covariance xx xy xz yy yz zz
     bool has_surfel;
     bool dirty;
     bool alive;
@@ -148,9 +156,9 @@ class VoxelGrid {
   double s_;
   float inv_s_;
   int nx_, ny_, nz_;
-  float fnx_, fny_, fnz_;  // the same as floats
-  int kx0_, ky0_, kz0_;    // key of the box's minimum corner
-  int ring_x_, ring_y_;    // kx0 mod nx, ky0 mod ny
+  float fnx_, fny_, fnz_;   // the same as floats
+  int kx0_, ky0_, kz0_;     // key of the box's minimum corner
+  int ring_x_, ring_y_;     // kx0 mod nx, ky0 mod ny
   Eigen::Vector3d origin_;  // (kx0, ky0, kz0)·s
   std::vector<std::int32_t> slot_to_voxel_;
   std::vector<Voxel> voxels_;

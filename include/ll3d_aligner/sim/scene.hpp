@@ -60,10 +60,10 @@ struct LidarModel {
   double elevation_min_deg = -24.9;
   double elevation_max_deg = 2.0;
   double azimuth_step_deg = 0.17;
-  double min_range = 1.0;       ///< [m]
-  double max_range = 100.0;     ///< [m]
-  double range_noise = 0.02;    ///< standard deviation of the range noise [m]
-  double dropout = 0.0;         ///< probability that a return is lost
+  double min_range = 1.0;     ///< [m]
+  double max_range = 100.0;   ///< [m]
+  double range_noise = 0.02;  ///< standard deviation of the range noise [m]
+  double dropout = 0.0;       ///< probability that a return is lost
 };
 
 /// One return of a simulated sweep.
