@@ -1,14 +1,15 @@
-// Times align + insert per sweep on the real KITTI scans and on a synthetic HDL-64-like drive.
-// Prints figures; asserts nothing. Usage: ll3d_bench_core [--repeats N] [--sweeps N]
+// Times the per-sweep pipeline (Tracker: align + insert) on the real KITTI scans and on a
+// synthetic HDL-64-like drive. Prints figures; asserts nothing.
+// Usage: ll3d_bench_core [--repeats N] [--sweeps N] [--<param> value ...]
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
-#include <cstring>
 #include <string>
 #include <vector>
 
-#include "ll3d_aligner/core/aligner.hpp"
+#include "ll3d_aligner/core/tracker.hpp"
 #include "ll3d_aligner/io/kitti_bin.hpp"
 #include "ll3d_aligner/sim/scene.hpp"
 
@@ -17,53 +18,68 @@ using Clock = std::chrono::steady_clock;
 
 namespace {
 
+struct Config {
+  GridParams grid;
+  AlignerParams aligner;
+  TrackerParams tracker;
+};
+
 struct Sample {
-  double total_ms, assoc_ms, solve_ms, insert_ms, refresh_ms;
-  int iterations;
-  std::size_t points, align_points;
-  double inliers;
+  double total_ms = 0, assoc_ms = 0, solve_ms = 0, insert_ms = 0, refresh_ms = 0;
+  int iterations = 0;
+  std::size_t points = 0, align_points = 0;
+  double inliers = 0;
+  bool accepted = false;
+  double err_t = -1.0, err_r_deg = -1.0;  // against the truth, when known
 };
 
 double percentile(std::vector<double> v, double q) {
   if (v.empty()) return 0.0;
   std::sort(v.begin(), v.end());
-  const std::size_t i = static_cast<std::size_t>(q * (v.size() - 1) + 0.5);
-  return v[i];
+  return v[static_cast<std::size_t>(q * static_cast<double>(v.size() - 1) + 0.5)];
 }
 
-// Sequential scan-to-map over `sweeps` (cloud frames), `repeats` times from an empty grid; the
-// first sweep of each repeat only builds the grid and is not timed.
-std::vector<Sample> runSequence(const std::vector<PointVector>& sweeps,
-                                const Eigen::Isometry3d& first_pose, int repeats,
-                                const AlignerParams& ap, const GridParams& gp) {
+// Runs the sweeps through a fresh Tracker `repeats` times. The first sweep of each repeat starts
+// the grid and is not timed. `truth` (world_from_cloud) gives errors in the frame of the first.
+std::vector<Sample> runSequence(const std::vector<PointVector>& sweeps, int repeats,
+                                const Config& cfg,
+                                const std::vector<Eigen::Isometry3d>* truth = nullptr) {
   std::vector<Sample> out;
   for (int rep = 0; rep < repeats; ++rep) {
-    VoxelGrid grid(gp);
-    Aligner aligner(ap);
-    std::vector<Eigen::Isometry3d> poses = {first_pose};
-    grid.recenter(first_pose.translation());
-    grid.insert(sweeps[0], first_pose);
+    Tracker tracker(cfg.grid, cfg.aligner, cfg.tracker);
+    tracker.process(sweeps[0], 0.0);
     for (std::size_t k = 1; k < sweeps.size(); ++k) {
-      const Eigen::Isometry3d step =
-          k >= 2 ? poses[k - 2].inverse() * poses[k - 1] : Eigen::Isometry3d::Identity();
       const auto t0 = Clock::now();
-      const AlignResult r = aligner.align(grid, sweeps[k], poses[k - 1] * step);
-      grid.recenter(r.grid_from_cloud.translation());
-      grid.insert(sweeps[k], r.grid_from_cloud);
-      const double ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
-      poses.push_back(r.grid_from_cloud);
-      const auto& st = grid.lastInsertStats();
-      out.push_back({ms, 1e3 * r.association_seconds, 1e3 * r.solve_seconds,
-                     1e3 * st.insert_seconds, 1e3 * st.refresh_seconds, r.iterations,
-                     sweeps[k].size(), r.num_points, r.inlier_fraction});
+      const SweepResult r = tracker.process(sweeps[k], 0.1 * static_cast<double>(k));
+      Sample s;
+      s.total_ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+      const AlignResult& a = r.alignment;
+      const auto& st = tracker.grid().lastInsertStats();
+      s.assoc_ms = 1e3 * a.association_seconds;
+      s.solve_ms = 1e3 * a.solve_seconds;
+      s.insert_ms = r.inserted > 0 ? 1e3 * st.insert_seconds : 0.0;
+      s.refresh_ms = r.inserted > 0 ? 1e3 * st.refresh_seconds : 0.0;
+      s.iterations = a.iterations;
+      s.points = sweeps[k].size();
+      s.align_points = a.num_points;
+      s.inliers = a.inlier_fraction;
+      s.accepted = r.status == SweepResult::Status::kAligned;
+      if (truth != nullptr) {
+        const Eigen::Isometry3d expected = (*truth)[0].inverse() * (*truth)[k];
+        const Eigen::Isometry3d e = expected.inverse() * r.grid_from_cloud;
+        s.err_t = e.translation().norm();
+        s.err_r_deg = Eigen::AngleAxisd(e.linear()).angle() * 180.0 / M_PI;
+      }
+      out.push_back(s);
     }
   }
   return out;
 }
 
 void report(const char* label, const std::vector<Sample>& s) {
-  std::vector<double> total, assoc, solve, ins, refr, iters, nspi, inl;
+  std::vector<double> total, assoc, solve, ins, refr, iters, nspi, inl, et, er;
   double pts = 0;
+  int rejected = 0;
   for (const Sample& x : s) {
     total.push_back(x.total_ms);
     assoc.push_back(x.assoc_ms);
@@ -73,36 +89,87 @@ void report(const char* label, const std::vector<Sample>& s) {
     iters.push_back(x.iterations);
     inl.push_back(x.inliers);
     // association passes = iterations + the final evaluation
-    nspi.push_back(1e6 * x.assoc_ms / (static_cast<double>(x.align_points) * (x.iterations + 1)));
+    nspi.push_back(
+        1e6 * x.assoc_ms /
+        (static_cast<double>(std::max<std::size_t>(1, x.align_points)) * (x.iterations + 1)));
     pts += static_cast<double>(x.points);
+    rejected += x.accepted ? 0 : 1;
+    if (x.err_t >= 0.0) {
+      et.push_back(x.err_t);
+      er.push_back(x.err_r_deg);
+    }
   }
-  std::printf("%-28s sweeps %3zu  points/sweep %6.0f  align points %zu\n", label, s.size(),
-              pts / s.size(), s.empty() ? 0 : s[0].align_points);
-  std::printf("  align+insert ms: median %7.2f  p95 %7.2f\n", percentile(total, 0.5),
+  std::printf("%s: %zu timed sweeps, %.0f points/sweep, %zu used for alignment, %d rejected\n",
+              label, s.size(), pts / static_cast<double>(s.size()),
+              s.empty() ? 0 : s[0].align_points, rejected);
+  std::printf("  align+insert ms   median %7.2f   p95 %7.2f\n", percentile(total, 0.5),
               percentile(total, 0.95));
   std::printf(
-      "  split (median ms): association %.2f  solve %.3f  insert %.2f  surfel refresh %.2f\n",
+      "  split, median ms  association %.2f  solve %.3f  insert %.2f  surfel refresh %.2f\n",
       percentile(assoc, 0.5), percentile(solve, 0.5), percentile(ins, 0.5), percentile(refr, 0.5));
-  std::printf("  iterations: median %.0f  p95 %.0f   association ns/point/iteration: median %.1f\n",
-              percentile(iters, 0.5), percentile(iters, 0.95), percentile(nspi, 0.5));
-  std::printf("  |I|/N median %.3f\n", percentile(inl, 0.5));
+  std::printf(
+      "  iterations        median %.0f  p95 %.0f;  association ns/point/iteration median %.1f\n",
+      percentile(iters, 0.5), percentile(iters, 0.95), percentile(nspi, 0.5));
+  std::printf("  |I|/N             median %.3f\n", percentile(inl, 0.5));
+  if (!et.empty()) {
+    std::printf(
+        "  error vs truth    translation median %.4f m, max %.4f m; rotation median %.4f deg, max "
+        "%.4f deg\n",
+        percentile(et, 0.5), percentile(et, 1.0), percentile(er, 0.5), percentile(er, 1.0));
+  }
+}
+
+bool setOption(Config* c, const std::string& k, double v) {
+  if (k == "max_alignment_points")
+    c->aligner.max_alignment_points = static_cast<int>(v);
+  else if (k == "max_iterations")
+    c->aligner.max_iterations = static_cast<int>(v);
+  else if (k == "translation_tolerance")
+    c->aligner.translation_tolerance = v;
+  else if (k == "rotation_tolerance")
+    c->aligner.rotation_tolerance = v;
+  else if (k == "gate_distance")
+    c->aligner.gate_distance = v;
+  else if (k == "accelerate")
+    c->aligner.accelerate = v != 0.0;
+  else if (k == "pitch_roll_weight")
+    c->aligner.pitch_roll_weight = v;
+  else if (k == "voxel_size")
+    c->grid.voxel_size = v;
+  else if (k == "min_points")
+    c->grid.min_points = static_cast<int>(v);
+  else if (k == "max_planarity_ratio")
+    c->grid.max_planarity_ratio = v;
+  else if (k == "coarse_voxel_factor")
+    c->tracker.coarse_voxel_factor = static_cast<int>(v);
+  else
+    return false;
+  return true;
 }
 
 }  // namespace
 
 int main(int argc, char** argv) {
-  int repeats = 5, n_sim = 30;
+  int repeats = 3, n_sim = 30;
+  Config cfg;
   for (int i = 1; i + 1 < argc; i += 2) {
-    if (!std::strcmp(argv[i], "--repeats")) repeats = std::atoi(argv[i + 1]);
-    if (!std::strcmp(argv[i], "--sweeps")) n_sim = std::atoi(argv[i + 1]);
+    const std::string k = std::string(argv[i]).substr(2);
+    const double v = std::atof(argv[i + 1]);
+    if (k == "repeats") {
+      repeats = static_cast<int>(v);
+    } else if (k == "sweeps") {
+      n_sim = static_cast<int>(v);
+    } else if (!setOption(&cfg, k, v)) {
+      std::fprintf(stderr, "unknown option %s\n", argv[i]);
+      return 2;
+    }
   }
-  const AlignerParams ap;
-  const GridParams gp;
   std::printf(
-      "ll3d_bench_core: one thread; voxel %.2f m, max_alignment_points %d, max_iterations %d\n",
-      gp.voxel_size, ap.max_alignment_points, ap.max_iterations);
+      "ll3d_bench_core: one thread; voxel %.2f m, max_alignment_points %d, max_iterations %d, "
+      "gate %.2f m, accelerate %d\n",
+      cfg.grid.voxel_size, cfg.aligner.max_alignment_points, cfg.aligner.max_iterations,
+      cfg.aligner.gate_distance, cfg.aligner.accelerate ? 1 : 0);
 
-  // Real scans.
   std::vector<PointVector> kitti(6);
   bool have_kitti = true;
   for (int i = 0; i < 6 && have_kitti; ++i) {
@@ -114,22 +181,21 @@ int main(int argc, char** argv) {
       have_kitti = false;
     }
   }
-  if (have_kitti)
-    report("KITTI 00 (real, 6 sweeps)",
-           runSequence(kitti, Eigen::Isometry3d::Identity(), repeats, ap, gp));
+  if (have_kitti) report("KITTI 00 (real HDL-64E, 6 sweeps)", runSequence(kitti, repeats, cfg));
 
-  // Synthetic drive: 10 m/s at 10 Hz down the structured street.
+  // Synthetic drive: ~10 m/s at 10 Hz down the structured street with a slow turn.
   const sim::Scene scene = sim::makeStructuredScene(1);
-  sim::LidarModel lm;
-  std::vector<PointVector> sim_sweeps;
-  Eigen::Isometry3d start = Eigen::Isometry3d::Identity();
-  start.translation() = Eigen::Vector3d(-15.0, 0.0, 1.8);
+  const sim::LidarModel lm;
+  std::vector<PointVector> sweeps;
+  std::vector<Eigen::Isometry3d> truth;
   for (int k = 0; k < n_sim; ++k) {
-    Eigen::Isometry3d T = start;
-    T.translation().x() += 1.0 * k;
-    sim_sweeps.push_back(sim::sweepPoints(sim::simulateSweep(scene, T, lm, 100 + k)));
+    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+    T.translation() = Eigen::Vector3d(-15.0 + 1.0 * k, 0.002 * k * k, 1.8);
+    T.linear() = Eigen::AngleAxisd(0.004 * k, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+    truth.push_back(T);
+    sweeps.push_back(
+        sim::sweepPoints(sim::simulateSweep(scene, T, lm, 100 + static_cast<unsigned>(k))));
   }
-  report("synthetic HDL-64 street",
-         runSequence(sim_sweeps, start, std::max(1, repeats / 2), ap, gp));
+  report("synthetic HDL-64 street", runSequence(sweeps, repeats, cfg, &truth));
   return 0;
 }

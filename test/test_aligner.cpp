@@ -93,7 +93,7 @@ TEST_F(StructuredScene, AlignsPerturbedSweepBack) {
     EXPECT_TRUE(r.converged);
     EXPECT_GT(r.inlier_fraction, 0.8);
     EXPECT_FALSE(r.regularized);
-    EXPECT_EQ(r.num_points, 20000u);
+    EXPECT_EQ(r.num_points, static_cast<std::size_t>(p.max_alignment_points));
     EXPECT_EQ(static_cast<int>(r.iteration_costs.size()), r.iterations);
     EXPECT_LT(r.cost, r.iteration_costs.front());
     EXPECT_DOUBLE_EQ(r.cost, aligner.cost(grid_, r.grid_from_cloud));

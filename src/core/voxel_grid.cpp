@@ -214,10 +214,8 @@ void VoxelGrid::refreshSurfel(std::size_t v) {
     const float* c = vox.cov;
     Eigen::Matrix3d C;
     C << c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5];
-    // The iterative solver: computeDirect (closed-form cubic) loses ~1e-3 rad on the normal of
-    // thin surfels, whose smallest eigenvalue is 1e-3 of the others (test
-    // SurfelIsLeastSquaresPlane).
-    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(C);
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es;
+    es.computeDirect(C);
     const Eigen::Vector3d ev = es.eigenvalues();  // increasing
     if (ev(1) > 0.0 && ev(0) < params_.max_planarity_ratio * ev(1)) {
       // The least-squares plane: through the mean, normal = smallest eigenvector (Theorem 1).

@@ -23,10 +23,10 @@ struct AlignerParams {
   double pitch_roll_weight = 10.0;
   /// Points used for alignment (a spread random subset; all points are still inserted).
   /// 0 uses every point.
-  int max_alignment_points = 20000;
+  int max_alignment_points = 10000;
   /// Second stage: after the ungated ICP converges, continue keeping only associations with
   /// point-to-surfel distance below this [m]. 0 disables the second stage.
-  double gate_distance = 0.1;
+  double gate_distance = 0.0;
   /// Besl & McKay's accelerated ICP ([1] of the formulation, section IV-C): when three successive
   /// steps point the same way (within 10°), the geometric tail of the sequence is extrapolated
   /// (at most 25 steps ahead) and kept only if it does not raise C(T). Each step stays the exact
