@@ -30,7 +30,7 @@ target_include_directories(ll3d_aligner_core PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> ${EIGEN3_INCLUDE_DIRS})
 
 # ---- ROS-free simulator (tests, benchmarks, sample drive) ----
-add_library(ll3d_aligner_sim STATIC src/sim/scene.cpp src/io/kitti_bin.cpp)
+add_library(ll3d_aligner_sim STATIC src/sim/scene.cpp src/sim/drive.cpp src/io/kitti_bin.cpp)
 target_link_libraries(ll3d_aligner_sim PUBLIC ll3d_aligner_core)
 target_compile_definitions(ll3d_aligner_sim PRIVATE
   LL3D_SHARED_DATA_DIR="${CMAKE_CURRENT_SOURCE_DIR}/../shared/data")
@@ -56,6 +56,7 @@ if(CATKIN_ENABLE_TESTING)
   ll3d_add_gtest(test_voxel_grid ll3d_aligner_core ll3d_aligner_sim)
   ll3d_add_gtest(test_aligner ll3d_aligner_core ll3d_aligner_sim)
   ll3d_add_gtest(test_tracker ll3d_aligner_core ll3d_aligner_sim)
+  ll3d_add_gtest(test_sim ll3d_aligner_sim)
 
   # PCL's CMake config drags in VTK, whose Debian config fails without MPI targets: find the
   # few PCL libraries the test needs directly.

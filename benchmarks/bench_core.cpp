@@ -11,7 +11,7 @@
 
 #include "ll3d_aligner/core/tracker.hpp"
 #include "ll3d_aligner/io/kitti_bin.hpp"
-#include "ll3d_aligner/sim/scene.hpp"
+#include "ll3d_aligner/sim/drive.hpp"
 
 using namespace ll3d_aligner;
 using Clock = std::chrono::steady_clock;
@@ -140,8 +140,8 @@ bool setOption(Config* c, const std::string& k, double v) {
     c->grid.min_points = static_cast<int>(v);
   else if (k == "max_planarity_ratio")
     c->grid.max_planarity_ratio = v;
-  else if (k == "coarse_voxel_factor")
-    c->tracker.coarse_voxel_factor = static_cast<int>(v);
+  else if (k == "coarse_levels")
+    c->tracker.coarse_levels = static_cast<int>(v);
   else
     return false;
   return true;
@@ -149,8 +149,56 @@ bool setOption(Config* c, const std::string& k, double v) {
 
 }  // namespace
 
+// The built-in sample drive through the Tracker with the gravity reference, sweeps cast on the fly.
+void runDrive(int n, const Config& cfg, bool open_stretch, bool hint) {
+  sim::DriveParams dp;
+  dp.sweeps = n;
+  dp.open_stretch = open_stretch;
+  const sim::Drive d = sim::makeDrive(dp);
+  Tracker tracker(cfg.grid, cfg.aligner, cfg.tracker);
+  std::vector<double> ms, iters, rms;
+  double max_z = 0.0, max_tilt = 0.0, final_t = 0.0;
+  int rejected = 0;
+  Eigen::Isometry3d world_from_grid = Eigen::Isometry3d::Identity();
+  for (int k = 0; k < n; ++k) {
+    const PointVector pts = sim::sweepPoints(sim::simulateSweep(
+        d.scene, d.world_from_sensor[k], dp.lidar, 1000 + static_cast<unsigned>(k)));
+    const Eigen::Vector3d up = d.reported[k].linear().transpose() * Eigen::Vector3d::UnitZ();
+    const auto t0 = Clock::now();
+    std::optional<Eigen::Isometry3d> motion;
+    if (hint && k > 0) motion = d.reported[k - 1].inverse() * d.reported[k];
+    const SweepResult r = tracker.process(pts, d.stamps[k], up, motion);
+    ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
+    iters.push_back(r.alignment.iterations);
+    if (k > 0) rms.push_back(r.alignment.residual_rms);
+    if (k == 0) world_from_grid = d.world_from_sensor[0] * r.grid_from_cloud.inverse();
+    if (r.status == SweepResult::Status::kRejected) ++rejected;
+    if (std::getenv("LL3D_VERBOSE") != nullptr && r.status != SweepResult::Status::kAligned) {
+      std::printf("  sweep %d: status %d: %s\n", k, static_cast<int>(r.status), r.message.c_str());
+    }
+    const Eigen::Isometry3d est = world_from_grid * r.grid_from_cloud;
+    const Eigen::Isometry3d& gt = d.world_from_sensor[k];
+    max_z = std::max(max_z, std::abs(est.translation().z() - gt.translation().z()));
+    const Eigen::Vector3d up_est = est.linear().transpose() * Eigen::Vector3d::UnitZ();
+    const Eigen::Vector3d up_gt = gt.linear().transpose() * Eigen::Vector3d::UnitZ();
+    max_tilt = std::max(max_tilt, std::acos(std::min(1.0, up_est.dot(up_gt))) * 180.0 / M_PI);
+    final_t = (est.translation() - gt.translation()).norm();
+  }
+  std::printf("sample drive (%d sweeps, %.0f m, pitch_roll_weight %.1f, %s): %d rejected\n", n,
+              d.length, cfg.aligner.pitch_roll_weight,
+              hint ? "INS delta as motion hint" : "constant velocity", rejected);
+  std::printf("  align+insert ms   median %7.2f   p95 %7.2f;  iterations median %.0f p95 %.0f\n",
+              percentile(ms, 0.5), percentile(ms, 0.95), percentile(iters, 0.5),
+              percentile(iters, 0.95));
+  std::printf(
+      "  final position error %.3f m (%.2f %% of distance), max z error %.3f m, max tilt error "
+      "%.3f deg\n",
+      final_t, 100.0 * final_t / d.length, max_z, max_tilt);
+}
+
 int main(int argc, char** argv) {
-  int repeats = 3, n_sim = 30;
+  int repeats = 3, n_sim = 30, n_drive = 0;
+  bool open_stretch = true, hint = false;
   Config cfg;
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string k = std::string(argv[i]).substr(2);
@@ -159,6 +207,12 @@ int main(int argc, char** argv) {
       repeats = static_cast<int>(v);
     } else if (k == "sweeps") {
       n_sim = static_cast<int>(v);
+    } else if (k == "hint") {
+      hint = v != 0.0;
+    } else if (k == "open_stretch") {
+      open_stretch = v != 0.0;
+    } else if (k == "drive") {
+      n_drive = static_cast<int>(v);
     } else if (!setOption(&cfg, k, v)) {
       std::fprintf(stderr, "unknown option %s\n", argv[i]);
       return 2;
@@ -180,6 +234,10 @@ int main(int argc, char** argv) {
       std::printf("KITTI scans not available: %s\n", err.c_str());
       have_kitti = false;
     }
+  }
+  if (n_drive > 0) {
+    runDrive(n_drive, cfg, open_stretch, hint);
+    return 0;
   }
   if (have_kitti) report("KITTI 00 (real HDL-64E, 6 sweeps)", runSequence(kitti, repeats, cfg));
 

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
 #include <limits>
 
 #include "ll3d_aligner/core/tracker.hpp"
@@ -119,6 +120,8 @@ TEST_F(Drive, TeleportedSweepIsRejectedAndTheMapIsUnchanged) {
   const PointVector wrong = sim::sweepPoints(sim::simulateSweep(scene_, far, lidar_, 99));
   const SweepResult bad = tracker.process(wrong, 0.6, upInCloud(far));
   EXPECT_EQ(bad.status, SweepResult::Status::kRejected) << bad.message;
+  std::printf("teleported sweep: %s (residual RMS %.3f m, |I|/N %.3f)\n", bad.message.c_str(),
+              bad.alignment.residual_rms, bad.alignment.inlier_fraction);
   EXPECT_EQ(bad.inserted, 0u);
   EXPECT_TRUE(sameGrid(before, tracker.grid()));
   EXPECT_EQ(tracker.sweepsRejected(), 1u);
@@ -127,6 +130,7 @@ TEST_F(Drive, TeleportedSweepIsRejectedAndTheMapIsUnchanged) {
   for (int k = 7; k < 10; ++k) {
     const SweepResult r = tracker.process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
     EXPECT_EQ(r.status, SweepResult::Status::kAligned) << k << ": " << r.message;
+    EXPECT_LT(r.alignment.residual_rms, 0.05);
     EXPECT_LT((r.grid_from_cloud.translation() - (G * truth_[k]).translation()).norm(), 0.03);
   }
 }

@@ -138,6 +138,23 @@ void Aligner::associate(const VoxelGrid& grid, const Eigen::Isometry3d& T, doubl
   out->cost = cost + static_cast<double>(selected_.size() - associated) * grid.diagonalSquared();
 }
 
+Matrix6d Aligner::information(const VoxelGrid& grid, const Eigen::Isometry3d& T) const {
+  const Eigen::Matrix3f R = T.linear().cast<float>();
+  const Eigen::Vector3f t = (T.translation() - grid.localOrigin()).cast<float>();
+  Matrix6d H = Matrix6d::Zero();
+  Eigen::Matrix<double, 6, 1> J;
+  for (const Eigen::Vector3f& p : selected_) {
+    const Eigen::Vector3f a = R * p;  // q − t
+    const Surfel* s = grid.surfelAtLocal(a + t);
+    if (s == nullptr) continue;
+    J.head<3>() = (a.cast<double>().cross(s->normal.cast<double>())) / kInformationLength;
+    J.tail<3>() = s->normal.cast<double>();
+    H.selfadjointView<Eigen::Upper>().rankUpdate(J);
+  }
+  H.triangularView<Eigen::StrictlyLower>() = H.transpose();
+  return selected_.empty() ? H : H / static_cast<double>(selected_.size());
+}
+
 double Aligner::cost(const VoxelGrid& grid, const Eigen::Isometry3d& grid_from_cloud) const {
   Association a;
   associate(grid, grid_from_cloud, 0.0, &a);
@@ -248,6 +265,12 @@ AlignResult Aligner::align(const VoxelGrid& grid, const PointVector& points,
   res.cost = a.cost;
   res.num_associated = a.associated;
   res.inlier_fraction = static_cast<double>(a.associated) / static_cast<double>(N);
+  if (a.associated > 0) {
+    const double unassociated = static_cast<double>(N - a.associated) * grid.diagonalSquared();
+    res.residual_rms =
+        std::sqrt(std::max(0.0, a.cost - unassociated) / static_cast<double>(a.associated));
+  }
+  res.information = information(grid, T);
   res.regularized_cost = res.cost;
   if (use_reg) {
     // eq. 13: C̄ = C − λN(ζ − 1)

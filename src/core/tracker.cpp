@@ -1,5 +1,6 @@
 #include "ll3d_aligner/core/tracker.hpp"
 
+#include <Eigen/Eigenvalues>
 #include <cmath>
 #include <sstream>
 
@@ -13,8 +14,15 @@ std::string validate(const TrackerParams& p) {
     e << "max_jump_translation must be finite and > 0 m (got " << p.max_jump_translation << ")";
   } else if (!(p.max_jump_rotation > 0.0 && p.max_jump_rotation <= M_PI)) {
     e << "max_jump_rotation must be in (0, pi] rad (got " << p.max_jump_rotation << ")";
-  } else if (p.coarse_voxel_factor < 1 || p.coarse_voxel_factor > 16) {
-    e << "coarse_voxel_factor must be in [1, 16] (got " << p.coarse_voxel_factor << ")";
+  } else if (p.coarse_levels < 0 || p.coarse_levels > 4) {
+    e << "coarse_levels must be in [0, 4] (got " << p.coarse_levels << ")";
+  } else if (!(p.degeneracy_threshold >= 0.0 && p.degeneracy_threshold < 1.0)) {
+    e << "degeneracy_threshold must be in [0, 1) (got " << p.degeneracy_threshold << ")";
+  } else if (!(p.min_relative_inlier_fraction >= 0.0 && p.min_relative_inlier_fraction <= 1.0)) {
+    e << "min_relative_inlier_fraction must be in [0, 1] (got " << p.min_relative_inlier_fraction
+      << ")";
+  } else if (!(p.max_residual_rms > 0.0) || !std::isfinite(p.max_residual_rms)) {
+    e << "max_residual_rms must be finite and > 0 m (got " << p.max_residual_rms << ")";
   } else if (p.max_consecutive_failures < 1) {
     e << "max_consecutive_failures must be >= 1 (got " << p.max_consecutive_failures << ")";
   }
@@ -44,6 +52,7 @@ void Tracker::reset() {
   last_increment_dt_ = 0.0;
   consecutive_failures_ = 0;
   have_velocity_ = false;
+  mean_inlier_fraction_ = 0.0;
   ++resets_;
 }
 
@@ -94,15 +103,45 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   out.prediction = predict(stamp, hint);
   const std::optional<Eigen::Vector3d> gravity = up_ok ? up : std::optional<Eigen::Vector3d>();
   Eigen::Isometry3d init = out.prediction;
-  if (!have_velocity_ && !hint && params_.coarse_voxel_factor > 1) {
+  if (!have_velocity_ && !hint && params_.coarse_levels > 0) {
     AlignerParams coarse_params = aligner_params_;
     coarse_params.gate_distance = 0.0;  // the gate is a fine-scale refinement
-    const VoxelGrid coarse = grid_.coarsened(params_.coarse_voxel_factor);
-    init = Aligner(coarse_params).align(coarse, points, init, gravity).grid_from_cloud;
+    Aligner coarse_aligner(coarse_params);
+    for (int f = 1 << params_.coarse_levels; f >= 2; f /= 2) {
+      init = coarse_aligner.align(grid_.coarsened(f), points, init, gravity).grid_from_cloud;
+    }
   }
   out.alignment = aligner_.align(grid_, points, init, gravity);
   const AlignResult& a = out.alignment;
-  const Eigen::Isometry3d jump = out.prediction.inverse() * a.grid_from_cloud;
+  Eigen::Isometry3d estimate = a.grid_from_cloud;
+  if (params_.degeneracy_threshold > 0.0 && a.num_associated > 0) {
+    // Keep the prediction along the weakly constrained directions: project the correction
+    // ξ = (ω·L, τ) from the prediction onto the well-constrained eigenvectors of H.
+    const Eigen::SelfAdjointEigenSolver<Matrix6d> es(a.information);
+    Eigen::Matrix<double, 6, 1> xi;
+    const Eigen::AngleAxisd aa(a.grid_from_cloud.linear() * out.prediction.linear().transpose());
+    xi.head<3>() = aa.angle() * aa.axis() * kInformationLength;
+    xi.tail<3>() = a.grid_from_cloud.translation() - out.prediction.translation();
+    Eigen::Matrix<double, 6, 1> kept = Eigen::Matrix<double, 6, 1>::Zero();
+    for (int i = 0; i < 6; ++i) {
+      const Eigen::Matrix<double, 6, 1> v = es.eigenvectors().col(i);
+      if (es.eigenvalues()(i) < params_.degeneracy_threshold) {
+        out.degenerate_directions.push_back(v);
+      } else {
+        kept += v.dot(xi) * v;
+      }
+    }
+    if (!out.degenerate_directions.empty()) {
+      const Eigen::Vector3d w = kept.head<3>() / kInformationLength;
+      estimate.linear() =
+          (w.norm() > 0.0 ? Eigen::AngleAxisd(w.norm(), w.normalized()).toRotationMatrix()
+                          : Eigen::Matrix3d::Identity()) *
+          out.prediction.linear();
+      estimate.translation() = out.prediction.translation() + kept.tail<3>();
+    }
+  }
+  const bool degenerate = !out.degenerate_directions.empty();
+  const Eigen::Isometry3d jump = out.prediction.inverse() * estimate;
   const double jump_t = jump.translation().norm();
   const double jump_r = Eigen::AngleAxisd(jump.linear()).angle();
   std::ostringstream why;
@@ -111,7 +150,15 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   } else if (a.inlier_fraction < params_.min_inlier_fraction) {
     why << "|I|/N " << a.inlier_fraction << " < min_inlier_fraction "
         << params_.min_inlier_fraction;
-  } else if (params_.require_convergence && !a.converged) {
+  } else if (mean_inlier_fraction_ > 0.0 &&
+             a.inlier_fraction < params_.min_relative_inlier_fraction * mean_inlier_fraction_) {
+    why << "|I|/N " << a.inlier_fraction << " < " << params_.min_relative_inlier_fraction
+        << " of the recent " << mean_inlier_fraction_;
+  } else if (a.residual_rms > params_.max_residual_rms) {
+    why << "residual RMS " << a.residual_rms << " m > max_residual_rms "
+        << params_.max_residual_rms;
+  } else if (params_.require_convergence && !a.converged && !degenerate) {
+    // (Along degenerate directions ICP slides without converging; those are not used.)
     why << "not converged in " << a.iterations << " iterations";
   } else if (jump_t > params_.max_jump_translation) {
     why << "jump of " << jump_t << " m from the prediction > max_jump_translation";
@@ -124,7 +171,6 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     out.status = SweepResult::Status::kRejected;
     out.message = why.str();
     out.grid_from_cloud = out.prediction;
-    have_velocity_ = false;
     ++rejected_;
     if (++consecutive_failures_ >= params_.max_consecutive_failures) {
       reset();
@@ -134,12 +180,16 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     }
   } else {
     out.status = SweepResult::Status::kAligned;
-    out.grid_from_cloud = a.grid_from_cloud;
+    out.grid_from_cloud = estimate;
     consecutive_failures_ = 0;
     have_velocity_ = true;
     ++aligned_;
-    grid_.recenter(a.grid_from_cloud.translation());
-    out.inserted = grid_.insert(points, a.grid_from_cloud);
+    // Running mean over ~10 sweeps.
+    mean_inlier_fraction_ = mean_inlier_fraction_ > 0.0
+                                ? 0.9 * mean_inlier_fraction_ + 0.1 * a.inlier_fraction
+                                : a.inlier_fraction;
+    grid_.recenter(estimate.translation());
+    out.inserted = grid_.insert(points, estimate);
   }
   if (dt > 0.0) {
     last_increment_ = last_pose_.inverse() * out.grid_from_cloud;

@@ -78,38 +78,33 @@ double Scene::groundHeight(double x, double y) const {
   }
 }
 
-double Scene::raycast(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double max_range) const {
-  double best = kInf;
+double Scene::raycastGround(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
+                            double max_range) const {
   if (ground_kind_ == GroundKind::kFlat) {
     if (d.z() < -1e-12) {
       const double t = (flat_z_ - o.z()) / d.z();
-      if (t > 0.0) best = t;
+      if (t > 0.0) return t;
     }
-  } else if (ground_kind_ == GroundKind::kHeightField) {
-    // March until the ray goes below the ground, then bisect.
-    if (!(d.z() >= 0.0 && o.z() > max_height_)) {
-      const double step = 0.25;
-      double t_prev = 0.0;
-      double f_prev = o.z() - height_(o.x(), o.y());
-      for (double t = step; t <= max_range + step; t += step * (1.0 + t / 20.0)) {
-        const Eigen::Vector3d p = o + t * d;
-        if (d.z() >= 0.0 && p.z() > max_height_) break;
-        const double f = p.z() - height_(p.x(), p.y());
-        if (f_prev > 0.0 && f <= 0.0) {
-          double lo = t_prev, hi = t;
-          for (int k = 0; k < 30; ++k) {
-            const double mid = 0.5 * (lo + hi);
-            const Eigen::Vector3d q = o + mid * d;
-            (q.z() - height_(q.x(), q.y()) > 0.0 ? lo : hi) = mid;
-          }
-          best = 0.5 * (lo + hi);
-          break;
-        }
-        t_prev = t;
-        f_prev = f;
-      }
-    }
+    return -1.0;
   }
+  if (ground_kind_ != GroundKind::kHeightField) return -1.0;
+  if (d.z() >= 0.0 && o.z() > max_height_) return -1.0;
+  // Sphere tracing: f(t) = z(t) − h(x(t), y(t)) changes by at most |d_z| + L·|d_xy| per metre,
+  // so a step of f / (|d_z| + L·|d_xy|) never crosses the ground.
+  const double rate = std::abs(d.z()) + slope_bound_ * std::hypot(d.x(), d.y());
+  double t = 0.0;
+  for (int k = 0; k < 400 && t <= max_range; ++k) {
+    const Eigen::Vector3d p = o + t * d;
+    const double f = p.z() - height_(p.x(), p.y());
+    if (f < 1e-4) return f < -1e-2 && k == 0 ? -1.0 : t;  // origin under ground: no hit
+    if (d.z() >= 0.0 && p.z() > max_height_) return -1.0;
+    t += std::max(f / rate, 1e-4);
+  }
+  return -1.0;
+}
+
+double Scene::raycastPrimitivesBrute(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
+                                     double best) const {
   for (const Box& b : boxes_) {
     const double t = raycastBox(b, o, d);
     if (t > 0.0 && t < best) best = t;
@@ -118,6 +113,89 @@ double Scene::raycast(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double
     const double t = raycastCylinder(c, o, d);
     if (t > 0.0 && t < best) best = t;
   }
+  return best;
+}
+
+void Scene::buildIndex(double cell) {
+  cell_ = cell;
+  double x0 = kInf, y0 = kInf, x1 = -kInf, y1 = -kInf;
+  auto extend = [&](double cx, double cy, double r) {
+    x0 = std::min(x0, cx - r);
+    y0 = std::min(y0, cy - r);
+    x1 = std::max(x1, cx + r);
+    y1 = std::max(y1, cy + r);
+  };
+  for (const Box& b : boxes_) extend(b.centre.x(), b.centre.y(), b.half_size.head<2>().norm());
+  for (const Cylinder& c : cylinders_) extend(c.centre.x(), c.centre.y(), c.radius);
+  if (!(x0 < x1)) {
+    indexed_ = false;
+    return;
+  }
+  min_x_ = x0;
+  min_y_ = y0;
+  cells_x_ = static_cast<int>((x1 - x0) / cell_) + 1;
+  cells_y_ = static_cast<int>((y1 - y0) / cell_) + 1;
+  cells_.assign(static_cast<std::size_t>(cells_x_) * cells_y_, {});
+  auto add = [&](std::uint32_t id, double cx, double cy, double r) {
+    const int i0 = static_cast<int>((cx - r - min_x_) / cell_),
+              i1 = static_cast<int>((cx + r - min_x_) / cell_);
+    const int j0 = static_cast<int>((cy - r - min_y_) / cell_),
+              j1 = static_cast<int>((cy + r - min_y_) / cell_);
+    for (int i = std::max(0, i0); i <= std::min(cells_x_ - 1, i1); ++i)
+      for (int j = std::max(0, j0); j <= std::min(cells_y_ - 1, j1); ++j)
+        cells_[static_cast<std::size_t>(i) * cells_y_ + j].push_back(id);
+  };
+  for (std::size_t k = 0; k < boxes_.size(); ++k)
+    add(static_cast<std::uint32_t>(k), boxes_[k].centre.x(), boxes_[k].centre.y(),
+        boxes_[k].half_size.head<2>().norm());
+  for (std::size_t k = 0; k < cylinders_.size(); ++k)
+    add(static_cast<std::uint32_t>(boxes_.size() + k), cylinders_[k].centre.x(),
+        cylinders_[k].centre.y(), cylinders_[k].radius);
+  indexed_ = true;
+}
+
+double Scene::raycastPrimitivesIndexed(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
+                                       double best) const {
+  // 2-D DDA over the cells the ray's ground projection crosses, nearest first.
+  const double dxy = std::hypot(d.x(), d.y());
+  double x = (o.x() - min_x_) / cell_, y = (o.y() - min_y_) / cell_;
+  int i = static_cast<int>(std::floor(x)), j = static_cast<int>(std::floor(y));
+  const int si = d.x() > 0 ? 1 : -1, sj = d.y() > 0 ? 1 : -1;
+  // t (along the 3-D ray) to cross one cell in x / y, and to the first boundary.
+  const double tdx = std::abs(d.x()) > 1e-12 ? cell_ / std::abs(d.x()) : kInf;
+  const double tdy = std::abs(d.y()) > 1e-12 ? cell_ / std::abs(d.y()) : kInf;
+  double tx = std::abs(d.x()) > 1e-12 ? ((si > 0 ? (i + 1 - x) : (x - i)) * tdx) : kInf;
+  double ty = std::abs(d.y()) > 1e-12 ? ((sj > 0 ? (j + 1 - y) : (y - j)) * tdy) : kInf;
+  for (int steps = 0; steps < 4096; ++steps) {
+    if (i >= 0 && j >= 0 && i < cells_x_ && j < cells_y_) {
+      for (std::uint32_t id : cells_[static_cast<std::size_t>(i) * cells_y_ + j]) {
+        const double t = id < boxes_.size() ? raycastBox(boxes_[id], o, d)
+                                            : raycastCylinder(cylinders_[id - boxes_.size()], o, d);
+        if (t > 0.0 && t < best) best = t;
+      }
+    } else if ((i < 0 && si < 0) || (j < 0 && sj < 0) || (i >= cells_x_ && si > 0) ||
+               (j >= cells_y_ && sj > 0)) {
+      break;  // leaving the indexed area
+    }
+    const double t_cell_end = std::min(tx, ty);
+    // Done when the nearest hit lies before this cell's exit (or the ray is vertical).
+    if (best <= t_cell_end || dxy <= 1e-12) break;
+    if (tx < ty) {
+      tx += tdx;
+      i += si;
+    } else {
+      ty += tdy;
+      j += sj;
+    }
+  }
+  return best;
+}
+
+double Scene::raycast(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double max_range) const {
+  const double g = raycastGround(o, d, max_range);
+  double best = g > 0.0 ? g : kInf;
+  best = std::min(best, max_range + 1e-9);
+  best = indexed_ ? raycastPrimitivesIndexed(o, d, best) : raycastPrimitivesBrute(o, d, best);
   return best <= max_range ? best : -1.0;
 }
 

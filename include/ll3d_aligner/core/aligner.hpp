@@ -37,6 +37,13 @@ struct AlignerParams {
 
 std::string validate(const AlignerParams& p);
 
+/// 6x6 information matrix of the point-to-surfel residuals at the final association, for the
+/// perturbation T' : q ↦ exp([ω]×)(q − t) + t + τ of grid_from_cloud (rotation about the sensor),
+/// with ξ = (ω·L, τ), L = kInformationLength: H = Σ_i J_iᵀ J_i / N, J_i = [((q_i − t) × n_i)/L;
+/// n_i]. An eigenvalue is roughly the fraction of the points that constrain its direction.
+using Matrix6d = Eigen::Matrix<double, 6, 6>;
+constexpr double kInformationLength = 10.0;  // [m]
+
 /// The outcome of one alignment.
 struct AlignResult {
   Eigen::Isometry3d grid_from_cloud = Eigen::Isometry3d::Identity();
@@ -46,12 +53,14 @@ struct AlignResult {
   std::size_t num_associated = 0;  ///< |I| at the final transform (eq. 4)
   double inlier_fraction = 0.0;    ///< |I| / N at the final transform
   double cost = 0.0;               ///< C(T) of eq. 5 at the final transform [m²]
-  bool regularized = false;        ///< the pitch/roll regularizer was on
-  double regularized_cost = 0.0;   ///< C̄(T) of eq. 13 (equals cost when not regularized) [m²]
-  std::vector<double> iteration_costs;  ///< C(T*) at the start of each step [m²]
-  int extrapolations = 0;               ///< accepted accelerations (AlignerParams::accelerate)
-  double association_seconds = 0.0;     ///< time spent in voxel lookups and sums
-  double solve_seconds = 0.0;           ///< time spent in the closed-form steps
+  double residual_rms = 0.0;  ///< √(Σ_{i∈I} ‖g(p_i,T) − r_i‖² / |I|) at the final transform [m]
+  bool regularized = false;       ///< the pitch/roll regularizer was on
+  double regularized_cost = 0.0;  ///< C̄(T) of eq. 13 (equals cost when not regularized) [m²]
+  std::vector<double> iteration_costs;      ///< C(T*) at the start of each step [m²]
+  int extrapolations = 0;                   ///< accepted accelerations (AlignerParams::accelerate)
+  Matrix6d information = Matrix6d::Zero();  ///< see Matrix6d above
+  double association_seconds = 0.0;         ///< time spent in voxel lookups and sums
+  double solve_seconds = 0.0;               ///< time spent in the closed-form steps
 };
 
 /// Aligns sweeps to a VoxelGrid. Holds scratch buffers only (no per-call allocation once warm);
@@ -80,6 +89,7 @@ class Aligner {
     std::size_t associated = 0;  // |I| ungated
   };
   void selectPoints(const PointVector& points);
+  Matrix6d information(const VoxelGrid& grid, const Eigen::Isometry3d& T) const;
   void associate(const VoxelGrid& grid, const Eigen::Isometry3d& T, double gate,
                  Association* out) const;
 

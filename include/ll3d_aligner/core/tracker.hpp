@@ -5,6 +5,7 @@
 #include <cstdint>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include "ll3d_aligner/core/aligner.hpp"
 
@@ -14,16 +15,28 @@ namespace ll3d_aligner {
 struct TrackerParams {
   /// Quality gate: a sweep with |I|/N below this is not inserted (its prediction is used).
   double min_inlier_fraction = 0.3;
+  /// Quality gate: reject a sweep whose |I|/N falls below this fraction of the running mean of
+  /// the accepted sweeps' (a sweep that does not belong where it is put associates mostly ground).
+  double min_relative_inlier_fraction = 0.7;
+  /// Quality gate: reject a sweep whose associated points lie farther than this from their
+  /// surfels, RMS [m] (a good fit is the sensor noise, a few cm; a wrong pose is ~l/2).
+  double max_residual_rms = 0.15;
   /// Quality gate: reject a result farther than this from the prediction [m] ...
   double max_jump_translation = 2.0;
   /// ... or rotated more than this from it [rad].
   double max_jump_rotation = 0.17;
   /// Quality gate: reject a sweep whose ICP stopped on max_iterations.
   bool require_convergence = true;
-  /// Coarse-to-fine: a sweep without a velocity estimate (the first after a start, a reset or a
-  /// rejected sweep) is first aligned to the grid coarsened by this factor (voxels of
-  /// factor·voxel_size), widening the basin of the voxel-lookup association. 1 disables it.
-  int coarse_voxel_factor = 4;
+  /// Coarse-to-fine: a sweep without a velocity estimate (the first after a start or a reset) is
+  /// first aligned to the grid coarsened by 2^L, ..., 4, 2 (exact moment unions), widening the
+  /// basin of the voxel-lookup association: with one sweep in the map, the l² term of eq. 5 makes
+  /// local minima every few decimetres along a street (ring aliasing). 0 disables it.
+  int coarse_levels = 3;
+  /// Degeneracy: directions whose eigenvalue of the information matrix H/N (AlignResult::
+  /// information; roughly the fraction of points constraining them) is below this are taken from
+  /// the prediction instead of the alignment (a tunnel, an open field: no sliding). On the sample
+  /// drive streets give ≥ 0.02, the open stretch 1e-4…1e-3. 0 disables it.
+  double degeneracy_threshold = 0.005;
   /// After this many consecutive rejected sweeps the grid is rebuilt from the next sweep.
   int max_consecutive_failures = 10;
 };
@@ -39,7 +52,9 @@ struct SweepResult {
   AlignResult alignment;     ///< valid for kAligned and kRejected
   std::size_t inserted = 0;  ///< points inserted into the grid
   bool reset = false;        ///< the grid was reset before this sweep
-  std::string message;       ///< why it was rejected / skipped / reset
+  /// Directions (ξ = (ω·L, τ), see AlignResult::information) kept at the prediction.
+  std::vector<Eigen::Matrix<double, 6, 1>> degenerate_directions;
+  std::string message;  ///< why it was rejected / skipped / reset
 };
 
 /// Keeps a VoxelGrid and the trajectory of the sweeps aligned to it.
@@ -82,6 +97,7 @@ class Tracker {
   double last_increment_dt_ = 0.0;
   int consecutive_failures_ = 0;
   bool have_velocity_ = false;
+  double mean_inlier_fraction_ = 0.0;  // running mean over accepted sweeps (0 = none yet)
   std::uint64_t aligned_ = 0, rejected_ = 0, resets_ = 0;
 };
 

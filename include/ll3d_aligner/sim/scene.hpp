@@ -39,13 +39,32 @@ class Scene {
   double groundHeight(double x, double y) const;
   bool hasGround() const { return ground_kind_ != GroundKind::kNone; }
 
+  /// Ground slope bound |∇h| used by the sphere-traced ground raycast (default 0.15).
+  void setGroundSlopeBound(double l) { slope_bound_ = l; }
+
+  /// Builds a 2-D uniform grid over the primitives (cells of `cell` metres) so that raycasting
+  /// visits only the cells a ray crosses. Call after the last add; optional.
+  void buildIndex(double cell = 8.0);
+
   /// Distance along the unit ray to the first surface within (0, max_range], or a negative value.
   double raycast(const Eigen::Vector3d& origin, const Eigen::Vector3d& dir, double max_range) const;
   /// Distance from `p` to the nearest surface (for simulator self-checks).
   double distanceToSurface(const Eigen::Vector3d& p) const;
 
  private:
+  double raycastGround(const Eigen::Vector3d& o, const Eigen::Vector3d& d, double max_range) const;
+  double raycastPrimitivesBrute(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
+                                double best) const;
+  double raycastPrimitivesIndexed(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
+                                  double best) const;
+
   enum class GroundKind { kNone, kFlat, kHeightField };
+  double slope_bound_ = 0.15;
+  // 2-D index: cell (i, j) lists primitive ids (boxes first, then cylinders).
+  bool indexed_ = false;
+  double cell_ = 8.0, min_x_ = 0.0, min_y_ = 0.0;
+  int cells_x_ = 0, cells_y_ = 0;
+  std::vector<std::vector<std::uint32_t>> cells_;
   GroundKind ground_kind_ = GroundKind::kFlat;
   double flat_z_ = 0.0;
   std::function<double(double, double)> height_;
