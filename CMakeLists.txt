@@ -16,7 +16,7 @@ find_package(Eigen3 REQUIRED)
 
 catkin_package(
   INCLUDE_DIRS include
-  LIBRARIES ll3d_aligner_core
+  LIBRARIES ll3d_aligner_core ll3d_aligner_nodelet
   CATKIN_DEPENDS roscpp nodelet sensor_msgs geometry_msgs tf2_ros
   DEPENDS EIGEN3)
 
@@ -25,7 +25,8 @@ add_library(ll3d_aligner_core STATIC
   src/core/closed_form.cpp
   src/core/voxel_grid.cpp
   src/core/aligner.cpp
-  src/core/tracker.cpp)
+  src/core/tracker.cpp
+  src/core/params.cpp)
 target_include_directories(ll3d_aligner_core PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> ${EIGEN3_INCLUDE_DIRS})
 
@@ -44,6 +45,27 @@ install(TARGETS ll3d_aligner_core ll3d_aligner_sim
   LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION})
 install(TARGETS ll3d_bench_core RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 install(DIRECTORY include/ DESTINATION ${CATKIN_GLOBAL_INCLUDE_DESTINATION})
+
+
+# ---- ROS layer: conversions + AlignerRos + the nodelet (one shared library), the node ----
+# ROS headers are SYSTEM includes so that -Wall -Wextra reports our code only.
+add_library(ll3d_aligner_nodelet SHARED
+  src/ros/conversions.cpp
+  src/ros/aligner_ros.cpp
+  src/ros/aligner_nodelet.cpp)
+target_include_directories(ll3d_aligner_nodelet SYSTEM PUBLIC ${catkin_INCLUDE_DIRS})
+target_link_libraries(ll3d_aligner_nodelet ll3d_aligner_core ${catkin_LIBRARIES})
+
+add_executable(ll3d_aligner_node src/ros/aligner_node.cpp)
+target_include_directories(ll3d_aligner_node SYSTEM PRIVATE ${catkin_INCLUDE_DIRS})
+target_link_libraries(ll3d_aligner_node ${catkin_LIBRARIES})
+
+install(TARGETS ll3d_aligner_nodelet
+  ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  LIBRARY DESTINATION ${CATKIN_GLOBAL_LIB_DESTINATION})
+install(TARGETS ll3d_aligner_node RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+install(FILES nodelets.xml DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
+install(DIRECTORY launch config rviz DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
 
 # ---- tests ----
 if(CATKIN_ENABLE_TESTING)
@@ -70,4 +92,68 @@ if(CATKIN_ENABLE_TESTING)
   target_include_directories(test_kitti SYSTEM PRIVATE ${PCL_INCLUDE_DIR})
   # GCC reports -Warray-bounds inside PCL's inlined SVD estimation (not our code).
   target_compile_options(test_kitti PRIVATE -Wno-array-bounds)
+endif()
+
+# ---- tools: sample drive -> bag, offline bag aligner, KITTI -> bag ----
+foreach(tool simulate_drive align_bag kitti_to_bag record_tf)
+  add_executable(ll3d_${tool} src/tools/${tool}.cpp)
+  target_include_directories(ll3d_${tool} SYSTEM PRIVATE ${catkin_INCLUDE_DIRS})
+  target_link_libraries(ll3d_${tool} ll3d_aligner_nodelet ll3d_aligner_sim ${catkin_LIBRARIES})
+  install(TARGETS ll3d_${tool} RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+endforeach()
+install(PROGRAMS scripts/ll3d_accuracy_report scripts/ll3d_trajectory.py
+  DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+
+if(CATKIN_ENABLE_TESTING)
+  # The tools end to end (they run the built executables) and the offline tool on KITTI.
+  set(LL3D_TOOL_DEFS
+    LL3D_SIMULATE_DRIVE="$<TARGET_FILE:ll3d_simulate_drive>"
+    LL3D_ALIGN_BAG="$<TARGET_FILE:ll3d_align_bag>"
+    LL3D_KITTI_TO_BAG="$<TARGET_FILE:ll3d_kitti_to_bag>"
+    LL3D_REPORT="${CMAKE_CURRENT_SOURCE_DIR}/scripts/ll3d_accuracy_report"
+    LL3D_CONFIG="${CMAKE_CURRENT_SOURCE_DIR}/config/aligner.yaml"
+    LL3D_SHARED_DATA_DIR="${CMAKE_CURRENT_SOURCE_DIR}/../shared/data")
+  ll3d_add_gtest(test_tools)
+  target_compile_definitions(test_tools PRIVATE ${LL3D_TOOL_DEFS})
+  add_dependencies(test_tools ll3d_simulate_drive ll3d_align_bag ll3d_kitti_to_bag)
+  target_compile_definitions(test_kitti PRIVATE ${LL3D_TOOL_DEFS})
+  add_dependencies(test_kitti ll3d_align_bag ll3d_kitti_to_bag)
+endif()
+
+# ---- ROS layer tests ----
+if(CATKIN_ENABLE_TESTING)
+  find_package(rostest REQUIRED)
+  find_package(roslaunch REQUIRED)
+
+  # Conversions, no master: valid clouds (exact values) and every hostile layout. The hostile
+  # test compiles the conversions itself under AddressSanitizer + UBSan, so that an
+  # out-of-bounds read fails the test instead of passing by luck.
+  catkin_add_gtest(test_conversions test/ros/test_conversions.cpp)
+  target_link_libraries(test_conversions ll3d_aligner_nodelet GTest::gtest_main)
+  catkin_add_gtest(test_hostile_conversions
+    test/ros/test_hostile_conversions.cpp src/ros/conversions.cpp)
+  target_include_directories(test_hostile_conversions PRIVATE include)
+  target_include_directories(test_hostile_conversions SYSTEM PRIVATE
+    ${catkin_INCLUDE_DIRS} ${EIGEN3_INCLUDE_DIRS})
+  target_link_libraries(test_hostile_conversions ${catkin_LIBRARIES} GTest::gtest_main)
+  option(LL3D_SANITIZE_HOSTILE_TEST "build test_hostile_conversions with ASan/UBSan" ON)
+  if(LL3D_SANITIZE_HOSTILE_TEST)
+    target_compile_options(test_hostile_conversions PRIVATE
+      -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer)
+    target_link_options(test_hostile_conversions PRIVATE -fsanitize=address,undefined)
+  endif()
+
+  # The nodelet under rostest: tf values on a synthetic drive, hostile messages, parameters.
+  add_rostest_gtest(test_nodelet test/ros/test_nodelet.test test/ros/test_nodelet.cpp)
+  target_link_libraries(test_nodelet ll3d_aligner_nodelet ll3d_aligner_sim)
+  add_dependencies(test_nodelet ll3d_aligner_nodelet ll3d_aligner_node)
+  add_rostest_gtest(test_hostile test/ros/test_hostile.test test/ros/test_hostile.cpp)
+  target_link_libraries(test_hostile ll3d_aligner_nodelet ll3d_aligner_sim)
+  add_dependencies(test_hostile ll3d_aligner_nodelet ll3d_aligner_node)
+  add_rostest_gtest(test_params test/ros/test_params.test test/ros/test_params.cpp)
+  target_link_libraries(test_params ll3d_aligner_nodelet)
+  add_dependencies(test_params ll3d_aligner_nodelet ll3d_aligner_node)
+
+  # replay.launch's `bag` has no default on purpose.
+  roslaunch_add_file_check(launch IGNORE_UNSET_ARGS)
 endif()

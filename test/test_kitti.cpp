@@ -7,6 +7,9 @@
 #include <pcl/registration/gicp.h>
 
 #include <cstdio>
+#include <cstdlib>
+#include <fstream>
+#include <sstream>
 #include <string>
 #include <vector>
 
@@ -48,14 +51,30 @@ double angleDeg(const Eigen::Matrix3d& R) { return Eigen::AngleAxisd(R).angle() 
 
 }  // namespace
 
-TEST(Kitti, ConsecutiveStepsAgreeWithGicp) {
+// Steps of GICP between consecutive sweeps (computed once for both tests).
+const std::vector<Eigen::Isometry3d>& gicpSteps(const std::vector<PointVector>& sweeps) {
+  static std::vector<Eigen::Isometry3d> steps;
+  if (steps.empty()) {
+    steps.push_back(Eigen::Isometry3d::Identity());
+    for (std::size_t k = 1; k < sweeps.size(); ++k)
+      steps.push_back(gicpStep(sweeps[k - 1], sweeps[k]));
+  }
+  return steps;
+}
+
+std::vector<PointVector> loadSweeps() {
   std::vector<PointVector> sweeps(6);
   for (int i = 0; i < 6; ++i) {
     char name[64];
     std::snprintf(name, sizeof(name), "/kitti_00_scans/%06d.bin", i);
-    ASSERT_EQ(io::readKittiBin(io::sharedDataDir() + name, &sweeps[i]), "");
-    ASSERT_GT(sweeps[i].size(), 100000u);
+    EXPECT_EQ(io::readKittiBin(io::sharedDataDir() + name, &sweeps[i]), "");
   }
+  return sweeps;
+}
+
+TEST(Kitti, ConsecutiveStepsAgreeWithGicp) {
+  const std::vector<PointVector> sweeps = loadSweeps();
+  for (const PointVector& s : sweeps) ASSERT_GT(s.size(), 100000u);
   VoxelGrid grid;
   Aligner aligner;
   std::vector<Eigen::Isometry3d> poses = {Eigen::Isometry3d::Identity()};
@@ -72,7 +91,7 @@ TEST(Kitti, ConsecutiveStepsAgreeWithGicp) {
   }
   for (int k = 1; k < 6; ++k) {
     const Eigen::Isometry3d ours = poses[k - 1].inverse() * poses[k];
-    const Eigen::Isometry3d ref = gicpStep(sweeps[k - 1], sweeps[k]);
+    const Eigen::Isometry3d ref = gicpSteps(sweeps)[k];
     const double dt = (ours.translation() - ref.translation()).norm();
     const double dr = angleDeg(ours.linear() * ref.linear().transpose());
     std::printf(
@@ -82,5 +101,42 @@ TEST(Kitti, ConsecutiveStepsAgreeWithGicp) {
     EXPECT_GT(ref.translation().norm(), 0.3);  // the vehicle moves: no trivial agreement
     EXPECT_LT(dt, 0.05) << "step " << k;
     EXPECT_LT(dr, 0.2) << "step " << k;
+  }
+}
+
+// The offline tool on the real scans (converted to a bag by ll3d_kitti_to_bag): a 6-pose
+// trajectory whose steps agree with GICP like the core's do.
+TEST(Kitti, OfflineToolTrajectoryAgreesWithGicp) {
+  const std::vector<PointVector> sweeps = loadSweeps();
+  char tmpl[] = "/tmp/ll3d_kitti_XXXXXX";
+  const std::string dir = mkdtemp(tmpl);
+  const std::string bag = dir + "/kitti.bag", tum = dir + "/kitti.tum";
+  ASSERT_EQ(std::system((std::string(LL3D_KITTI_TO_BAG) + " " + io::sharedDataDir() +
+                         "/kitti_00_scans " + bag + " > /dev/null 2>&1")
+                            .c_str()),
+            0);
+  ASSERT_EQ(std::system((std::string(LL3D_ALIGN_BAG) + " " + bag + " --out " + tum +
+                         " --no-gravity --quiet > /dev/null 2>&1")
+                            .c_str()),
+            0);
+  std::ifstream f(tum);
+  std::vector<Eigen::Isometry3d> poses;
+  std::string line;
+  while (std::getline(f, line)) {
+    if (line.empty() || line[0] == '#') continue;
+    std::istringstream in(line);
+    double t, x, y, z, qx, qy, qz, qw;
+    ASSERT_TRUE(in >> t >> x >> y >> z >> qx >> qy >> qz >> qw) << line;
+    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+    T.linear() = Eigen::Quaterniond(qw, qx, qy, qz).normalized().toRotationMatrix();
+    T.translation() = Eigen::Vector3d(x, y, z);
+    poses.push_back(T);
+  }
+  ASSERT_EQ(poses.size(), 6u);
+  for (int k = 1; k < 6; ++k) {
+    const Eigen::Isometry3d ours = poses[k - 1].inverse() * poses[k];
+    const Eigen::Isometry3d& ref = gicpSteps(sweeps)[k];
+    EXPECT_LT((ours.translation() - ref.translation()).norm(), 0.05) << "step " << k;
+    EXPECT_LT(angleDeg(ours.linear() * ref.linear().transpose()), 0.2) << "step " << k;
   }
 }

@@ -3,6 +3,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 #include <sstream>
 
 #include <sensor_msgs/PointField.h>
@@ -54,8 +55,8 @@ std::string findField(const sensor_msgs::PointCloud2& msg, const char* name, Coo
 
 // Bounds-checked read of one coordinate at byte `pos` of `data` (pos is already the point's
 // start plus the field's offset). The layout checks make the bound hold; it is checked anyway.
-inline bool readCoord(const std::vector<std::uint8_t>& data, std::uint64_t pos,
-                      const CoordField& f, float* value) {
+inline bool readCoord(const std::vector<std::uint8_t>& data, std::uint64_t pos, const CoordField& f,
+                      float* value) {
   if (pos > data.size() || data.size() - pos < f.size) return false;
   if (f.datatype == sensor_msgs::PointField::FLOAT32) {
     std::memcpy(value, data.data() + pos, sizeof(float));
@@ -64,7 +65,7 @@ inline bool readCoord(const std::vector<std::uint8_t>& data, std::uint64_t pos,
     std::memcpy(&d, data.data() + pos, sizeof(double));
     // Out of float range becomes ±inf (and is skipped as non-finite), never UB.
     *value = std::isfinite(d) && std::fabs(d) <= 3.0e38 ? static_cast<float>(d)
-                                                          : std::numeric_limits<float>::infinity();
+                                                        : std::numeric_limits<float>::infinity();
   }
   return true;
 }

@@ -1,0 +1,45 @@
+# ll3d_aligner parameters (private to the nodelet). Values equal the in-class defaults of
+# GridParams / AlignerParams / TrackerParams (include/ll3d_aligner/core/) and RosSettings
+# (include/ll3d_aligner/ros/aligner_ros.hpp); a parameter left out takes that default.
+# A bad value stops the nodelet with a ROS_FATAL naming the parameter and its allowed range.
+
+# ---- voxel grid (GridParams) ----
+voxel_size: 0.5            # s, voxel edge [m] (> 0); l = sqrt(3)*s is the voxel diagonal (eq. 2)
+half_extent_xy: 50.0       # x/y half-width of the box that follows the vehicle [m] (>= voxel_size)
+z_min: -20.0               # lower z bound of the volume, grid frame [m]
+z_max: 30.0                # upper z bound of the volume, grid frame [m] (z_max - z_min >= voxel_size)
+min_points: 5              # points a voxel needs before it may hold a surfel [count] (>= 3)
+max_planarity_ratio: 0.1   # surfel valid when lambda0 < ratio * lambda1 [-] (in (0, 1])
+max_points_per_voxel: 100  # cap on a voxel's point weight, then moving average [count] (>= min_points)
+
+# ---- ICP (AlignerParams) ----
+max_iterations: 50             # closed-form steps per sweep, both stages [count] (1..10000)
+translation_tolerance: 1.0e-4  # stop when a step moves T by less than this [m] (> 0) ...
+rotation_tolerance: 1.0e-5     # ... and rotates it by less than this [rad] (> 0)
+pitch_roll_weight: 10.0        # lambda of eq. 13 [m^2 per point per unit of (1 - zeta)] (0..1; 0 = off)
+max_alignment_points: 10000    # points used for alignment (all are inserted) [count] (>= 0; 0 = all)
+gate_distance: 0.0             # second-stage point-to-surfel gate [m] (>= 0; 0 = no second stage)
+accelerate: true               # Besl & McKay accelerated ICP [bool]
+subsample_seed: 1              # seed of the deterministic alignment subset [-] (>= 0)
+
+# ---- per-sweep pipeline (TrackerParams) ----
+min_inlier_fraction: 0.3       # quality gate: |I|/N below this is not inserted [-] (0..1)
+min_relative_inlier_fraction: 0.7  # quality gate: |I|/N below this fraction of the running mean of accepted sweeps [-] (0..1)
+max_residual_rms: 0.15         # quality gate: RMS point-to-surfel distance of the associated points [m] (> 0)
+max_jump_translation: 2.0      # quality gate: max distance from the prediction [m] (> 0)
+max_jump_rotation: 0.17        # quality gate: max rotation from the prediction [rad] (0..pi)
+require_convergence: true      # quality gate: reject sweeps stopped by max_iterations [bool]
+coarse_levels: 3               # coarse-to-fine start on grids coarsened by 2^L..2 when no velocity [levels] (0..4; 0 = off)
+degeneracy_threshold: 0.005    # directions with information eigenvalue (H/N) below this follow the prediction [-] (0..1; 0 = off)
+max_consecutive_failures: 10   # rejected sweeps in a row before the grid is rebuilt [count] (>= 1)
+
+# ---- ROS (RosSettings) ----
+grid_frame: grid               # frame of the grid; tf parent this node publishes [frame id]
+gravity_frame: local_utm       # frame whose z is opposite to gravity; "" = no regularizer [frame id]
+publish_tf: true               # broadcast grid -> cloud frame (or publish_child_frame) [bool]
+publish_child_frame: ""        # "" = cloud frame; else grid -> this frame (root of the cloud's tree) [frame id]
+odom_frame: ""                 # "" = constant-velocity prediction; else odometry hint from tf [frame id]
+tf_timeout: 0.05               # wait for each tf lookup at most this [s] (0..10)
+path_length: 1000              # poses kept in ~path [count] (1..1000000)
+surfels_rate: 1.0              # ~surfels publication rate [Hz] (0..100; 0 = off)
+queue_size: 2                  # subscriber queue of metaspin [messages] (1..100)

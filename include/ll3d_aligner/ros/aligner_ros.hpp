@@ -1,0 +1,137 @@
+// The ROS layer of the aligner: parameters, the metaspin subscription, tf2 in and out, the debug
+// outputs and the diagnostics around one ll3d_aligner::Tracker. The nodelet and the node
+// executable both run this class (one code path).
+//
+// Threading: the subscription callback only stores the newest metaspin in a one-slot mailbox and
+// returns; a worker thread owned by this class processes the mailbox. A metaspin that is still in
+// the mailbox when a newer one arrives (the aligner was busy) is overwritten and counted in the
+// "frames dropped (aligner busy)" diagnostic. Messages that roscpp drops from the subscriber
+// queue (queue_size) are not visible to us; the callback is O(1), so that queue does not fill up.
+#pragma once
+
+#include <atomic>
+#include <condition_variable>
+#include <cstdint>
+#include <deque>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include <diagnostic_updater/diagnostic_updater.h>
+#include <geometry_msgs/PoseStamped.h>
+#include <ros/ros.h>
+#include <sensor_msgs/PointCloud2.h>
+#include <std_srvs/Trigger.h>
+#include <tf2_ros/buffer.h>
+#include <tf2_ros/transform_broadcaster.h>
+#include <tf2_ros/transform_listener.h>
+
+#include "ll3d_aligner/core/tracker.hpp"
+
+namespace ll3d_aligner {
+
+/// ROS-side settings (the core's settings live in GridParams, AlignerParams, TrackerParams).
+struct RosSettings {
+  std::string grid_frame = "grid";          ///< frame of the voxel grid (tf parent we publish)
+  std::string gravity_frame = "local_utm";  ///< z opposite to gravity; "" = no regularizer
+  bool publish_tf = true;                   ///< broadcast grid → cloud frame (or child)
+  std::string publish_child_frame;          ///< "" = the cloud frame; else grid → this frame
+  std::string odom_frame;                   ///< "" = constant-velocity prediction
+  double tf_timeout = 0.05;                 ///< wait for each tf lookup at most this [s]
+  int path_length = 1000;                   ///< poses kept in ~path
+  double surfels_rate = 1.0;                ///< ~surfels publication rate [Hz]; 0 = off
+  int queue_size = 2;                       ///< subscriber queue of metaspin
+};
+
+/// Every setting of the node.
+struct AlignerRosParams {
+  GridParams grid;
+  AlignerParams aligner;
+  TrackerParams tracker;
+  RosSettings ros;
+  std::vector<std::string> unknown;  ///< private parameters set but not read by loadParams
+};
+
+/// Reads every parameter from `pnh` (the structs' in-class values are the defaults; parameter
+/// names are the field names) and validates them. Throws std::invalid_argument naming the
+/// parameter and its allowed range.
+AlignerRosParams loadParams(const ros::NodeHandle& pnh);
+
+/// The private parameter names loadParams reads (plus those of the diagnostic updater and the
+/// nodelet loader that share the namespace).
+const std::vector<std::string>& parameterNames();
+
+class AlignerRos {
+ public:
+  /// Topics are relative to `nh`, parameters and debug outputs private to `pnh`.
+  /// Throws std::invalid_argument (after ROS_FATAL) on a bad parameter.
+  AlignerRos(ros::NodeHandle nh, ros::NodeHandle pnh);
+  ~AlignerRos();
+  AlignerRos(const AlignerRos&) = delete;
+  AlignerRos& operator=(const AlignerRos&) = delete;
+
+ private:
+  void cloudCallback(const sensor_msgs::PointCloud2ConstPtr& msg);
+  void workerLoop();
+  void processCloud(const sensor_msgs::PointCloud2& msg);
+  std::optional<Eigen::Vector3d> lookupGravity(const std::string& cloud_frame,
+                                               const ros::Time& stamp);
+  std::optional<Eigen::Isometry3d> lookupMotionHint(const std::string& cloud_frame,
+                                                    const ros::Time& stamp);
+  bool publishOutputs(const sensor_msgs::PointCloud2& msg, const PointVector& points,
+                      const SweepResult& result);
+  void publishSurfels(const ros::Time& stamp);
+  bool resetService(std_srvs::Trigger::Request& req, std_srvs::Trigger::Response& res);
+  void diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat);
+
+  ros::NodeHandle nh_, pnh_;
+  const AlignerRosParams params_;
+  const RosSettings& settings_;
+
+  tf2_ros::Buffer tf_buffer_;
+  std::unique_ptr<tf2_ros::TransformListener> tf_listener_;
+  tf2_ros::TransformBroadcaster tf_broadcaster_;
+  ros::Subscriber cloud_sub_;
+  ros::Publisher pose_pub_, cloud_pub_, surfels_pub_, path_pub_;
+  ros::ServiceServer reset_srv_;
+  diagnostic_updater::Updater updater_;
+  ros::Timer diag_timer_;
+
+  // Mailbox between the callback and the worker.
+  std::mutex mailbox_mutex_;
+  std::condition_variable mailbox_cv_;
+  sensor_msgs::PointCloud2ConstPtr mailbox_;
+  bool stop_ = false;
+  std::thread worker_;
+
+  // Tracker state: touched by the worker and by the reset service.
+  std::mutex tracker_mutex_;
+  Tracker tracker_;
+  std::string cloud_frame_;  // frame of the sweeps the grid was built from
+  ros::Time prev_stamp_;     // stamp of the tracker's last sweep (for the odometry hint)
+  std::deque<geometry_msgs::PoseStamped> path_;
+  ros::Time last_surfels_;
+
+  // Figures for /diagnostics (guarded by stats_mutex_).
+  struct Stats {
+    std::uint64_t received = 0, processed = 0, dropped = 0, rejected_messages = 0;
+    std::uint64_t aligned = 0, rejected_sweeps = 0, resets = 0, tf_failures = 0;
+    std::uint64_t processed_at_last_diag = 0;
+    ros::WallTime last_diag;
+    double latency = 0.0;
+    int iterations = 0;
+    double inlier_fraction = 0.0, cost = 0.0, process_seconds = 0.0;
+    bool regularized = false, gravity_ok = false, have_sweep = false;
+    std::size_t points = 0, non_finite = 0;
+    std::size_t voxels = 0, surfels = 0, memory_bytes = 0;
+    std::string last_status, last_error;
+    bool error_since_diag = false;
+  };
+  std::mutex stats_mutex_;
+  Stats stats_;
+};
+
+}  // namespace ll3d_aligner

@@ -1,0 +1,564 @@
+#include "ll3d_aligner/ros/aligner_ros.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <sstream>
+#include <stdexcept>
+
+#include <nav_msgs/Path.h>
+#include <tf2/exceptions.h>
+#include <visualization_msgs/MarkerArray.h>
+#include <boost/make_shared.hpp>
+
+#include "ll3d_aligner/ros/conversions.hpp"
+
+namespace ll3d_aligner {
+
+namespace {
+
+const char* typeName(bool) { return "a boolean"; }
+const char* typeName(double) { return "a number"; }
+const char* typeName(const std::string&) { return "a string"; }
+
+// Reads ~name into *value when it is set; *value keeps its (in-class) default otherwise. A value
+// of the wrong type is an error, not a silent fallback to the default.
+template <typename T>
+void readParam(const ros::NodeHandle& pnh, const std::string& name, T* value) {
+  if (!pnh.hasParam(name)) return;
+  if (!pnh.getParam(name, *value)) {
+    throw std::invalid_argument("parameter " + pnh.resolveName(name) + " must be " +
+                                typeName(*value));
+  }
+}
+
+// roscpp rounds a double to an int parameter silently: insist on an XML-RPC integer.
+template <>
+void readParam<int>(const ros::NodeHandle& pnh, const std::string& name, int* value) {
+  XmlRpc::XmlRpcValue v;
+  if (!pnh.getParam(name, v)) return;
+  if (v.getType() != XmlRpc::XmlRpcValue::TypeInt) {
+    throw std::invalid_argument("parameter " + pnh.resolveName(name) + " must be an integer");
+  }
+  *value = static_cast<int>(v);
+}
+
+void check(bool ok, const ros::NodeHandle& pnh, const std::string& name, const std::string& range) {
+  if (!ok) throw std::invalid_argument("parameter " + pnh.resolveName(name) + " must be " + range);
+}
+
+bool validFrame(const std::string& f) { return !f.empty() && f[0] != '/'; }
+
+std::string describe(SweepResult::Status s) {
+  switch (s) {
+    case SweepResult::Status::kStarted:
+      return "started";
+    case SweepResult::Status::kAligned:
+      return "aligned";
+    case SweepResult::Status::kRejected:
+      return "rejected";
+    case SweepResult::Status::kSkipped:
+      return "skipped";
+  }
+  return "?";
+}
+
+}  // namespace
+
+AlignerRosParams loadParams(const ros::NodeHandle& pnh) {
+  AlignerRosParams p;
+  // Core parameters: names are the struct field names; defaults are the structs' values.
+  GridParams& g = p.grid;
+  readParam(pnh, "voxel_size", &g.voxel_size);
+  readParam(pnh, "half_extent_xy", &g.half_extent_xy);
+  readParam(pnh, "z_min", &g.z_min);
+  readParam(pnh, "z_max", &g.z_max);
+  readParam(pnh, "min_points", &g.min_points);
+  readParam(pnh, "max_planarity_ratio", &g.max_planarity_ratio);
+  readParam(pnh, "max_points_per_voxel", &g.max_points_per_voxel);
+  AlignerParams& a = p.aligner;
+  readParam(pnh, "max_iterations", &a.max_iterations);
+  readParam(pnh, "translation_tolerance", &a.translation_tolerance);
+  readParam(pnh, "rotation_tolerance", &a.rotation_tolerance);
+  readParam(pnh, "pitch_roll_weight", &a.pitch_roll_weight);
+  readParam(pnh, "max_alignment_points", &a.max_alignment_points);
+  readParam(pnh, "gate_distance", &a.gate_distance);
+  readParam(pnh, "accelerate", &a.accelerate);
+  int seed = static_cast<int>(a.subsample_seed);
+  readParam(pnh, "subsample_seed", &seed);
+  check(seed >= 0, pnh, "subsample_seed", "an integer >= 0");
+  a.subsample_seed = static_cast<std::uint32_t>(seed);
+  TrackerParams& t = p.tracker;
+  readParam(pnh, "min_inlier_fraction", &t.min_inlier_fraction);
+  readParam(pnh, "min_relative_inlier_fraction", &t.min_relative_inlier_fraction);
+  readParam(pnh, "max_residual_rms", &t.max_residual_rms);
+  readParam(pnh, "max_jump_translation", &t.max_jump_translation);
+  readParam(pnh, "max_jump_rotation", &t.max_jump_rotation);
+  readParam(pnh, "require_convergence", &t.require_convergence);
+  readParam(pnh, "coarse_levels", &t.coarse_levels);
+  readParam(pnh, "degeneracy_threshold", &t.degeneracy_threshold);
+  readParam(pnh, "max_consecutive_failures", &t.max_consecutive_failures);
+  for (const std::string& err : {validate(g), validate(a), validate(t)}) {
+    // The core's messages start with the field name, which is the parameter name.
+    if (!err.empty()) throw std::invalid_argument("parameter " + pnh.getNamespace() + "/" + err);
+  }
+
+  RosSettings& r = p.ros;
+  readParam(pnh, "grid_frame", &r.grid_frame);
+  readParam(pnh, "gravity_frame", &r.gravity_frame);
+  readParam(pnh, "publish_tf", &r.publish_tf);
+  readParam(pnh, "publish_child_frame", &r.publish_child_frame);
+  readParam(pnh, "odom_frame", &r.odom_frame);
+  readParam(pnh, "tf_timeout", &r.tf_timeout);
+  readParam(pnh, "path_length", &r.path_length);
+  readParam(pnh, "surfels_rate", &r.surfels_rate);
+  readParam(pnh, "queue_size", &r.queue_size);
+  check(validFrame(r.grid_frame), pnh, "grid_frame", "a non-empty frame id without leading '/'");
+  check(r.gravity_frame.empty() || validFrame(r.gravity_frame), pnh, "gravity_frame",
+        "\"\" (no gravity) or a frame id without leading '/'");
+  check(r.gravity_frame != r.grid_frame, pnh, "gravity_frame", "different from grid_frame");
+  check(r.publish_child_frame.empty() || validFrame(r.publish_child_frame), pnh,
+        "publish_child_frame", "\"\" (the cloud frame) or a frame id without leading '/'");
+  check(r.publish_child_frame != r.grid_frame, pnh, "publish_child_frame",
+        "different from grid_frame");
+  check(r.odom_frame.empty() || validFrame(r.odom_frame), pnh, "odom_frame",
+        "\"\" (constant velocity) or a frame id without leading '/'");
+  check(r.odom_frame != r.grid_frame, pnh, "odom_frame", "different from grid_frame");
+  check(std::isfinite(r.tf_timeout) && r.tf_timeout >= 0.0 && r.tf_timeout <= 10.0, pnh,
+        "tf_timeout", "in [0, 10] s");
+  check(r.path_length >= 1 && r.path_length <= 1000000, pnh, "path_length", "in [1, 1000000]");
+  check(std::isfinite(r.surfels_rate) && r.surfels_rate >= 0.0 && r.surfels_rate <= 100.0, pnh,
+        "surfels_rate", "in [0, 100] Hz (0 = off)");
+  check(r.queue_size >= 1 && r.queue_size <= 100, pnh, "queue_size", "in [1, 100]");
+
+  // A misspelt parameter would silently keep its default: name the ones nobody reads.
+  std::vector<std::string> all;
+  const std::string prefix = pnh.getNamespace() + "/";
+  const std::vector<std::string>& known = parameterNames();
+  if (ros::param::getParamNames(all)) {
+    for (const std::string& name : all) {
+      if (name.compare(0, prefix.size(), prefix) != 0) continue;
+      const std::string key =
+          name.substr(prefix.size(), name.find('/', prefix.size()) - prefix.size());
+      if (std::find(known.begin(), known.end(), key) == known.end() &&
+          std::find(p.unknown.begin(), p.unknown.end(), key) == p.unknown.end()) {
+        p.unknown.push_back(key);
+      }
+    }
+  }
+  return p;
+}
+
+const std::vector<std::string>& parameterNames() {
+  static const std::vector<std::string> names = {
+      // GridParams
+      "voxel_size", "half_extent_xy", "z_min", "z_max", "min_points", "max_planarity_ratio",
+      "max_points_per_voxel",
+      // AlignerParams
+      "max_iterations", "translation_tolerance", "rotation_tolerance", "pitch_roll_weight",
+      "max_alignment_points", "gate_distance", "accelerate", "subsample_seed",
+      // TrackerParams
+      "min_inlier_fraction", "min_relative_inlier_fraction", "max_residual_rms",
+      "max_jump_translation", "max_jump_rotation", "require_convergence", "coarse_levels",
+      "degeneracy_threshold", "max_consecutive_failures",
+      // RosSettings
+      "grid_frame", "gravity_frame", "publish_tf", "publish_child_frame", "odom_frame",
+      "tf_timeout", "path_length", "surfels_rate", "queue_size",
+      // read by others in the same private namespace
+      "diagnostic_period", "num_worker_threads"};
+  return names;
+}
+
+namespace {
+AlignerRosParams loadParamsOrFatal(const ros::NodeHandle& pnh) {
+  try {
+    AlignerRosParams p = loadParams(pnh);
+    for (const std::string& key : p.unknown) {
+      ROS_WARN("%s: unknown parameter ~%s is ignored (misspelt?)", pnh.getNamespace().c_str(),
+               key.c_str());
+    }
+    return p;
+  } catch (const std::invalid_argument& e) {
+    ROS_FATAL("%s: %s; refusing to start", pnh.getNamespace().c_str(), e.what());
+    throw;
+  }
+}
+}  // namespace
+
+AlignerRos::AlignerRos(ros::NodeHandle nh, ros::NodeHandle pnh)
+    : nh_(nh),
+      pnh_(pnh),
+      params_(loadParamsOrFatal(pnh)),
+      settings_(params_.ros),
+      updater_(nh, pnh, pnh.getNamespace()),
+      tracker_(params_.grid, params_.aligner, params_.tracker) {
+  tf_listener_ = std::make_unique<tf2_ros::TransformListener>(tf_buffer_, nh_, true);
+  pose_pub_ = pnh_.advertise<geometry_msgs::PoseStamped>("pose", 10);
+  cloud_pub_ = pnh_.advertise<sensor_msgs::PointCloud2>("aligned_cloud", 2);
+  surfels_pub_ = pnh_.advertise<visualization_msgs::MarkerArray>("surfels", 1);
+  path_pub_ = pnh_.advertise<nav_msgs::Path>("path", 1);
+  reset_srv_ = pnh_.advertiseService("reset", &AlignerRos::resetService, this);
+
+  updater_.setHardwareID("none");
+  updater_.add("aligner", this, &AlignerRos::diagnose);
+  stats_.last_diag = ros::WallTime::now();
+  diag_timer_ =
+      nh_.createTimer(ros::Duration(0.1), [this](const ros::TimerEvent&) { updater_.update(); });
+
+  worker_ = std::thread(&AlignerRos::workerLoop, this);
+  cloud_sub_ = nh_.subscribe("metaspin", static_cast<std::uint32_t>(settings_.queue_size),
+                             &AlignerRos::cloudCallback, this);
+  ROS_INFO("%s: aligning %s into frame '%s' (gravity from '%s', %s prediction)",
+           pnh_.getNamespace().c_str(), cloud_sub_.getTopic().c_str(), settings_.grid_frame.c_str(),
+           settings_.gravity_frame.empty() ? "nowhere" : settings_.gravity_frame.c_str(),
+           settings_.odom_frame.empty() ? "constant-velocity" : settings_.odom_frame.c_str());
+}
+
+AlignerRos::~AlignerRos() {
+  cloud_sub_.shutdown();
+  diag_timer_.stop();
+  {
+    std::lock_guard<std::mutex> lock(mailbox_mutex_);
+    stop_ = true;
+  }
+  mailbox_cv_.notify_all();
+  if (worker_.joinable()) worker_.join();
+}
+
+void AlignerRos::cloudCallback(const sensor_msgs::PointCloud2ConstPtr& msg) {
+  bool overwritten = false;
+  {
+    std::lock_guard<std::mutex> lock(mailbox_mutex_);
+    overwritten = static_cast<bool>(mailbox_);
+    mailbox_ = msg;
+  }
+  mailbox_cv_.notify_one();
+  std::lock_guard<std::mutex> lock(stats_mutex_);
+  ++stats_.received;
+  if (overwritten) {
+    ++stats_.dropped;
+    ROS_WARN_THROTTLE(5.0, "%s: aligner busy: a metaspin was dropped (%llu so far)",
+                      pnh_.getNamespace().c_str(), static_cast<unsigned long long>(stats_.dropped));
+  }
+}
+
+void AlignerRos::workerLoop() {
+  for (;;) {
+    sensor_msgs::PointCloud2ConstPtr msg;
+    {
+      std::unique_lock<std::mutex> lock(mailbox_mutex_);
+      mailbox_cv_.wait(lock, [this] { return stop_ || mailbox_; });
+      if (stop_) return;
+      msg.swap(mailbox_);
+    }
+    try {
+      processCloud(*msg);
+    } catch (const std::exception& e) {
+      // Nothing in processCloud should throw; a bug here must not take the manager down.
+      ROS_ERROR_THROTTLE(1.0, "%s: unexpected error while processing a metaspin: %s",
+                         pnh_.getNamespace().c_str(), e.what());
+    }
+  }
+}
+
+std::optional<Eigen::Vector3d> AlignerRos::lookupGravity(const std::string& cloud_frame,
+                                                         const ros::Time& stamp) {
+  if (settings_.gravity_frame.empty()) return std::nullopt;
+  try {
+    const geometry_msgs::TransformStamped t = tf_buffer_.lookupTransform(
+        settings_.gravity_frame, cloud_frame, stamp, ros::Duration(settings_.tf_timeout));
+    // u = (R_C^L)ᵀ ẑ: the gravity frame's up axis in cloud coordinates (eq. 9; frames.md).
+    const Eigen::Vector3d u = toEigen(t.transform).linear().row(2).transpose();
+    if (u.allFinite()) return u;
+  } catch (const tf2::TransformException& e) {
+    ROS_WARN_THROTTLE(5.0,
+                      "%s: no gravity reference %s -> %s at %.3f (%s): aligning without the "
+                      "pitch/roll regularizer",
+                      pnh_.getNamespace().c_str(), settings_.gravity_frame.c_str(),
+                      cloud_frame.c_str(), stamp.toSec(), e.what());
+  }
+  return std::nullopt;
+}
+
+std::optional<Eigen::Isometry3d> AlignerRos::lookupMotionHint(const std::string& cloud_frame,
+                                                              const ros::Time& stamp) {
+  if (settings_.odom_frame.empty() || !tracker_.started()) return std::nullopt;
+  try {
+    // cloud_prev_from_cloud through the odometry frame (tf2's time-travel lookup).
+    const geometry_msgs::TransformStamped t =
+        tf_buffer_.lookupTransform(cloud_frame, prev_stamp_, cloud_frame, stamp,
+                                   settings_.odom_frame, ros::Duration(settings_.tf_timeout));
+    return toEigen(t.transform);
+  } catch (const tf2::TransformException& e) {
+    ROS_WARN_THROTTLE(5.0, "%s: no odometry %s -> %s (%s): constant-velocity prediction",
+                      pnh_.getNamespace().c_str(), settings_.odom_frame.c_str(),
+                      cloud_frame.c_str(), e.what());
+  }
+  return std::nullopt;
+}
+
+void AlignerRos::processCloud(const sensor_msgs::PointCloud2& msg) {
+  const ros::WallTime t0 = ros::WallTime::now();
+  const std::string& frame = msg.header.frame_id;
+  const ros::Time stamp = msg.header.stamp;
+  PointVector points;
+  std::size_t non_finite = 0;
+  std::string error = readPointCloud2(msg, &points, &non_finite);
+  if (error.empty() && !validFrame(frame)) {
+    error = "header.frame_id '" + frame + "' is not a valid frame id";
+  } else if (error.empty() && (frame == settings_.grid_frame)) {
+    error = "header.frame_id is the grid frame '" + frame + "'";
+  } else if (error.empty() && points.empty()) {
+    // A valid but empty (or all non-finite) cloud: nothing to align or insert; it is not given
+    // to the Tracker, so that it neither publishes a dead-reckoned pose nor counts a failure.
+    error = "no finite point (" + std::to_string(non_finite) + " non-finite skipped)";
+  }
+  if (!error.empty()) {
+    ROS_ERROR_THROTTLE(1.0, "%s: metaspin rejected (frame '%s', stamp %.3f): %s",
+                       pnh_.getNamespace().c_str(), frame.c_str(), stamp.toSec(), error.c_str());
+    std::lock_guard<std::mutex> lock(stats_mutex_);
+    ++stats_.rejected_messages;
+    stats_.last_error = error;
+    stats_.error_since_diag = true;
+    return;
+  }
+
+  std::lock_guard<std::mutex> tracker_lock(tracker_mutex_);
+  if (tracker_.started() && frame != cloud_frame_) {
+    ROS_WARN("%s: metaspin frame changed from '%s' to '%s': grid reset",
+             pnh_.getNamespace().c_str(), cloud_frame_.c_str(), frame.c_str());
+    tracker_.reset();
+    path_.clear();
+  }
+  cloud_frame_ = frame;
+  const std::optional<Eigen::Vector3d> up = lookupGravity(frame, stamp);
+  const std::optional<Eigen::Isometry3d> hint = lookupMotionHint(frame, stamp);
+  const SweepResult result = tracker_.process(points, stamp.toSec(), up, hint);
+  if (result.reset) {
+    ROS_WARN("%s: %s", pnh_.getNamespace().c_str(), result.message.c_str());
+    path_.clear();
+  }
+  const bool published = result.status != SweepResult::Status::kSkipped &&
+                         !(result.status == SweepResult::Status::kRejected && result.reset);
+  if (result.status == SweepResult::Status::kSkipped) {
+    ROS_WARN_THROTTLE(5.0, "%s: metaspin skipped: %s", pnh_.getNamespace().c_str(),
+                      result.message.c_str());
+  } else if (result.status == SweepResult::Status::kRejected) {
+    ROS_WARN_THROTTLE(1.0, "%s: sweep not inserted (quality gate): %s", pnh_.getNamespace().c_str(),
+                      result.message.c_str());
+  }
+  if (tracker_.started()) prev_stamp_ = stamp;
+  bool tf_ok = true;
+  if (published) {
+    path_.emplace_back();
+    path_.back().header.stamp = stamp;
+    path_.back().header.frame_id = settings_.grid_frame;
+    path_.back().pose = toPoseMsg(result.grid_from_cloud);
+    while (path_.size() > static_cast<std::size_t>(settings_.path_length)) path_.pop_front();
+    tf_ok = publishOutputs(msg, points, result);
+  }
+
+  std::lock_guard<std::mutex> lock(stats_mutex_);
+  Stats& s = stats_;
+  ++s.processed;
+  s.have_sweep = true;
+  s.latency = (ros::Time::now() - stamp).toSec();
+  s.process_seconds = (ros::WallTime::now() - t0).toSec();
+  s.iterations = result.alignment.iterations;
+  s.inlier_fraction = result.alignment.inlier_fraction;
+  s.cost = result.alignment.cost;
+  s.regularized = result.alignment.regularized;
+  s.gravity_ok = up.has_value();
+  s.points = points.size();
+  s.non_finite = non_finite;
+  s.aligned = tracker_.sweepsAligned();
+  s.rejected_sweeps = tracker_.sweepsRejected();
+  s.resets = tracker_.resets();
+  if (!tf_ok) ++s.tf_failures;
+  s.voxels = tracker_.grid().numVoxels();
+  s.surfels = tracker_.grid().numSurfels();
+  s.memory_bytes = tracker_.grid().memoryBytes();
+  s.last_status = describe(result.status) + (result.message.empty() ? "" : ": " + result.message);
+}
+
+bool AlignerRos::publishOutputs(const sensor_msgs::PointCloud2& msg, const PointVector& points,
+                                const SweepResult& result) {
+  const ros::Time stamp = msg.header.stamp;
+  const std::string& frame = msg.header.frame_id;
+  const Eigen::Isometry3d& grid_from_cloud = result.grid_from_cloud;
+  bool tf_ok = true;
+  if (settings_.publish_tf) {
+    geometry_msgs::TransformStamped t;
+    t.header.stamp = stamp;
+    t.header.frame_id = settings_.grid_frame;
+    if (settings_.publish_child_frame.empty() || settings_.publish_child_frame == frame) {
+      std::string parent;
+      if (tf_buffer_._getParent(frame, stamp, parent) && parent != settings_.grid_frame) {
+        ROS_WARN_ONCE(
+            "%s: frame '%s' already has the tf parent '%s'; publishing grid -> '%s' gives it two "
+            "parents. Set publish_child_frame to the root of its tree.",
+            pnh_.getNamespace().c_str(), frame.c_str(), parent.c_str(), frame.c_str());
+      }
+      t.child_frame_id = frame;
+      t.transform = toTransformMsg(grid_from_cloud);
+    } else {
+      // grid_from_child = grid_from_cloud · (child_from_cloud)⁻¹ (frames.md, one-parent rule).
+      try {
+        const geometry_msgs::TransformStamped c = tf_buffer_.lookupTransform(
+            settings_.publish_child_frame, frame, stamp, ros::Duration(settings_.tf_timeout));
+        t.child_frame_id = settings_.publish_child_frame;
+        t.transform = toTransformMsg(grid_from_cloud * toEigen(c.transform).inverse());
+      } catch (const tf2::TransformException& e) {
+        ROS_WARN_THROTTLE(5.0, "%s: cannot publish %s -> %s: no tf %s -> %s at %.3f (%s)",
+                          pnh_.getNamespace().c_str(), settings_.grid_frame.c_str(),
+                          settings_.publish_child_frame.c_str(),
+                          settings_.publish_child_frame.c_str(), frame.c_str(), stamp.toSec(),
+                          e.what());
+        tf_ok = false;
+      }
+    }
+    if (tf_ok) tf_broadcaster_.sendTransform(t);
+  }
+
+  std_msgs::Header header;
+  header.stamp = stamp;
+  header.frame_id = settings_.grid_frame;
+  if (pose_pub_.getNumSubscribers() > 0) {
+    auto pose = boost::make_shared<geometry_msgs::PoseStamped>();
+    pose->header = header;
+    pose->pose = toPoseMsg(grid_from_cloud);
+    pose_pub_.publish(pose);
+  }
+  if (cloud_pub_.getNumSubscribers() > 0) {
+    auto cloud = boost::make_shared<sensor_msgs::PointCloud2>();
+    writePointCloud2(points, grid_from_cloud, header, cloud.get());
+    cloud_pub_.publish(cloud);
+  }
+  if (path_pub_.getNumSubscribers() > 0) {
+    auto path = boost::make_shared<nav_msgs::Path>();
+    path->header = header;
+    path->poses.assign(path_.begin(), path_.end());
+    path_pub_.publish(path);
+  }
+  if (settings_.surfels_rate > 0.0 && surfels_pub_.getNumSubscribers() > 0 &&
+      (last_surfels_.isZero() || stamp < last_surfels_ ||
+       (stamp - last_surfels_).toSec() >= 1.0 / settings_.surfels_rate)) {
+    last_surfels_ = stamp;
+    publishSurfels(stamp);
+  }
+  return tf_ok;
+}
+
+void AlignerRos::publishSurfels(const ros::Time& stamp) {
+  // One TRIANGLE_LIST marker: each surfel is a square of 0.8·s in its plane, centred on the
+  // voxel's mean projected onto the plane, coloured by |normal| (x red, y green, z blue).
+  const VoxelGrid& grid = tracker_.grid();
+  auto array = boost::make_shared<visualization_msgs::MarkerArray>();
+  array->markers.resize(1);
+  visualization_msgs::Marker& m = array->markers[0];
+  m.header.stamp = stamp;
+  m.header.frame_id = settings_.grid_frame;
+  m.ns = "surfels";
+  m.id = 0;
+  m.type = visualization_msgs::Marker::TRIANGLE_LIST;
+  m.pose.orientation.w = 1.0;
+  m.scale.x = m.scale.y = m.scale.z = 1.0;
+  m.color.r = m.color.g = m.color.b = m.color.a = 1.0;
+  const double half = 0.4 * grid.voxelSize();
+  const std::vector<VoxelMoments> voxels = grid.allVoxels();
+  m.points.reserve(6 * grid.numSurfels());
+  m.colors.reserve(6 * grid.numSurfels());
+  for (const VoxelMoments& v : voxels) {
+    if (!v.has_surfel) continue;
+    const std::optional<Eigen::Vector4d> plane = grid.surfelPlaneAt(v.mean);
+    if (!plane) continue;
+    const Eigen::Vector3d n = plane->head<3>();
+    const Eigen::Vector3d c = v.mean - (n.dot(v.mean) - (*plane)[3]) * n;
+    const Eigen::Vector3d a = n.unitOrthogonal() * half;
+    const Eigen::Vector3d b = n.cross(a);
+    const Eigen::Vector3d corners[6] = {c - a - b, c + a - b, c + a + b,
+                                        c - a - b, c + a + b, c - a + b};
+    std_msgs::ColorRGBA color;
+    color.r = static_cast<float>(std::fabs(n.x()));
+    color.g = static_cast<float>(std::fabs(n.y()));
+    color.b = static_cast<float>(std::fabs(n.z()));
+    color.a = 1.0f;
+    for (const Eigen::Vector3d& q : corners) {
+      geometry_msgs::Point p;
+      p.x = q.x();
+      p.y = q.y();
+      p.z = q.z();
+      m.points.push_back(p);
+      m.colors.push_back(color);
+    }
+  }
+  m.action =
+      m.points.empty() ? visualization_msgs::Marker::DELETE : visualization_msgs::Marker::ADD;
+  surfels_pub_.publish(array);
+}
+
+bool AlignerRos::resetService(std_srvs::Trigger::Request&, std_srvs::Trigger::Response& res) {
+  {
+    std::lock_guard<std::mutex> lock(tracker_mutex_);
+    tracker_.reset();
+    path_.clear();
+    std::lock_guard<std::mutex> stats_lock(stats_mutex_);
+    stats_.resets = tracker_.resets();
+    stats_.voxels = stats_.surfels = 0;
+  }
+  ROS_INFO("%s: grid reset on request", pnh_.getNamespace().c_str());
+  res.success = true;
+  res.message = "grid reset; the next metaspin starts a new grid";
+  return true;
+}
+
+void AlignerRos::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
+  std::lock_guard<std::mutex> lock(stats_mutex_);
+  Stats& s = stats_;
+  const ros::WallTime now = ros::WallTime::now();
+  const double dt = (now - s.last_diag).toSec();
+  const double rate =
+      dt > 0.0 ? static_cast<double>(s.processed - s.processed_at_last_diag) / dt : 0.0;
+  s.processed_at_last_diag = s.processed;
+  s.last_diag = now;
+
+  using diagnostic_msgs::DiagnosticStatus;
+  if (s.error_since_diag) {
+    stat.summaryf(DiagnosticStatus::WARN, "metaspin rejected: %s", s.last_error.c_str());
+  } else if (!s.have_sweep) {
+    stat.summary(DiagnosticStatus::WARN, "no metaspin processed yet");
+  } else if (s.last_status.rfind("aligned", 0) != 0 && s.last_status.rfind("started", 0) != 0) {
+    stat.summaryf(DiagnosticStatus::WARN, "last sweep %s", s.last_status.c_str());
+  } else if (!s.gravity_ok && !settings_.gravity_frame.empty()) {
+    stat.summary(DiagnosticStatus::WARN, "no gravity reference: pitch/roll regularizer off");
+  } else {
+    stat.summary(DiagnosticStatus::OK, "aligning");
+  }
+  s.error_since_diag = false;
+
+  stat.add("rate [Hz]", rate);
+  stat.add("latency [s]", s.latency);
+  stat.add("processing time [s]", s.process_seconds);
+  stat.add("iterations", s.iterations);
+  stat.add("inlier fraction |I|/N", s.inlier_fraction);
+  stat.add("cost [m^2]", s.cost);
+  stat.add("regularizer", s.regularized ? "on" : "off");
+  stat.add("gravity reference", s.gravity_ok ? "available" : "unavailable");
+  stat.add("points", s.points);
+  stat.add("non-finite points skipped", s.non_finite);
+  stat.add("last sweep", s.last_status);
+  stat.add("metaspins received", s.received);
+  stat.add("sweeps processed", s.processed);
+  stat.add("sweeps aligned", s.aligned);
+  stat.add("sweeps rejected", s.rejected_sweeps);
+  stat.add("frames dropped (aligner busy)", s.dropped);
+  stat.add("messages rejected", s.rejected_messages);
+  stat.add("last message error", s.last_error);
+  stat.add("tf publish failures", s.tf_failures);
+  stat.add("grid voxels", s.voxels);
+  stat.add("grid surfels", s.surfels);
+  stat.add("grid memory [bytes]", s.memory_bytes);
+  stat.add("resets", s.resets);
+}
+
+}  // namespace ll3d_aligner

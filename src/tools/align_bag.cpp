@@ -1,0 +1,247 @@
+// ll3d_align_bag: runs the aligner (the same core and parameters file as the nodelet) over a bag,
+// as fast as the CPU allows, without a ROS master. Writes the trajectory (TUM, grid_from_cloud)
+// and optionally a bag with the tf and the aligned clouds.
+#include <rosbag/bag.h>
+#include <rosbag/view.h>
+#include <tf2/buffer_core.h>
+#include <tf2/exceptions.h>
+#include <tf2_msgs/TFMessage.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <fstream>
+#include <string>
+#include <vector>
+
+#include <unistd.h>
+
+#include "ll3d_aligner/core/params.hpp"
+#include "ll3d_aligner/ros/conversions.hpp"
+
+using namespace ll3d_aligner;
+using Clock = std::chrono::steady_clock;
+
+namespace {
+
+void usage() {
+  std::fprintf(
+      stderr,
+      "usage: ll3d_align_bag IN.bag --out TRAJ.tum [--topic /metaspin] [--params aligner.yaml]\n"
+      "                      [--set NAME=VALUE ...] [--gravity-frame local_utm | --no-gravity]\n"
+      "                      [--odom-frame FRAME] [--out-bag OUT.bag] [--grid-frame grid] "
+      "[--quiet]\n"
+      "  TRAJ.tum: 'stamp tx ty tz qx qy qz qw' of grid_from_cloud per sweep.\n");
+}
+
+int fail(const std::string& m) {
+  std::fprintf(stderr, "ll3d_align_bag: %s\n", m.c_str());
+  return 1;
+}
+
+std::optional<Eigen::Isometry3d> lookup(const tf2::BufferCore& tf, const std::string& target,
+                                        const std::string& source, const ros::Time& t) {
+  try {
+    return toEigen(tf.lookupTransform(target, source, t).transform);
+  } catch (const tf2::TransformException&) {
+    return std::nullopt;
+  }
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string in, out, out_bag, topic = "/metaspin", params_file, gravity_frame = "local_utm",
+                                odom_frame, grid_frame = "grid";
+  bool quiet = false;
+  CoreParams params;
+  std::vector<std::string> sets;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto next = [&]() -> std::string {
+      if (i + 1 >= argc) {
+        usage();
+        std::exit(2);
+      }
+      return argv[++i];
+    };
+    if (a == "--out")
+      out = next();
+    else if (a == "--topic")
+      topic = next();
+    else if (a == "--params")
+      params_file = next();
+    else if (a == "--set")
+      sets.push_back(next());
+    else if (a == "--gravity-frame")
+      gravity_frame = next();
+    else if (a == "--no-gravity")
+      gravity_frame.clear();
+    else if (a == "--odom-frame")
+      odom_frame = next();
+    else if (a == "--out-bag")
+      out_bag = next();
+    else if (a == "--grid-frame")
+      grid_frame = next();
+    else if (a == "--quiet")
+      quiet = true;
+    else if (a == "-h" || a == "--help") {
+      usage();
+      return 0;
+    } else if (!a.empty() && a[0] != '-' && in.empty())
+      in = a;
+    else {
+      usage();
+      return 2;
+    }
+  }
+  if (in.empty() || out.empty()) {
+    usage();
+    return 2;
+  }
+  if (!params_file.empty()) {
+    const std::string e = loadParamsFile(params_file, &params);
+    if (!e.empty()) return fail(e);
+  }
+  for (const std::string& s : sets) {
+    const auto eq = s.find('=');
+    if (eq == std::string::npos) return fail("--set expects NAME=VALUE, got '" + s + "'");
+    const std::string e = setParam(&params, s.substr(0, eq), s.substr(eq + 1));
+    if (!e.empty()) return fail(e);
+  }
+  if (const std::string e = validate(params); !e.empty()) return fail("invalid parameter: " + e);
+
+  rosbag::Bag bag;
+  try {
+    bag.open(in, rosbag::bagmode::Read);
+  } catch (const std::exception& e) {
+    return fail("cannot open bag '" + in + "': " + e.what());
+  }
+  // The topic must exist and carry sensor_msgs/PointCloud2.
+  rosbag::View all(bag);
+  std::string topics;
+  bool found = false;
+  for (const rosbag::ConnectionInfo* c : all.getConnections()) {
+    topics += " " + c->topic + " (" + c->datatype + ")";
+    if (c->topic == topic) {
+      if (c->datatype != "sensor_msgs/PointCloud2")
+        return fail("topic '" + topic + "' carries " + c->datatype +
+                    ", not sensor_msgs/PointCloud2");
+      found = true;
+    }
+  }
+  if (!found) return fail("topic '" + topic + "' is not in '" + in + "'; it has:" + topics);
+
+  // All tf of the bag in one buffer (the bag's duration + margin of history).
+  const double duration = (all.getEndTime() - all.getBeginTime()).toSec();
+  tf2::BufferCore tf(ros::Duration(std::max(10.0, duration + 10.0)));
+  std::size_t tf_msgs = 0;
+  for (const rosbag::MessageInstance& m :
+       rosbag::View(bag, rosbag::TopicQuery(std::vector<std::string>{"/tf", "/tf_static"}))) {
+    const auto msg = m.instantiate<tf2_msgs::TFMessage>();
+    if (!msg) continue;
+    for (const auto& t : msg->transforms) tf.setTransform(t, "bag", m.getTopic() == "/tf_static");
+    ++tf_msgs;
+  }
+
+  std::ofstream traj(out);
+  if (!traj) return fail("cannot write '" + out + "'");
+  traj << "# stamp tx ty tz qx qy qz qw   (grid_from_cloud by ll3d_align_bag from " << in << ")\n";
+  traj.precision(9);
+  rosbag::Bag obag;
+  if (!out_bag.empty()) {
+    try {
+      obag.open(out_bag, rosbag::bagmode::Write);
+    } catch (const std::exception& e) {
+      return fail("cannot write bag '" + out_bag + "': " + e.what());
+    }
+  }
+
+  rosbag::View clouds(bag, rosbag::TopicQuery(topic));
+  const std::size_t total = clouds.size();
+  Tracker tracker(params.grid, params.aligner, params.tracker);
+  PointVector points;
+  std::vector<double> ms;
+  std::size_t done = 0, rejected_msgs = 0, no_gravity = 0;
+  std::optional<Eigen::Isometry3d> prev_odom;
+  const auto t_start = Clock::now();
+  for (const rosbag::MessageInstance& m : clouds) {
+    const auto cloud = m.instantiate<sensor_msgs::PointCloud2>();
+    ++done;
+    if (!cloud) continue;
+    std::size_t skipped = 0;
+    const std::string err = readPointCloud2(*cloud, &points, &skipped);
+    if (!err.empty()) {
+      ++rejected_msgs;
+      std::fprintf(stderr, "\nll3d_align_bag: message %zu rejected: %s\n", done, err.c_str());
+      continue;
+    }
+    const ros::Time stamp = cloud->header.stamp;
+    std::optional<Eigen::Vector3d> up;
+    if (!gravity_frame.empty()) {
+      if (const auto T = lookup(tf, gravity_frame, cloud->header.frame_id, stamp)) {
+        up = T->linear().transpose() * Eigen::Vector3d::UnitZ();  // u = R_L^C ẑ (eq. 9)
+      } else {
+        ++no_gravity;
+      }
+    }
+    std::optional<Eigen::Isometry3d> hint;
+    if (!odom_frame.empty()) {
+      const auto odom = lookup(tf, odom_frame, cloud->header.frame_id, stamp);
+      if (odom && prev_odom) hint = prev_odom->inverse() * *odom;
+      prev_odom = odom;
+    }
+    const auto t0 = Clock::now();
+    const SweepResult r = tracker.process(points, stamp.toSec(), up, hint);
+    ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
+    if (r.reset && !quiet) std::fprintf(stderr, "\nll3d_align_bag: %s\n", r.message.c_str());
+    if (r.status == SweepResult::Status::kSkipped) continue;
+    const Eigen::Isometry3d& T = r.grid_from_cloud;
+    const Eigen::Quaterniond q(T.linear());
+    traj << stamp.toSec() << ' ' << T.translation().x() << ' ' << T.translation().y() << ' '
+         << T.translation().z() << ' ' << q.x() << ' ' << q.y() << ' ' << q.z() << ' ' << q.w()
+         << '\n';
+    if (obag.isOpen()) {
+      tf2_msgs::TFMessage tfm;
+      geometry_msgs::TransformStamped ts;
+      ts.header.stamp = stamp;
+      ts.header.frame_id = grid_frame;
+      ts.child_frame_id = cloud->header.frame_id;
+      ts.transform = toTransformMsg(T);
+      tfm.transforms.push_back(ts);
+      obag.write("/tf", stamp, tfm);
+      sensor_msgs::PointCloud2 aligned;
+      std_msgs::Header h = cloud->header;
+      h.frame_id = grid_frame;
+      writePointCloud2(points, T, h, &aligned);
+      obag.write("/aligned_cloud", stamp, aligned);
+    }
+    // A bar on a terminal; a line every 10 % in a log.
+    const bool tty = isatty(fileno(stderr)) != 0;
+    const std::size_t every = tty ? 5 : std::max<std::size_t>(1, total / 10);
+    if (!quiet && (done % every == 0 || done == total)) {
+      const double el = std::chrono::duration<double>(Clock::now() - t_start).count();
+      const int bar = static_cast<int>(30.0 * done / std::max<std::size_t>(1, total));
+      std::fprintf(stderr,
+                   tty ? "\r[%-30s] %zu/%zu sweeps  %.1f sweeps/s  rejected %llu"
+                       : "[%-30s] %zu/%zu sweeps  %.1f sweeps/s  rejected %llu\n",
+                   std::string(bar, '#').c_str(), done, total, done / std::max(1e-9, el),
+                   static_cast<unsigned long long>(tracker.sweepsRejected()));
+    }
+  }
+  if (obag.isOpen()) obag.close();
+  std::sort(ms.begin(), ms.end());
+  const double el = std::chrono::duration<double>(Clock::now() - t_start).count();
+  std::fprintf(
+      stderr,
+      "\nll3d_align_bag: %zu sweeps in %.1f s (%.1f sweeps/s); per sweep median %.2f ms, "
+      "p95 %.2f ms; aligned %llu, rejected by the quality gate %llu, messages rejected %zu, "
+      "without gravity %zu, grid resets %llu; %zu tf messages -> %s\n",
+      done, el, done / std::max(1e-9, el), ms.empty() ? 0.0 : ms[ms.size() / 2],
+      ms.empty() ? 0.0 : ms[std::min(ms.size() - 1, ms.size() * 95 / 100)],
+      static_cast<unsigned long long>(tracker.sweepsAligned()),
+      static_cast<unsigned long long>(tracker.sweepsRejected()), rejected_msgs, no_gravity,
+      static_cast<unsigned long long>(tracker.resets()), tf_msgs, out.c_str());
+  return 0;
+}

@@ -1,0 +1,58 @@
+// ll3d_record_tf: records what a user of the running aligner sees: for every metaspin stamp, the
+// tf lookup `target_frame ← cloud frame` (grid_from_cloud), written as TUM. Used by the demo.
+//   rosrun ll3d_aligner ll3d_record_tf _out:=traj.tum [_target_frame:=grid] metaspin:=/metaspin
+#include <ros/ros.h>
+#include <sensor_msgs/PointCloud2.h>
+#include <tf2_ros/buffer.h>
+#include <tf2_ros/transform_listener.h>
+
+#include <deque>
+#include <fstream>
+#include <string>
+#include <utility>
+
+int main(int argc, char** argv) {
+  ros::init(argc, argv, "ll3d_record_tf");
+  ros::NodeHandle nh, pnh("~");
+  const std::string out = pnh.param<std::string>("out", "ll3d_trajectory.tum");
+  const std::string target = pnh.param<std::string>("target_frame", "grid");
+  const double wait = pnh.param("max_wait", 2.0);  // [s] how long a stamp may wait for its tf
+  std::ofstream f(out);
+  if (!f) {
+    ROS_FATAL("ll3d_record_tf: cannot write '%s'", out.c_str());
+    return 1;
+  }
+  f << "# stamp tx ty tz qx qy qz qw   (" << target << "_from_cloud from tf, ll3d_record_tf)\n";
+  f.precision(9);
+  tf2_ros::Buffer buffer(ros::Duration(60.0));
+  tf2_ros::TransformListener listener(buffer);
+  std::deque<std::pair<ros::Time, std::string>> pending;  // bounded below
+  std::size_t written = 0, missed = 0;
+  ros::Subscriber sub = nh.subscribe<sensor_msgs::PointCloud2>(
+      "metaspin", 10, [&](const sensor_msgs::PointCloud2::ConstPtr& m) {
+        if (pending.size() < 1000) pending.emplace_back(m->header.stamp, m->header.frame_id);
+      });
+  ros::WallTimer timer =
+      nh.createWallTimer(ros::WallDuration(0.02), [&](const ros::WallTimerEvent&) {
+        while (!pending.empty()) {
+          const auto& [stamp, frame] = pending.front();
+          try {
+            const auto t = buffer.lookupTransform(target, frame, stamp).transform;
+            f << stamp.toSec() << ' ' << t.translation.x << ' ' << t.translation.y << ' '
+              << t.translation.z << ' ' << t.rotation.x << ' ' << t.rotation.y << ' '
+              << t.rotation.z << ' ' << t.rotation.w << '\n';
+            ++written;
+          } catch (const tf2::TransformException&) {
+            // Not yet there: wait, unless it is older than max_wait (then it never came).
+            if ((ros::Time::now() - stamp).toSec() < wait && ros::Time::now() >= stamp) break;
+            ++missed;
+          }
+          pending.pop_front();
+        }
+      });
+  ros::spin();
+  f.flush();
+  std::fprintf(stderr, "ll3d_record_tf: %zu poses written to %s, %zu stamps without tf\n", written,
+               out.c_str(), missed);
+  return 0;
+}

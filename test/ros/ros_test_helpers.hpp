@@ -1,0 +1,148 @@
+// Shared pieces of the rostests: the synthetic drive, tf checks and a /diagnostics reader.
+#pragma once
+
+#include <cmath>
+#include <map>
+#include <mutex>
+#include <optional>
+#include <string>
+
+#include <diagnostic_msgs/DiagnosticArray.h>
+#include <ros/ros.h>
+#include <tf2_msgs/TFMessage.h>
+#include <tf2_ros/buffer.h>
+
+#include "cloud_builder.hpp"
+#include "ll3d_aligner/core/closed_form.hpp"
+#include "ll3d_aligner/ros/conversions.hpp"
+#include "ll3d_aligner/sim/scene.hpp"
+
+namespace ll3d_aligner {
+namespace test {
+
+constexpr double kDeg = M_PI / 180.0;
+
+inline Eigen::Isometry3d pose(double x, double y, double z, double roll, double pitch, double yaw) {
+  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+  T.translation() = Eigen::Vector3d(x, y, z);
+  T.linear() = (Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()) *
+                Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitY()) *
+                Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitX()))
+                   .toRotationMatrix();
+  return T;
+}
+
+inline double rotationErrorDeg(const Eigen::Isometry3d& a, const Eigen::Isometry3d& b) {
+  return Eigen::AngleAxisd(a.linear() * b.linear().transpose()).angle() / kDeg;
+}
+
+/// A lighter HDL-64E (half the azimuth resolution, ~60k points) over the structured scene.
+class Drive {
+ public:
+  Drive() : scene_(sim::makeStructuredScene(1)) {
+    model_.azimuth_step_deg = 0.35;
+    model_.range_noise = 0.01;
+  }
+  /// One sweep's message in frame `frame`, stamped `stamp`, as seen from `world_from_sensor`.
+  sensor_msgs::PointCloud2 sweep(const Eigen::Isometry3d& world_from_sensor, const ros::Time& stamp,
+                                 std::uint32_t seed, bool float64 = false,
+                                 const std::string& frame = "velodyne") const {
+    const PointVector p =
+        sim::sweepPoints(sim::simulateSweep(scene_, world_from_sensor, model_, seed));
+    sensor_msgs::PointCloud2 msg =
+        makeCloud(p, static_cast<std::uint32_t>(p.size()), 1, float64, 0, frame);
+    msg.header.stamp = stamp;
+    return msg;
+  }
+
+ private:
+  sim::Scene scene_;
+  sim::LidarModel model_;
+};
+
+/// Waits (spinning in the background is the caller's job) for `parent → child` at `stamp`.
+inline bool waitForTransform(const tf2_ros::Buffer& buffer, const std::string& parent,
+                             const std::string& child, const ros::Time& stamp, double seconds,
+                             Eigen::Isometry3d* T) {
+  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
+  while (ros::ok() && ros::WallTime::now() < end) {
+    if (buffer.canTransform(parent, child, stamp)) {
+      *T = toEigen(buffer.lookupTransform(parent, child, stamp).transform);
+      return true;
+    }
+    ros::WallDuration(0.005).sleep();
+  }
+  return false;
+}
+
+/// Waits until this process's /tf subscription is connected to at least `publishers`
+/// publishers (roscpp shares one subscription per topic within a process, so this covers a
+/// tf2_ros::TransformListener too): a tf published before the connection exists is lost.
+inline bool waitForTfPublishers(ros::NodeHandle& nh, std::uint32_t publishers, double seconds) {
+  const boost::function<void(const tf2_msgs::TFMessageConstPtr&)> ignore =
+      [](const tf2_msgs::TFMessageConstPtr&) {};
+  ros::Subscriber sub = nh.subscribe<tf2_msgs::TFMessage>("/tf", 1, ignore);
+  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
+  while (ros::ok() && sub.getNumPublishers() < publishers && ros::WallTime::now() < end) {
+    ros::WallDuration(0.02).sleep();
+  }
+  return sub.getNumPublishers() >= publishers;
+}
+
+/// Keeps the latest key/values of the aligner's diagnostic status.
+class DiagnosticsReader {
+ public:
+  explicit DiagnosticsReader(ros::NodeHandle& nh)
+      : sub_(nh.subscribe("/diagnostics", 10, &DiagnosticsReader::callback, this)) {}
+
+  /// Waits until `key` parses as a number satisfying `pred`; returns the last value seen.
+  template <typename Pred>
+  bool waitFor(const std::string& key, Pred pred, double seconds, double* value = nullptr) {
+    const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
+    while (ros::ok() && ros::WallTime::now() < end) {
+      std::optional<double> v;
+      {
+        std::lock_guard<std::mutex> lock(mutex_);
+        auto it = values_.find(key);
+        if (it != values_.end()) v = std::atof(it->second.c_str());
+      }
+      if (v) {  // outside the lock: `pred` may call get()
+        if (value) *value = *v;
+        if (pred(*v)) return true;
+      }
+      ros::WallDuration(0.01).sleep();
+    }
+    return false;
+  }
+  std::string get(const std::string& key) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    auto it = values_.find(key);
+    return it == values_.end() ? std::string("<missing>") : it->second;
+  }
+  int updates() {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return updates_;
+  }
+
+ private:
+  void callback(const diagnostic_msgs::DiagnosticArrayConstPtr& msg) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    for (const auto& status : msg->status) {
+      const std::string suffix = ": aligner";
+      if (status.name.size() < suffix.size() ||
+          status.name.compare(status.name.size() - suffix.size(), suffix.size(), suffix) != 0) {
+        continue;
+      }
+      ++updates_;
+      values_["__message"] = status.message;
+      for (const auto& kv : status.values) values_[kv.key] = kv.value;
+    }
+  }
+  ros::Subscriber sub_;
+  std::mutex mutex_;
+  std::map<std::string, std::string> values_;
+  int updates_ = 0;
+};
+
+}  // namespace test
+}  // namespace ll3d_aligner

@@ -1,0 +1,99 @@
+// End to end through the command-line tools: the sample drive as a bag, the offline aligner,
+// the accuracy report; and the tools' errors on bad input.
+#include <gtest/gtest.h>
+
+#include <cstdio>
+#include <cstdlib>
+#include <fstream>
+#include <limits>
+#include <string>
+
+namespace {
+
+const std::string kTmp = [] {
+  char tmpl[] = "/tmp/ll3d_tools_XXXXXX";
+  return std::string(mkdtemp(tmpl));
+}();
+
+int run(const std::string& cmd, std::string* output = nullptr) {
+  const std::string full = cmd + " > " + kTmp + "/out.txt 2>&1";
+  const int rc = std::system(full.c_str());
+  if (output != nullptr) {
+    std::ifstream f(kTmp + "/out.txt");
+    output->assign(std::istreambuf_iterator<char>(f), std::istreambuf_iterator<char>());
+  }
+  return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
+}
+
+// The number at `path` (e.g. "['relative']['trans_err_pct']") of a JSON file; a missing key fails
+// the test (a value of 0 would pass the upper bounds silently).
+double jsonValue(const std::string& file, const std::string& path) {
+  std::string out;
+  const int rc = run("/usr/bin/python3 -c \"import json,sys; d=json.load(open('" + file +
+                         "')); print(float(d" + path + "))\"",
+                     &out);
+  EXPECT_EQ(rc, 0) << path << ": " << out;
+  return rc == 0 ? std::atof(out.c_str()) : std::numeric_limits<double>::quiet_NaN();
+}
+
+}  // namespace
+
+// A 60-sweep drive (the hill's foot): measured 0.12 % relative translation error, 5 mm max z
+// error, 0.05° max roll error (with and without the odometry hint); the bounds leave ~4x margin.
+TEST(Tools, SampleDriveThroughTheOfflineAlignerIsAccurate) {
+  const std::string bag = kTmp + "/drive.bag", truth = kTmp + "/truth.tum", est = kTmp + "/est.tum",
+                    json = kTmp + "/report.json";
+  std::string out;
+  ASSERT_EQ(
+      run(std::string(LL3D_SIMULATE_DRIVE) + " --bag " + bag + " --truth " + truth + " --sweeps 60",
+          &out),
+      0)
+      << out;
+  ASSERT_EQ(
+      run(std::string(LL3D_ALIGN_BAG) + " " + bag + " --out " + est + " --params " + LL3D_CONFIG,
+          &out),
+      0)
+      << out;
+  EXPECT_NE(out.find("aligned 59"), std::string::npos) << out;
+  ASSERT_EQ(run("/usr/bin/python3 " + std::string(LL3D_REPORT) + " --est " + est + " --gt " +
+                    truth + " --json " + json + " --png " + kTmp + "/report.png",
+                &out),
+            0)
+      << out;
+  EXPECT_EQ(jsonValue(json, "['poses']['matched']"), 60.0);
+  EXPECT_LT(jsonValue(json, "['relative']['trans_err_pct']"), 0.5);
+  EXPECT_GT(jsonValue(json, "['relative']['trans_err_pct']"), 0.0);  // a real comparison
+  EXPECT_LT(jsonValue(json, "['first_pose_aligned']['max_abs_z_err_m']"), 0.05);
+  EXPECT_LT(jsonValue(json, "['first_pose_aligned']['max_pitch_err_deg']"), 0.2);
+  EXPECT_LT(jsonValue(json, "['first_pose_aligned']['max_roll_err_deg']"), 0.2);
+}
+
+TEST(Tools, ClearErrorsForBadInput) {
+  std::string out;
+  EXPECT_EQ(run(std::string(LL3D_ALIGN_BAG) + " /nonexistent.bag --out " + kTmp + "/x.tum", &out),
+            1);
+  EXPECT_NE(out.find("cannot open bag"), std::string::npos) << out;
+  const std::string bag = kTmp + "/kitti.bag";
+  ASSERT_EQ(
+      run(std::string(LL3D_KITTI_TO_BAG) + " " + LL3D_SHARED_DATA_DIR + "/kitti_00_scans " + bag,
+          &out),
+      0)
+      << out;
+  EXPECT_EQ(run(std::string(LL3D_ALIGN_BAG) + " " + bag + " --topic /nope --out " + kTmp + "/x.tum",
+                &out),
+            1);
+  EXPECT_NE(out.find("is not in"), std::string::npos) << out;
+  EXPECT_NE(out.find("/metaspin (sensor_msgs/PointCloud2)"), std::string::npos) << out;
+  EXPECT_EQ(
+      run(std::string(LL3D_ALIGN_BAG) + " " + bag + " --set voxel_size=-1 --out " + kTmp + "/x.tum",
+          &out),
+      1);
+  EXPECT_NE(out.find("voxel_size"), std::string::npos) << out;
+  EXPECT_EQ(
+      run(std::string(LL3D_ALIGN_BAG) + " " + bag + " --set nonsense=1 --out " + kTmp + "/x.tum",
+          &out),
+      1);
+  EXPECT_NE(out.find("unknown parameter"), std::string::npos) << out;
+  EXPECT_EQ(run(std::string(LL3D_KITTI_TO_BAG) + " /nonexistent " + kTmp + "/y.bag", &out), 1);
+  EXPECT_EQ(run(std::string(LL3D_ALIGN_BAG), &out), 2);  // usage
+}
