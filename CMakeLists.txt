@@ -153,6 +153,13 @@ if(CATKIN_ENABLE_TESTING)
   add_rostest_gtest(test_params test/ros/test_params.test test/ros/test_params.cpp)
   target_link_libraries(test_params ll3d_aligner_nodelet)
   add_dependencies(test_params ll3d_aligner_nodelet ll3d_aligner_node)
+  # The nodelet and ll3d_align_bag on the same sample drive: the same trajectory (issue 4).
+  add_rostest_gtest(test_nodelet_vs_offline test/ros/test_nodelet_vs_offline.test
+    test/ros/test_nodelet_vs_offline.cpp)
+  target_link_libraries(test_nodelet_vs_offline ll3d_aligner_nodelet ll3d_aligner_sim)
+  target_compile_definitions(test_nodelet_vs_offline PRIVATE ${LL3D_TOOL_DEFS})
+  add_dependencies(test_nodelet_vs_offline ll3d_aligner_nodelet ll3d_aligner_node
+    ll3d_simulate_drive ll3d_align_bag)
 
   # replay.launch's `bag` has no default on purpose.
   roslaunch_add_file_check(launch IGNORE_UNSET_ARGS)

@@ -83,6 +83,17 @@ void VoxelGrid::dropSlot(std::size_t slot) {
   slot_to_voxel_[slot] = -1;
 }
 
+std::int32_t VoxelGrid::allocateVoxel() {
+  if (!free_.empty()) {
+    const std::int32_t v = free_.back();
+    free_.pop_back();
+    return v;
+  }
+  voxels_.emplace_back();
+  surfels_.emplace_back();
+  return static_cast<std::int32_t>(voxels_.size() - 1);
+}
+
 void VoxelGrid::clear() {
   std::fill(slot_to_voxel_.begin(), slot_to_voxel_.end(), -1);
   voxels_.clear();
@@ -156,14 +167,7 @@ std::size_t VoxelGrid::insert(const PointVector& points, const Eigen::Isometry3d
     const int ix = static_cast<int>(q.x() * inv_s_), iy = static_cast<int>(q.y() * inv_s_),
               iz = static_cast<int>(q.z() * inv_s_);
     if (v < 0) {
-      if (!free_.empty()) {
-        v = free_.back();
-        free_.pop_back();
-      } else {
-        v = static_cast<std::int32_t>(voxels_.size());
-        voxels_.emplace_back();
-        surfels_.emplace_back();
-      }
+      v = allocateVoxel();
       Voxel& nv = voxels_[static_cast<std::size_t>(v)];
       nv.key = Eigen::Vector3i(ix + kx0_, iy + ky0_, iz + kz0_);
       nv.count = 0.f;
@@ -242,14 +246,7 @@ bool VoxelGrid::setVoxel(const VoxelMoments& m) {
   if (slot < 0) return false;
   std::int32_t& v = slot_to_voxel_[static_cast<std::size_t>(slot)];
   if (v < 0) {
-    if (!free_.empty()) {
-      v = free_.back();
-      free_.pop_back();
-    } else {
-      v = static_cast<std::int32_t>(voxels_.size());
-      voxels_.emplace_back();
-      surfels_.emplace_back();
-    }
+    v = allocateVoxel();
     voxels_[static_cast<std::size_t>(v)].has_surfel = false;
   }
   Voxel& vox = voxels_[static_cast<std::size_t>(v)];

@@ -149,6 +149,7 @@ class VoxelGrid {
   }
   std::int32_t slotOfKey(const Eigen::Vector3i& key) const;
   void dropSlot(std::size_t slot);
+  std::int32_t allocateVoxel();  // from the free list, else a new one
   void refreshSurfel(std::size_t v);
   void setWindow(int kx0, int ky0);
 

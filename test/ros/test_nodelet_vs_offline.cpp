@@ -1,0 +1,211 @@
+// rostest (issue 4): the same drive through the nodelet gives the same trajectory as the offline
+// tool, ll3d_align_bag (same core, same parameters file, same inputs).
+//
+// The test generates a short sample drive (ll3d_simulate_drive), runs ll3d_align_bag on it
+// (gravity from local_utm, no odometry hint), then reads the same bag with the rosbag API and
+// feeds it to the nodelet sweep by sweep: the bag's /tf up to the sweep's stamp (the sample at
+// the stamp and the half-way sample before it), then the cloud, then it waits until the nodelet
+// has published the transform for that stamp before the next sweep, so that no sweep is dropped
+// and every gravity lookup finds its tf. grid_from_cloud = lookupTransform("grid", "velodyne",
+// stamp) is then compared with the offline TUM line of the same stamp.
+//
+// Frames: the bag's /tf is local_utm → velodyne, so the nodelet runs with publish_child_frame =
+// local_utm and publishes grid → local_utm; grid → velodyne is looked up through the chain.
+#include <gtest/gtest.h>
+
+#include <cstdio>
+#include <cstdlib>
+#include <fstream>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include <rosbag/bag.h>
+#include <rosbag/view.h>
+#include <sensor_msgs/PointCloud2.h>
+#include <tf2_msgs/TFMessage.h>
+#include <tf2_ros/transform_listener.h>
+
+#include "ros_test_helpers.hpp"
+
+using namespace ll3d_aligner;
+using namespace ll3d_aligner::test;
+
+namespace {
+
+constexpr int kSweeps = 40;
+
+const std::string kTmp = [] {
+  char tmpl[] = "/tmp/ll3d_nodelet_vs_offline_XXXXXX";
+  const char* dir = mkdtemp(tmpl);
+  return std::string(dir != nullptr ? dir : "/tmp");
+}();
+
+int run(const std::string& cmd, std::string* output) {
+  const std::string full = cmd + " > " + kTmp + "/out.txt 2>&1";
+  const int rc = std::system(full.c_str());
+  std::ifstream f(kTmp + "/out.txt");
+  output->assign(std::istreambuf_iterator<char>(f), std::istreambuf_iterator<char>());
+  return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
+}
+
+struct StampedPose {
+  double stamp;
+  Eigen::Isometry3d T;
+};
+
+// 'stamp tx ty tz qx qy qz qw' lines; '#' lines are comments.
+std::vector<StampedPose> readTum(const std::string& path) {
+  std::vector<StampedPose> poses;
+  std::ifstream f(path);
+  std::string line;
+  while (std::getline(f, line)) {
+    if (line.empty() || line[0] == '#') continue;
+    std::istringstream s(line);
+    double t, x, y, z, qx, qy, qz, qw;
+    if (!(s >> t >> x >> y >> z >> qx >> qy >> qz >> qw)) continue;
+    StampedPose p{t, Eigen::Isometry3d::Identity()};
+    p.T.linear() = Eigen::Quaterniond(qw, qx, qy, qz).normalized().toRotationMatrix();
+    p.T.translation() = Eigen::Vector3d(x, y, z);
+    poses.push_back(p);
+  }
+  return poses;
+}
+
+class NodeletVsOfflineTest : public ::testing::Test {
+ protected:
+  NodeletVsOfflineTest() : listener_(buffer_), diag_(nh_) {
+    pub_ = nh_.advertise<sensor_msgs::PointCloud2>("points", 2);
+    tf_pub_ = nh_.advertise<tf2_msgs::TFMessage>("/tf", 100);
+  }
+  // The one wall-clock wait of the test: until the nodelet is subscribed and /tf is connected
+  // both ways (as in test_nodelet.cpp).
+  void waitForConnections() {
+    const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(60.0);
+    while (ros::ok() && pub_.getNumSubscribers() == 0 && ros::WallTime::now() < end) {
+      ros::WallDuration(0.05).sleep();
+    }
+    ASSERT_GT(pub_.getNumSubscribers(), 0u) << "the nodelet never subscribed to /points";
+    while (ros::ok() && tf_pub_.getNumSubscribers() < 2 && ros::WallTime::now() < end) {
+      ros::WallDuration(0.02).sleep();
+    }
+    ASSERT_GE(tf_pub_.getNumSubscribers(), 2u) << "the nodelet does not listen to our /tf";
+    ASSERT_TRUE(waitForTfPublishers(nh_, 2, 30.0)) << "the nodelet's /tf never connected";
+  }
+
+  ros::NodeHandle nh_;
+  tf2_ros::Buffer buffer_;
+  tf2_ros::TransformListener listener_;
+  DiagnosticsReader diag_;
+  ros::Publisher pub_, tf_pub_;
+};
+
+}  // namespace
+
+TEST_F(NodeletVsOfflineTest, SameTrajectoryAsTheOfflineTool) {
+  // 1. The sample drive.
+  const std::string bag_path = kTmp + "/drive.bag", truth = kTmp + "/truth.tum",
+                    offline_path = kTmp + "/offline.tum";
+  std::string out;
+  ASSERT_EQ(run(std::string(LL3D_SIMULATE_DRIVE) + " --bag " + bag_path + " --truth " + truth +
+                    " --sweeps " + std::to_string(kSweeps),
+                &out),
+            0)
+      << out;
+
+  // 2. The offline tool (default gravity frame local_utm, no odometry hint).
+  ASSERT_EQ(run(std::string(LL3D_ALIGN_BAG) + " " + bag_path + " --out " + offline_path +
+                    " --params " + LL3D_CONFIG + " --quiet",
+                &out),
+            0)
+      << out;
+  const std::size_t summary = out.rfind("ll3d_align_bag:");
+  std::printf("[test_nodelet_vs_offline] offline: %s",
+              out.substr(summary == std::string::npos ? 0 : summary).c_str());
+  const std::vector<StampedPose> offline = readTum(offline_path);
+  ASSERT_EQ(offline.size(), static_cast<std::size_t>(kSweeps)) << out;
+
+  // 3. The same bag through the nodelet.
+  waitForConnections();
+  rosbag::Bag bag;
+  bag.open(bag_path, rosbag::bagmode::Read);
+  std::vector<tf2_msgs::TFMessage::ConstPtr> tfs;  // in bag-time order
+  for (const rosbag::MessageInstance& m :
+       rosbag::View(bag, rosbag::TopicQuery(std::vector<std::string>{"/tf"}))) {
+    if (const auto msg = m.instantiate<tf2_msgs::TFMessage>()) tfs.push_back(msg);
+  }
+  ASSERT_EQ(tfs.size(), static_cast<std::size_t>(2 * kSweeps - 1));
+  std::vector<StampedPose> nodelet;
+  std::size_t next_tf = 0;
+  for (const rosbag::MessageInstance& m : rosbag::View(bag, rosbag::TopicQuery("/metaspin"))) {
+    const auto cloud = m.instantiate<sensor_msgs::PointCloud2>();
+    ASSERT_TRUE(cloud);
+    const ros::Time stamp = cloud->header.stamp;
+    const std::string& frame = cloud->header.frame_id;
+    // The bag's /tf up to the sweep's stamp; our own listener has them before the cloud goes.
+    for (; next_tf < tfs.size(); ++next_tf) {
+      const tf2_msgs::TFMessage& tf = *tfs[next_tf];
+      ASSERT_FALSE(tf.transforms.empty());
+      if (tf.transforms.front().header.stamp > stamp) break;
+      tf_pub_.publish(tf);
+    }
+    Eigen::Isometry3d ignored;
+    ASSERT_TRUE(waitForTransform(buffer_, "local_utm", frame, stamp, 10.0, &ignored))
+        << "our own /tf at " << stamp;
+    pub_.publish(cloud);
+    // The nodelet's transform for this stamp (grid → local_utm, which exists only once the
+    // nodelet has processed the sweep: tf2 does not extrapolate past the previous one).
+    StampedPose p{stamp.toSec(), Eigen::Isometry3d::Identity()};
+    ASSERT_TRUE(waitForTransform(buffer_, "grid", frame, stamp, 10.0, &p.T))
+        << "no grid -> " << frame << " at sweep " << nodelet.size() << " (" << stamp << ")";
+    nodelet.push_back(p);
+  }
+  bag.close();
+  ASSERT_EQ(nodelet.size(), static_cast<std::size_t>(kSweeps));
+
+  // 4. Sweep by sweep, the same grid_from_cloud. The TUM file has 9 significant digits
+  // (≤ 1e-7 m for the ≤ 40 m of this drive, ~1e-9 rad for the quaternion): 1e-6 leaves room for
+  // that quantisation only; the computation itself is the same code on the same inputs.
+  constexpr double kTolTranslation = 1e-6;  // m
+  constexpr double kTolRotation = 1e-6;     // rad
+  double max_dt = 0.0, max_dr = 0.0;
+  for (std::size_t i = 0; i < nodelet.size(); ++i) {
+    const StampedPose& n = nodelet[i];
+    const StampedPose* o = nullptr;
+    for (const StampedPose& c : offline) {
+      if (std::fabs(c.stamp - n.stamp) < 1e-4) o = &c;
+    }
+    ASSERT_NE(o, nullptr) << "no offline pose at " << n.stamp;
+    const double dt = (n.T.translation() - o->T.translation()).norm();
+    const double dr = Eigen::AngleAxisd(n.T.linear() * o->T.linear().transpose()).angle();
+    EXPECT_LT(dt, kTolTranslation) << "sweep " << i << " at " << n.stamp;
+    EXPECT_LT(dr, kTolRotation) << "sweep " << i << " at " << n.stamp;
+    max_dt = std::max(max_dt, dt);
+    max_dr = std::max(max_dr, dr);
+  }
+  std::printf(
+      "[test_nodelet_vs_offline] %zu sweeps, %.1f m: max |nodelet - offline| %.3g m, %.3g rad\n",
+      nodelet.size(), nodelet.back().T.translation().norm(), max_dt, max_dr);
+  // A real drive, not two identities.
+  EXPECT_GT(nodelet.back().T.translation().norm(), 30.0);
+
+  // Nothing dropped, every sweep with gravity.
+  double processed = 0.0;
+  EXPECT_TRUE(diag_.waitFor(
+      "sweeps processed", [](double x) { return x >= kSweeps; }, 5.0, &processed))
+      << processed;
+  EXPECT_EQ(diag_.get("frames dropped (aligner busy)"), "0");
+  EXPECT_EQ(diag_.get("messages rejected"), "0");
+  EXPECT_EQ(diag_.get("tf publish failures"), "0");
+  EXPECT_EQ(diag_.get("gravity reference"), "available");
+}
+
+int main(int argc, char** argv) {
+  testing::InitGoogleTest(&argc, argv);
+  ros::init(argc, argv, "test_nodelet_vs_offline");
+  ros::AsyncSpinner spinner(2);
+  spinner.start();
+  const int rc = RUN_ALL_TESTS();
+  spinner.stop();
+  return rc;
+}
