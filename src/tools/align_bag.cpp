@@ -166,69 +166,75 @@ int main(int argc, char** argv) {
   std::size_t done = 0, rejected_msgs = 0, no_gravity = 0;
   std::optional<Eigen::Isometry3d> prev_odom;
   const auto t_start = Clock::now();
-  for (const rosbag::MessageInstance& m : clouds) {
-    const auto cloud = m.instantiate<sensor_msgs::PointCloud2>();
-    ++done;
-    if (!cloud) continue;
-    std::size_t skipped = 0;
-    const std::string err = readPointCloud2(*cloud, &points, &skipped);
-    if (!err.empty()) {
-      ++rejected_msgs;
-      std::fprintf(stderr, "\nll3d_align_bag: message %zu rejected: %s\n", done, err.c_str());
-      continue;
-    }
-    const ros::Time stamp = cloud->header.stamp;
-    std::optional<Eigen::Vector3d> up;
-    if (!gravity_frame.empty()) {
-      if (const auto T = lookup(tf, gravity_frame, cloud->header.frame_id, stamp)) {
-        up = T->linear().transpose() * Eigen::Vector3d::UnitZ();  // u = R_L^C ẑ (eq. 9)
-      } else {
-        ++no_gravity;
+  try {
+    for (const rosbag::MessageInstance& m : clouds) {
+      const auto cloud = m.instantiate<sensor_msgs::PointCloud2>();
+      ++done;
+      if (!cloud) continue;
+      std::size_t skipped = 0;
+      const std::string err = readPointCloud2(*cloud, &points, &skipped);
+      if (!err.empty()) {
+        ++rejected_msgs;
+        std::fprintf(stderr, "\nll3d_align_bag: message %zu rejected: %s\n", done, err.c_str());
+        continue;
+      }
+      const ros::Time stamp = cloud->header.stamp;
+      std::optional<Eigen::Vector3d> up;
+      if (!gravity_frame.empty()) {
+        if (const auto T = lookup(tf, gravity_frame, cloud->header.frame_id, stamp)) {
+          up = T->linear().transpose() * Eigen::Vector3d::UnitZ();  // u = R_L^C ẑ (eq. 9)
+        } else {
+          ++no_gravity;
+        }
+      }
+      std::optional<Eigen::Isometry3d> hint;
+      if (!odom_frame.empty()) {
+        const auto odom = lookup(tf, odom_frame, cloud->header.frame_id, stamp);
+        if (odom && prev_odom) hint = prev_odom->inverse() * *odom;
+        prev_odom = odom;
+      }
+      const auto t0 = Clock::now();
+      const SweepResult r = tracker.process(points, stamp.toSec(), up, hint);
+      ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
+      if (r.reset && !quiet) std::fprintf(stderr, "\nll3d_align_bag: %s\n", r.message.c_str());
+      if (r.status == SweepResult::Status::kSkipped) continue;
+      const Eigen::Isometry3d& T = r.grid_from_cloud;
+      const Eigen::Quaterniond q(T.linear());
+      traj << stamp.toSec() << ' ' << T.translation().x() << ' ' << T.translation().y() << ' '
+           << T.translation().z() << ' ' << q.x() << ' ' << q.y() << ' ' << q.z() << ' ' << q.w()
+           << '\n';
+      if (obag.isOpen()) {
+        tf2_msgs::TFMessage tfm;
+        geometry_msgs::TransformStamped ts;
+        ts.header.stamp = stamp;
+        ts.header.frame_id = grid_frame;
+        ts.child_frame_id = cloud->header.frame_id;
+        ts.transform = toTransformMsg(T);
+        tfm.transforms.push_back(ts);
+        obag.write("/tf", stamp, tfm);
+        sensor_msgs::PointCloud2 aligned;
+        std_msgs::Header h = cloud->header;
+        h.frame_id = grid_frame;
+        writePointCloud2(points, T, h, &aligned);
+        obag.write("/aligned_cloud", stamp, aligned);
+      }
+      // A bar on a terminal; a line every 10 % in a log.
+      const bool tty = isatty(fileno(stderr)) != 0;
+      const std::size_t every = tty ? 5 : std::max<std::size_t>(1, total / 10);
+      if (!quiet && (done % every == 0 || done == total)) {
+        const double el = std::chrono::duration<double>(Clock::now() - t_start).count();
+        const int bar = static_cast<int>(30.0 * done / std::max<std::size_t>(1, total));
+        std::fprintf(stderr,
+                     tty ? "\r[%-30s] %zu/%zu sweeps  %.1f sweeps/s  rejected %llu"
+                         : "[%-30s] %zu/%zu sweeps  %.1f sweeps/s  rejected %llu\n",
+                     std::string(bar, '#').c_str(), done, total, done / std::max(1e-9, el),
+                     static_cast<unsigned long long>(tracker.sweepsRejected()));
       }
     }
-    std::optional<Eigen::Isometry3d> hint;
-    if (!odom_frame.empty()) {
-      const auto odom = lookup(tf, odom_frame, cloud->header.frame_id, stamp);
-      if (odom && prev_odom) hint = prev_odom->inverse() * *odom;
-      prev_odom = odom;
-    }
-    const auto t0 = Clock::now();
-    const SweepResult r = tracker.process(points, stamp.toSec(), up, hint);
-    ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
-    if (r.reset && !quiet) std::fprintf(stderr, "\nll3d_align_bag: %s\n", r.message.c_str());
-    if (r.status == SweepResult::Status::kSkipped) continue;
-    const Eigen::Isometry3d& T = r.grid_from_cloud;
-    const Eigen::Quaterniond q(T.linear());
-    traj << stamp.toSec() << ' ' << T.translation().x() << ' ' << T.translation().y() << ' '
-         << T.translation().z() << ' ' << q.x() << ' ' << q.y() << ' ' << q.z() << ' ' << q.w()
-         << '\n';
-    if (obag.isOpen()) {
-      tf2_msgs::TFMessage tfm;
-      geometry_msgs::TransformStamped ts;
-      ts.header.stamp = stamp;
-      ts.header.frame_id = grid_frame;
-      ts.child_frame_id = cloud->header.frame_id;
-      ts.transform = toTransformMsg(T);
-      tfm.transforms.push_back(ts);
-      obag.write("/tf", stamp, tfm);
-      sensor_msgs::PointCloud2 aligned;
-      std_msgs::Header h = cloud->header;
-      h.frame_id = grid_frame;
-      writePointCloud2(points, T, h, &aligned);
-      obag.write("/aligned_cloud", stamp, aligned);
-    }
-    // A bar on a terminal; a line every 10 % in a log.
-    const bool tty = isatty(fileno(stderr)) != 0;
-    const std::size_t every = tty ? 5 : std::max<std::size_t>(1, total / 10);
-    if (!quiet && (done % every == 0 || done == total)) {
-      const double el = std::chrono::duration<double>(Clock::now() - t_start).count();
-      const int bar = static_cast<int>(30.0 * done / std::max<std::size_t>(1, total));
-      std::fprintf(stderr,
-                   tty ? "\r[%-30s] %zu/%zu sweeps  %.1f sweeps/s  rejected %llu"
-                       : "[%-30s] %zu/%zu sweeps  %.1f sweeps/s  rejected %llu\n",
-                   std::string(bar, '#').c_str(), done, total, done / std::max(1e-9, el),
-                   static_cast<unsigned long long>(tracker.sweepsRejected()));
-    }
+  } catch (const std::exception& e) {  // a truncated or corrupted bag
+    if (obag.isOpen()) obag.close();
+    return fail("reading '" + in + "' failed after " + std::to_string(done) +
+                " sweeps: " + e.what());
   }
   if (obag.isOpen()) obag.close();
   std::sort(ms.begin(), ms.end());
