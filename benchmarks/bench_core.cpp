@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <random>
 #include <string>
 #include <vector>
 
@@ -196,8 +197,87 @@ void runDrive(int n, const Config& cfg, bool open_stretch, bool hint) {
       final_t, 100.0 * final_t / d.length, max_z, max_tilt);
 }
 
+// ms per sweep against the number of points: the structured street cast at finer azimuth steps
+// (all points used for alignment, and the default subset).
+void runScaling(const Config& cfg) {
+  const sim::Scene scene = sim::makeStructuredScene(1);
+  std::printf("scaling (synthetic street, 10 sweeps at 1 m, medians):\n");
+  for (double az : {0.68, 0.34, 0.17, 0.085}) {
+    sim::LidarModel lm;
+    lm.azimuth_step_deg = az;
+    std::vector<PointVector> sweeps;
+    for (int k = 0; k < 11; ++k) {
+      Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+      T.translation() = Eigen::Vector3d(-5.0 + k, 0.0, 1.8);
+      sweeps.push_back(
+          sim::sweepPoints(sim::simulateSweep(scene, T, lm, 7 + static_cast<unsigned>(k))));
+    }
+    for (int all : {0, 1}) {
+      Config c = cfg;
+      if (all) c.aligner.max_alignment_points = 0;
+      std::vector<double> ms, ins;
+      for (const Sample& x : runSequence(sweeps, 2, c)) {
+        ms.push_back(x.total_ms);
+        ins.push_back(x.insert_ms + x.refresh_ms);
+      }
+      std::printf(
+          "  %7zu points, alignment on %-7s: align+insert %7.2f ms (insert+refresh %5.2f ms)\n",
+          sweeps[1].size(), all ? "all" : "subset", percentile(ms, 0.5), percentile(ins, 0.5));
+    }
+  }
+}
+
+double rssMiB() {
+  std::FILE* f = std::fopen("/proc/self/status", "r");
+  if (f == nullptr) return 0.0;
+  char line[256];
+  double kb = 0.0;
+  while (std::fgets(line, sizeof(line), f) != nullptr)
+    if (std::sscanf(line, "VmRSS: %lf kB", &kb) == 1) break;
+  std::fclose(f);
+  return kb / 1024.0;
+}
+
+// RSS over a long drive (a procedural street of facades and poles, 1 m per sweep, a sparse
+// 32-beam sensor to keep the run short): the bounded volume keeps memory flat.
+void runMemory(int metres, const Config& cfg) {
+  sim::Scene scene;
+  scene.setFlatGround(0.0);
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  for (double x = -60.0; x < metres + 60.0; x += 12.0 + 8.0 * u(rng)) {
+    scene.addBox(
+        {{x, 12.0 + 3.0 * u(rng), 5.0}, {4.0 + 2.0 * u(rng), 2.0, 5.0 + 3.0 * u(rng)}, 0.0});
+    scene.addBox({{x + 5.0, -12.0 - 3.0 * u(rng), 5.0}, {4.0 + 2.0 * u(rng), 2.0, 5.0}, 0.0});
+    scene.addCylinder({{x + 3.0, 7.0}, 0.15, 0.0, 6.0});
+  }
+  scene.buildIndex(8.0);
+  sim::LidarModel lm;
+  lm.beams = 32;
+  lm.azimuth_step_deg = 0.4;
+  Tracker tracker(cfg.grid, cfg.aligner, cfg.tracker);
+  std::printf("memory over distance (RSS of this process; grid memoryBytes):\n");
+  const double rss0 = rssMiB();
+  for (int k = 0; k <= metres; ++k) {
+    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+    T.translation() = Eigen::Vector3d(k, 0.0, 1.8);
+    const PointVector pts =
+        sim::sweepPoints(sim::simulateSweep(scene, T, lm, static_cast<unsigned>(k)));
+    const SweepResult r = tracker.process(pts, 0.1 * k);
+    if (k == 500 || k == 1000 || k == 2000 || k == metres) {
+      const Eigen::Vector3d e =
+          r.grid_from_cloud.translation() - (T.translation() - Eigen::Vector3d(0, 0, 1.8));
+      std::printf(
+          "  after %5d m: RSS %7.1f MiB (start %.1f), grid %6.1f MiB, %zu voxels, drift %.3f m\n",
+          k, rssMiB(), rss0, tracker.grid().memoryBytes() / 1048576.0, tracker.grid().numVoxels(),
+          e.norm());
+    }
+  }
+}
+
 int main(int argc, char** argv) {
-  int repeats = 3, n_sim = 30, n_drive = 0;
+  int repeats = 3, n_sim = 30, n_drive = 0, memory = 0;
+  bool scaling = false;
   bool open_stretch = true, hint = false;
   Config cfg;
   for (int i = 1; i + 1 < argc; i += 2) {
@@ -207,6 +287,10 @@ int main(int argc, char** argv) {
       repeats = static_cast<int>(v);
     } else if (k == "sweeps") {
       n_sim = static_cast<int>(v);
+    } else if (k == "scaling") {
+      scaling = v != 0.0;
+    } else if (k == "memory") {
+      memory = static_cast<int>(v);
     } else if (k == "hint") {
       hint = v != 0.0;
     } else if (k == "open_stretch") {
@@ -234,6 +318,14 @@ int main(int argc, char** argv) {
       std::printf("KITTI scans not available: %s\n", err.c_str());
       have_kitti = false;
     }
+  }
+  if (scaling) {
+    runScaling(cfg);
+    return 0;
+  }
+  if (memory > 0) {
+    runMemory(memory, cfg);
+    return 0;
   }
   if (n_drive > 0) {
     runDrive(n_drive, cfg, open_stretch, hint);
