@@ -13,6 +13,7 @@ find_package(catkin REQUIRED COMPONENTS
   roscpp nodelet pluginlib sensor_msgs geometry_msgs nav_msgs std_srvs visualization_msgs
   diagnostic_updater tf2 tf2_ros tf2_eigen rosbag)
 find_package(Eigen3 REQUIRED)
+find_package(Threads REQUIRED)
 
 catkin_package(
   INCLUDE_DIRS include
@@ -29,6 +30,7 @@ add_library(ll3d_aligner_core STATIC
   src/core/params.cpp)
 target_include_directories(ll3d_aligner_core PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> ${EIGEN3_INCLUDE_DIRS})
+target_link_libraries(ll3d_aligner_core PUBLIC Threads::Threads)
 
 # ---- ROS-free simulator (tests, benchmarks, sample drive) ----
 add_library(ll3d_aligner_sim STATIC src/sim/scene.cpp src/sim/drive.cpp src/io/kitti_bin.cpp)

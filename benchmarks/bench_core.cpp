@@ -121,7 +121,9 @@ void report(const char* label, const std::vector<Sample>& s) {
 }
 
 bool setOption(Config* c, const std::string& k, double v) {
-  if (k == "max_alignment_points")
+  if (k == "threads")
+    c->aligner.threads = static_cast<int>(v);
+  else if (k == "max_alignment_points")
     c->aligner.max_alignment_points = static_cast<int>(v);
   else if (k == "max_iterations")
     c->aligner.max_iterations = static_cast<int>(v);
@@ -303,10 +305,10 @@ int main(int argc, char** argv) {
     }
   }
   std::printf(
-      "ll3d_bench_core: one thread; voxel %.2f m, max_alignment_points %d, max_iterations %d, "
+      "ll3d_bench_core: %d thread(s); voxel %.2f m, max_alignment_points %d, max_iterations %d, "
       "gate %.2f m, accelerate %d\n",
-      cfg.grid.voxel_size, cfg.aligner.max_alignment_points, cfg.aligner.max_iterations,
-      cfg.aligner.gate_distance, cfg.aligner.accelerate ? 1 : 0);
+      cfg.aligner.threads, cfg.grid.voxel_size, cfg.aligner.max_alignment_points,
+      cfg.aligner.max_iterations, cfg.aligner.gate_distance, cfg.aligner.accelerate ? 1 : 0);
 
   std::vector<PointVector> kitti(6);
   bool have_kitti = true;

@@ -21,6 +21,7 @@ max_alignment_points: 10000    # points used for alignment (all are inserted) [c
 gate_distance: 0.0             # second-stage point-to-surfel gate [m] (>= 0; 0 = no second stage)
 accelerate: true               # Besl & McKay accelerated ICP [bool]
 subsample_seed: 1              # seed of the deterministic alignment subset [-] (>= 0)
+threads: 1                     # threads for the association passes [count] (1..16)
 
 # ---- per-sweep pipeline (TrackerParams) ----
 min_inlier_fraction: 0.3       # quality gate: |I|/N below this is not inserted [-] (0..1)

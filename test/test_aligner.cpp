@@ -46,6 +46,9 @@ TEST(Aligner, ParamsValidation) {
   p.translation_tolerance = -1.0;
   EXPECT_NE(validate(p).find("translation_tolerance"), std::string::npos);
   p = AlignerParams();
+  p.threads = 0;
+  EXPECT_NE(validate(p).find("threads"), std::string::npos);
+  p = AlignerParams();
   p.max_alignment_points = -5;
   EXPECT_NE(validate(p).find("max_alignment_points"), std::string::npos);
 }
@@ -203,4 +206,20 @@ TEST(AlignerRegularizer, KeepsPitchLevelWhereGeometryDoesNot) {
   EXPECT_TRUE(reg.regularized);
   EXPECT_GT(tiltDeg(plain.grid_from_cloud, up), 2.0);  // stays tilted by the perturbation
   EXPECT_LT(tiltDeg(reg.grid_from_cloud, up), 0.05);   // levelled by eq. 7-15
+}
+
+TEST_F(StructuredScene, TwoThreadsGiveTheOneThreadResult) {
+  AlignerParams p;
+  p.max_alignment_points = 0;  // all points: the threaded passes run
+  const Eigen::Isometry3d init = truth_ * pose(0.4, -0.2, 0.05, 0.0, 0.0, 2.0 * kDeg);
+  const AlignResult one = align(grid_, points_, init, std::nullopt, p);
+  p.threads = 2;
+  const AlignResult two = align(grid_, points_, init, std::nullopt, p);
+  const AlignResult again = align(grid_, points_, init, std::nullopt, p);
+  EXPECT_EQ(two.grid_from_cloud.matrix(), again.grid_from_cloud.matrix());  // deterministic
+  // Only the summation order differs.
+  EXPECT_LT((one.grid_from_cloud.translation() - two.grid_from_cloud.translation()).norm(), 1e-6);
+  EXPECT_LT(rotationErrorDeg(one.grid_from_cloud, two.grid_from_cloud), 1e-6);
+  EXPECT_EQ(one.num_associated, two.num_associated);
+  EXPECT_NEAR(one.cost, two.cost, 1e-9 * one.cost);
 }

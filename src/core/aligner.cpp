@@ -3,6 +3,7 @@
 #include <chrono>
 #include <cmath>
 #include <sstream>
+#include <thread>
 
 namespace ll3d_aligner {
 namespace {
@@ -66,6 +67,8 @@ std::string validate(const AlignerParams& p) {
   } else if (p.max_alignment_points < 0) {
     e << "max_alignment_points must be >= 0 (0 = all points) (got " << p.max_alignment_points
       << ")";
+  } else if (p.threads < 1 || p.threads > 16) {
+    e << "threads must be in [1, 16] (got " << p.threads << ")";
   } else if (!(p.gate_distance >= 0.0) || !std::isfinite(p.gate_distance)) {
     e << "gate_distance must be finite and >= 0 m (0 = no second stage) (got " << p.gate_distance
       << ")";
@@ -114,6 +117,37 @@ void Aligner::selectPoints(const PointVector& points) {
 
 void Aligner::associate(const VoxelGrid& grid, const Eigen::Isometry3d& T, double gate,
                         Association* out) const {
+  const std::size_t n = selected_.size();
+  // A thread is started per pass (~70 µs here): worth it only for large subsets (measured:
+  // 10k points, 2 threads 3.6 → 5.3 ms a sweep; 124k points 110 → 88 ms).
+  const int threads = n >= 20000 ? std::max(1, params_.threads) : 1;
+  if (threads == 1) {
+    associateRange(grid, T, gate, 0, n, out);
+  } else {
+    // Contiguous chunks, merged in chunk order: deterministic for a given thread count.
+    std::vector<Association> parts(static_cast<std::size_t>(threads));
+    std::vector<std::thread> workers;
+    const std::size_t chunk = (n + threads - 1) / threads;
+    for (int k = 1; k < threads; ++k) {
+      workers.emplace_back([&, k]() {
+        const std::size_t b = std::min(n, k * chunk), e = std::min(n, (k + 1) * chunk);
+        associateRange(grid, T, gate, b, e, &parts[static_cast<std::size_t>(k)]);
+      });
+    }
+    associateRange(grid, T, gate, 0, std::min(n, chunk), &parts[0]);
+    for (std::thread& w : workers) w.join();
+    *out = parts[0];
+    for (std::size_t k = 1; k < parts.size(); ++k) {
+      out->sums.merge(parts[k].sums);
+      out->cost += parts[k].cost;
+      out->associated += parts[k].associated;
+    }
+  }
+  out->cost += static_cast<double>(n - out->associated) * grid.diagonalSquared();
+}
+
+void Aligner::associateRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, double gate,
+                             std::size_t begin, std::size_t end, Association* out) const {
   // Local coordinates (grid minus localOrigin) keep the float per-point work exact.
   const Eigen::Vector3d t_local = T.translation() - grid.localOrigin();
   const Eigen::Matrix3f R = T.linear().cast<float>();
@@ -122,10 +156,11 @@ void Aligner::associate(const VoxelGrid& grid, const Eigen::Isometry3d& T, doubl
   out->sums = CorrespondenceSums(t_local);
   double cost = 0.0;
   std::size_t associated = 0;
-  for (const Eigen::Vector3f& p : selected_) {
+  for (std::size_t i = begin; i < end; ++i) {
+    const Eigen::Vector3f& p = selected_[i];
     const Eigen::Vector3f q = R * p + t;  // g(p_i, T*)
     const Surfel* s = grid.surfelAtLocal(q);
-    if (s == nullptr) continue;  // v_i ∉ H: cost l² (eq. 2), counted below
+    if (s == nullptr) continue;  // v_i ∉ H: cost l² (eq. 2), added by associate()
     const float dist = s->normal.dot(q) - s->offset;
     const float d2 = dist * dist;
     cost += d2;
@@ -135,7 +170,7 @@ void Aligner::associate(const VoxelGrid& grid, const Eigen::Isometry3d& T, doubl
     out->sums.add(r.cast<double>(), p.cast<double>());
   }
   out->associated = associated;
-  out->cost = cost + static_cast<double>(selected_.size() - associated) * grid.diagonalSquared();
+  out->cost = cost;  // without the l² of the unassociated points
 }
 
 Matrix6d Aligner::information(const VoxelGrid& grid, const Eigen::Isometry3d& T) const {

@@ -56,6 +56,7 @@ const std::map<std::string, Setter>& table() {
       {"max_alignment_points", integer(&CoreParams::aligner, &AlignerParams::max_alignment_points)},
       {"gate_distance", num(&CoreParams::aligner, &AlignerParams::gate_distance)},
       {"accelerate", boolean(&CoreParams::aligner, &AlignerParams::accelerate)},
+      {"threads", integer(&CoreParams::aligner, &AlignerParams::threads)},
       {"subsample_seed",
        [](CoreParams* p, const std::string& s) {
          double v;

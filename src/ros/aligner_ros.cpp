@@ -88,6 +88,7 @@ AlignerRosParams loadParams(const ros::NodeHandle& pnh) {
   readParam(pnh, "subsample_seed", &seed);
   check(seed >= 0, pnh, "subsample_seed", "an integer >= 0");
   a.subsample_seed = static_cast<std::uint32_t>(seed);
+  readParam(pnh, "threads", &a.threads);
   TrackerParams& t = p.tracker;
   readParam(pnh, "min_inlier_fraction", &t.min_inlier_fraction);
   readParam(pnh, "min_relative_inlier_fraction", &t.min_relative_inlier_fraction);
@@ -156,7 +157,7 @@ const std::vector<std::string>& parameterNames() {
       "max_points_per_voxel",
       // AlignerParams
       "max_iterations", "translation_tolerance", "rotation_tolerance", "pitch_roll_weight",
-      "max_alignment_points", "gate_distance", "accelerate", "subsample_seed",
+      "max_alignment_points", "gate_distance", "accelerate", "subsample_seed", "threads",
       // TrackerParams
       "min_inlier_fraction", "min_relative_inlier_fraction", "max_residual_rms",
       "max_jump_translation", "max_jump_rotation", "require_convergence", "coarse_levels",

@@ -31,6 +31,7 @@ TEST(Params, ConfigFileEqualsTheStructDefaults) {
   EXPECT_EQ(p.aligner.gate_distance, a.gate_distance);
   EXPECT_EQ(p.aligner.accelerate, a.accelerate);
   EXPECT_EQ(p.aligner.subsample_seed, a.subsample_seed);
+  EXPECT_EQ(p.aligner.threads, a.threads);
   const TrackerParams t;
   EXPECT_EQ(p.tracker.min_inlier_fraction, t.min_inlier_fraction);
   EXPECT_EQ(p.tracker.min_relative_inlier_fraction, t.min_relative_inlier_fraction);
@@ -90,6 +91,7 @@ TEST(Params, BadValuesAreRefusedByName) {
   expectRefused("max_jump_rotation", 4.0);
   expectRefused("max_consecutive_failures", 0);
   expectRefused("subsample_seed", -3);
+  expectRefused("threads", 0);
   expectRefused("grid_frame", std::string(""));
   expectRefused("grid_frame", std::string("/grid"));
   expectRefused("gravity_frame", std::string("grid"));

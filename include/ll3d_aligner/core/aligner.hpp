@@ -33,6 +33,10 @@ struct AlignerParams {
   /// Algorithm 1; this only removes the slow linear convergence along planes.
   bool accelerate = true;
   std::uint32_t subsample_seed = 1;  ///< seed of the deterministic subsampling.
+  /// Threads for the association passes of subsets of ≥ 20000 points (a thread per extra chunk
+  /// and pass; below that the start-up costs more than it saves).
+  /// Results are deterministic for a given count; 1 and 2 differ only by summation order.
+  int threads = 1;
 };
 
 std::string validate(const AlignerParams& p);
@@ -90,6 +94,8 @@ class Aligner {
   };
   void selectPoints(const PointVector& points);
   Matrix6d information(const VoxelGrid& grid, const Eigen::Isometry3d& T) const;
+  void associateRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, double gate,
+                      std::size_t begin, std::size_t end, Association* out) const;
   void associate(const VoxelGrid& grid, const Eigen::Isometry3d& T, double gate,
                  Association* out) const;
 
