@@ -1,6 +1,8 @@
 // Shared pieces of the rostests: the synthetic drive, tf checks and a /diagnostics reader.
 #pragma once
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <map>
 #include <mutex>
@@ -87,6 +89,32 @@ inline bool waitForTfPublishers(ros::NodeHandle& nh, std::uint32_t publishers, d
     ros::WallDuration(0.02).sleep();
   }
   return sub.getNumPublishers() >= publishers;
+}
+
+/// Waits until the nodelet subscribes to `cloud_pub` and /tf is connected both ways: the
+/// nodelet's listener hears `tf_pub` (this process's /tf publication: our listener + the
+/// nodelet's) and our listener hears the nodelet's broadcaster (this process + the manager).
+inline ::testing::AssertionResult waitForNodeletConnections(ros::NodeHandle& nh,
+                                                            const ros::Publisher& cloud_pub,
+                                                            const ros::Publisher& tf_pub) {
+  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(60.0);
+  while (ros::ok() && cloud_pub.getNumSubscribers() == 0 && ros::WallTime::now() < end) {
+    ros::WallDuration(0.05).sleep();
+  }
+  if (cloud_pub.getNumSubscribers() == 0) {
+    return ::testing::AssertionFailure()
+           << "the nodelet never subscribed to " << cloud_pub.getTopic();
+  }
+  while (ros::ok() && tf_pub.getNumSubscribers() < 2 && ros::WallTime::now() < end) {
+    ros::WallDuration(0.02).sleep();
+  }
+  if (tf_pub.getNumSubscribers() < 2) {
+    return ::testing::AssertionFailure() << "the nodelet does not listen to our /tf";
+  }
+  if (!waitForTfPublishers(nh, 2, 30.0)) {
+    return ::testing::AssertionFailure() << "the nodelet's /tf never connected";
+  }
+  return ::testing::AssertionSuccess();
 }
 
 /// Keeps the latest key/values of the aligner's diagnostic status.

@@ -71,21 +71,7 @@ class NodeletTest : public ::testing::Test {
     pub_ = nh_.advertise<sensor_msgs::PointCloud2>("points", 2);
     tf_pub_ = nh_.advertise<tf2_msgs::TFMessage>("/tf", 100);
   }
-  void waitForSubscriber() {
-    const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(60.0);
-    while (ros::ok() && pub_.getNumSubscribers() == 0 && ros::WallTime::now() < end) {
-      ros::WallDuration(0.05).sleep();
-    }
-    ASSERT_GT(pub_.getNumSubscribers(), 0u) << "the nodelet never subscribed to /points";
-    // Both directions of /tf connected: the nodelet's listener hears our gravity tf (tf_pub_ is
-    // this process's /tf publication: our listener + the nodelet's), and our listener hears the
-    // nodelet's broadcaster (this process + the manager).
-    while (ros::ok() && tf_pub_.getNumSubscribers() < 2 && ros::WallTime::now() < end) {
-      ros::WallDuration(0.02).sleep();
-    }
-    ASSERT_GE(tf_pub_.getNumSubscribers(), 2u) << "the nodelet does not listen to our /tf";
-    ASSERT_TRUE(waitForTfPublishers(nh_, 2, 30.0)) << "the nodelet's /tf never connected";
-  }
+  void waitForSubscriber() { ASSERT_TRUE(waitForNodeletConnections(nh_, pub_, tf_pub_)); }
   // Publishes the gravity tf (local_utm → velodyne = world_from_sensor) and the sweep.
   void publishSweep(const Eigen::Isometry3d& world_from_sensor, const ros::Time& stamp,
                     std::uint32_t seed) {

@@ -80,18 +80,7 @@ class NodeletVsOfflineTest : public ::testing::Test {
   }
   // The one wall-clock wait of the test: until the nodelet is subscribed and /tf is connected
   // both ways (as in test_nodelet.cpp).
-  void waitForConnections() {
-    const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(60.0);
-    while (ros::ok() && pub_.getNumSubscribers() == 0 && ros::WallTime::now() < end) {
-      ros::WallDuration(0.05).sleep();
-    }
-    ASSERT_GT(pub_.getNumSubscribers(), 0u) << "the nodelet never subscribed to /points";
-    while (ros::ok() && tf_pub_.getNumSubscribers() < 2 && ros::WallTime::now() < end) {
-      ros::WallDuration(0.02).sleep();
-    }
-    ASSERT_GE(tf_pub_.getNumSubscribers(), 2u) << "the nodelet does not listen to our /tf";
-    ASSERT_TRUE(waitForTfPublishers(nh_, 2, 30.0)) << "the nodelet's /tf never connected";
-  }
+  void waitForConnections() { ASSERT_TRUE(waitForNodeletConnections(nh_, pub_, tf_pub_)); }
 
   ros::NodeHandle nh_;
   tf2_ros::Buffer buffer_;
