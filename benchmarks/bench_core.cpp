@@ -229,6 +229,29 @@ void runScaling(const Config& cfg) {
   }
 }
 
+// Association alone: the grid of KITTI sweep 0, then many passes of sweep 1's subset at a fixed
+// pose (Aligner::cost), in rounds; the median round gives ns per point per pass.
+void runMicro(const std::vector<PointVector>& kitti, const Config& cfg) {
+  VoxelGrid grid(cfg.grid);
+  grid.insert(kitti[0], Eigen::Isometry3d::Identity());
+  Aligner aligner(cfg.aligner);
+  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+  T.translation().x() = 0.68;
+  const AlignResult r = aligner.align(grid, kitti[1], T);  // also selects the subset
+  std::vector<double> ns;
+  double sink = 0.0;
+  for (int round = 0; round < 15; ++round) {
+    const auto t0 = Clock::now();
+    for (int k = 0; k < 50; ++k) sink += aligner.cost(grid, r.grid_from_cloud);
+    ns.push_back(std::chrono::duration<double, std::nano>(Clock::now() - t0).count() /
+                 (50.0 * static_cast<double>(r.num_points)));
+  }
+  std::printf(
+      "association micro (KITTI, %zu points a pass, 15 rounds of 50 passes): median %.2f ns "
+      "per point per pass, min %.2f (checksum %.3g)\n",
+      r.num_points, percentile(ns, 0.5), percentile(ns, 0.0), sink);
+}
+
 double rssMiB() {
   std::FILE* f = std::fopen("/proc/self/status", "r");
   if (f == nullptr) return 0.0;
@@ -279,7 +302,7 @@ void runMemory(int metres, const Config& cfg) {
 
 int main(int argc, char** argv) {
   int repeats = 3, n_sim = 30, n_drive = 0, memory = 0;
-  bool scaling = false;
+  bool scaling = false, micro = false;
   bool open_stretch = true, hint = false;
   Config cfg;
   for (int i = 1; i + 1 < argc; i += 2) {
@@ -289,6 +312,8 @@ int main(int argc, char** argv) {
       repeats = static_cast<int>(v);
     } else if (k == "sweeps") {
       n_sim = static_cast<int>(v);
+    } else if (k == "micro") {
+      micro = v != 0.0;
     } else if (k == "scaling") {
       scaling = v != 0.0;
     } else if (k == "memory") {
@@ -331,6 +356,10 @@ int main(int argc, char** argv) {
   }
   if (n_drive > 0) {
     runDrive(n_drive, cfg, open_stretch, hint);
+    return 0;
+  }
+  if (micro && have_kitti) {
+    runMicro(kitti, cfg);
     return 0;
   }
   if (have_kitti) report("KITTI 00 (real HDL-64E, 6 sweeps)", runSequence(kitti, repeats, cfg));

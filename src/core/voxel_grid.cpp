@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <limits>
 #include <sstream>
 
 namespace ll3d_aligner {
@@ -84,14 +85,17 @@ void VoxelGrid::dropSlot(std::size_t slot) {
 }
 
 std::int32_t VoxelGrid::allocateVoxel() {
+  std::int32_t v;
   if (!free_.empty()) {
-    const std::int32_t v = free_.back();
+    v = free_.back();
     free_.pop_back();
-    return v;
+  } else {
+    v = static_cast<std::int32_t>(voxels_.size());
+    voxels_.emplace_back();
+    surfels_.emplace_back();
   }
-  voxels_.emplace_back();
-  surfels_.emplace_back();
-  return static_cast<std::int32_t>(voxels_.size() - 1);
+  surfels_[static_cast<std::size_t>(v)].normal.x() = std::numeric_limits<float>::quiet_NaN();
+  return v;
 }
 
 void VoxelGrid::clear() {
@@ -214,6 +218,7 @@ void VoxelGrid::refreshSurfel(std::size_t v) {
   if (!vox.alive) return;
   const bool had = vox.has_surfel;
   vox.has_surfel = false;
+  surfels_[v].normal.x() = std::numeric_limits<float>::quiet_NaN();
   if (vox.count >= static_cast<float>(params_.min_points)) {
     const float* c = vox.cov;
     Eigen::Matrix3d C;

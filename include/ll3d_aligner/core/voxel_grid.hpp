@@ -31,7 +31,7 @@ struct GridParams {
 std::string validate(const GridParams& p);
 
 /// A surfel in the grid's local coordinates (relative to VoxelGrid::localOrigin()):
-/// the plane {x : normal·x = offset}.
+/// the plane {x : normal·x = offset}. Inside the grid a NaN normal marks "no valid surfel".
 struct Surfel {
   Eigen::Vector3f normal;
   float offset;
@@ -91,8 +91,11 @@ class VoxelGrid {
     const std::int32_t slot = slotOfLocal(q_local);
     if (slot < 0) return nullptr;
     const std::int32_t v = slot_to_voxel_[static_cast<std::size_t>(slot)];
-    if (v < 0 || !voxels_[static_cast<std::size_t>(v)].has_surfel) return nullptr;
-    return &surfels_[static_cast<std::size_t>(v)];
+    if (v < 0) return nullptr;
+    // Validity lives in the surfel itself (a NaN normal when the voxel has none): two dependent
+    // loads per lookup instead of three.
+    const Surfel& s = surfels_[static_cast<std::size_t>(v)];
+    return std::isnan(s.normal.x()) ? nullptr : &s;
   }
   /// Same in grid coordinates, with the plane returned in grid coordinates (for tests/tools).
   std::optional<Eigen::Vector4d> surfelPlaneAt(const Eigen::Vector3d& p_grid) const;
