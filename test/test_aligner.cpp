@@ -6,26 +6,15 @@
 
 #include "ll3d_aligner/core/aligner.hpp"
 #include "ll3d_aligner/sim/scene.hpp"
+#include "test_geometry.hpp"
 
 using namespace ll3d_aligner;
 
 namespace {
 
-constexpr double kDeg = M_PI / 180.0;
-
-Eigen::Isometry3d pose(double x, double y, double z, double roll, double pitch, double yaw) {
-  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
-  T.translation() = Eigen::Vector3d(x, y, z);
-  T.linear() = (Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()) *
-                Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitY()) *
-                Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitX()))
-                   .toRotationMatrix();
-  return T;
-}
-
-double rotationErrorDeg(const Eigen::Isometry3d& a, const Eigen::Isometry3d& b) {
-  return Eigen::AngleAxisd(a.linear() * b.linear().transpose()).angle() / kDeg;
-}
+using test::kDeg;
+using test::pose;
+using test::rotationErrorDeg;
 
 // Pitch of the cloud frame's gravity-up seen in the grid (deg): 0 when level.
 double tiltDeg(const Eigen::Isometry3d& grid_from_cloud, const Eigen::Vector3d& up_in_cloud) {

@@ -14,6 +14,7 @@
 #include <tf2_msgs/TFMessage.h>
 #include <tf2_ros/buffer.h>
 
+#include "../test_geometry.hpp"
 #include "cloud_builder.hpp"
 #include "ll3d_aligner/core/closed_form.hpp"
 #include "ll3d_aligner/ros/conversions.hpp"
@@ -21,22 +22,6 @@
 
 namespace ll3d_aligner {
 namespace test {
-
-constexpr double kDeg = M_PI / 180.0;
-
-inline Eigen::Isometry3d pose(double x, double y, double z, double roll, double pitch, double yaw) {
-  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
-  T.translation() = Eigen::Vector3d(x, y, z);
-  T.linear() = (Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()) *
-                Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitY()) *
-                Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitX()))
-                   .toRotationMatrix();
-  return T;
-}
-
-inline double rotationErrorDeg(const Eigen::Isometry3d& a, const Eigen::Isometry3d& b) {
-  return Eigen::AngleAxisd(a.linear() * b.linear().transpose()).angle() / kDeg;
-}
 
 /// A lighter HDL-64E (half the azimuth resolution, ~60k points) over the structured scene.
 class Drive {
