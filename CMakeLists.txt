@@ -8,6 +8,12 @@ if(NOT CMAKE_BUILD_TYPE)
 endif()
 set(CMAKE_POSITION_INDEPENDENT_CODE ON)
 add_compile_options(-Wall -Wextra)
+# The sanitizer build (./run test runs it too): every target of this package under ASan + UBSan.
+option(LL3D_SANITIZE "build everything with AddressSanitizer + UndefinedBehaviorSanitizer" OFF)
+if(LL3D_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined)
+endif()
 
 find_package(catkin REQUIRED COMPONENTS
   roscpp nodelet pluginlib sensor_msgs geometry_msgs nav_msgs std_srvs visualization_msgs
@@ -37,6 +43,15 @@ add_library(ll3d_aligner_sim STATIC src/sim/scene.cpp src/sim/drive.cpp src/io/k
 target_link_libraries(ll3d_aligner_sim PUBLIC ll3d_aligner_core)
 target_compile_definitions(ll3d_aligner_sim PRIVATE
   LL3D_SHARED_DATA_DIR="${CMAKE_CURRENT_SOURCE_DIR}/../shared/data")
+
+# PCL (the KITTI test's reference and the peer benchmark): PCL's CMake config drags in VTK, whose
+# Debian config fails without MPI targets, so the few PCL libraries needed are found directly.
+find_path(PCL_INCLUDE_DIR pcl/point_types.h PATH_SUFFIXES pcl-1.13 pcl-1.12 pcl-1.11 REQUIRED)
+set(LL3D_PCL_LIBS)
+foreach(lib pcl_registration pcl_filters pcl_search pcl_kdtree pcl_sample_consensus pcl_common)
+  find_library(${lib}_LIB ${lib} REQUIRED)
+  list(APPEND LL3D_PCL_LIBS ${${lib}_LIB})
+endforeach()
 
 # ---- benchmarks (print figures; not tests) ----
 add_executable(ll3d_bench_core benchmarks/bench_core.cpp)
@@ -82,14 +97,6 @@ if(CATKIN_ENABLE_TESTING)
   ll3d_add_gtest(test_tracker ll3d_aligner_core ll3d_aligner_sim)
   ll3d_add_gtest(test_sim ll3d_aligner_sim)
 
-  # PCL's CMake config drags in VTK, whose Debian config fails without MPI targets: find the
-  # few PCL libraries the test needs directly.
-  find_path(PCL_INCLUDE_DIR pcl/point_types.h PATH_SUFFIXES pcl-1.13 pcl-1.12 pcl-1.11 REQUIRED)
-  set(LL3D_PCL_LIBS)
-  foreach(lib pcl_registration pcl_filters pcl_search pcl_kdtree pcl_sample_consensus pcl_common)
-    find_library(${lib}_LIB ${lib} REQUIRED)
-    list(APPEND LL3D_PCL_LIBS ${${lib}_LIB})
-  endforeach()
   ll3d_add_gtest(test_kitti ll3d_aligner_sim ${LL3D_PCL_LIBS})
   target_include_directories(test_kitti SYSTEM PRIVATE ${PCL_INCLUDE_DIR})
   # GCC reports -Warray-bounds inside PCL's inlined SVD estimation (not our code).
@@ -165,4 +172,12 @@ if(CATKIN_ENABLE_TESTING)
 
   # replay.launch's `bag` has no default on purpose.
   roslaunch_add_file_check(launch IGNORE_UNSET_ARGS)
+endif()
+
+# ---- parts kept in their own directories: the peer benchmark, the fuzz targets ----
+if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/benchmarks/peers/CMakeLists.txt)
+  add_subdirectory(benchmarks/peers)
+endif()
+if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/CMakeLists.txt)
+  add_subdirectory(fuzz)
 endif()
