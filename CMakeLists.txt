@@ -139,6 +139,7 @@ if(CATKIN_ENABLE_TESTING)
   # out-of-bounds read fails the test instead of passing by luck.
   catkin_add_gtest(test_conversions test/ros/test_conversions.cpp)
   target_link_libraries(test_conversions ll3d_aligner_nodelet GTest::gtest_main)
+  ll3d_add_gtest(test_fuzz_regressions ll3d_aligner_nodelet)  # fuzz/ corpus + reproducers
   catkin_add_gtest(test_hostile_conversions
     test/ros/test_hostile_conversions.cpp src/ros/conversions.cpp)
   target_include_directories(test_hostile_conversions PRIVATE include)

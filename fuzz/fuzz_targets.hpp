@@ -1,0 +1,472 @@
+// The fuzz entry points, shared by the libFuzzer executables (fuzz_*.cpp, clang, ASan + UBSan)
+// and by the regression gtest (test/test_fuzz_regressions.cpp, the normal build), which runs them
+// over every file in fuzz/corpus/<target>/ and fuzz/regressions/<target>/.
+//
+// Input encoding (little-endian, read front to back; bytes past the end read as zero, so every
+// input is valid):
+//
+//   cloud   := u8 nfields (mod 9), nfields × field, u32 width, u32 height, u32 point_step,
+//              u32 row_step, u8 flags (bit 0 is_bigendian, bit 1 is_dense), u32 data_size,
+//              min(data_size, kMax, left) bytes of data; the rest of data_size (capped at kMax)
+//              repeats those bytes (zeros when there are none)
+//   field   := u8 name (0-3: "x" "y" "z" "intensity"; n >= 4: the next (n - 4) % 8 bytes),
+//              u32 offset, u8 datatype, u32 count
+//
+//   fuzzConversions: cloud
+//   fuzzSweep:       u8 config, then up to kMaxSweeps × sweep
+//   sweep   := u8 kind (% 4: 0 raw cloud, 1 synthetic scene, 2 reset service, 3 synthetic
+//              scene with corrupted bytes), the cloud or the scene, u8 frame, stamp, gravity, hint,
+//              child
+//   scene   := u8 seed, f32 x, f32 y, f32 yaw (the sensor pose in the scene)  [kind 3: + u8 n,
+//              n × (u16 position, u8 xor)]
+//   stamp   := u8 mode (% 4: 0 u32 sec, u32 nsec raw; 1 previous + u8·10 ms; 2 previous −
+//              u8·10 ms; 3 f64 raw, given to the Tracker directly)
+//   gravity := u8 mode (% 3: 0 none; 1 f64 ×3 raw vector, given to the Tracker directly;
+//              2 f64 ×4 quaternion w x y z of gravity_frame ← cloud)
+//   hint    := u8 mode (% 2: 0 none; 1 f64 ×7 translation xyz, quaternion w x y z)
+//   child   := u8 mode (% 2: 0 publish to the cloud frame; 1 f64 ×7 child_from_cloud)
+//
+// make_seeds.cpp writes valid inputs in this encoding with the encoders below.
+#pragma once
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <deque>
+#include <exception>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <geometry_msgs/PoseStamped.h>
+#include <geometry_msgs/Transform.h>
+#include <sensor_msgs/PointCloud2.h>
+#include <sensor_msgs/PointField.h>
+
+#include "ll3d_aligner/core/tracker.hpp"
+#include "ll3d_aligner/ros/conversions.hpp"
+
+namespace ll3d_aligner {
+namespace fuzz {
+
+/// Caps of the decoded sizes: large enough to reach every branch, small enough to run fast.
+constexpr std::size_t kMaxConversionData = 1 << 16;  // bytes of PointCloud2::data
+constexpr std::size_t kMaxSweepData = 1 << 16;       // per sweep of fuzzSweep
+constexpr int kMaxSweeps = 6;
+
+/// A violated invariant: print and abort (libFuzzer and the gtest both report the abort).
+inline void require(bool ok, const char* what) {
+  if (ok) return;
+  std::fprintf(stderr, "fuzz invariant violated: %s\n", what);
+  std::abort();
+}
+
+class Input {
+ public:
+  Input(const std::uint8_t* data, std::size_t size) : data_(data), size_(size) {}
+  std::size_t left() const { return size_ - pos_; }
+
+  template <typename T>
+  T take() {
+    unsigned char bytes[sizeof(T)] = {};
+    const std::size_t n = std::min(sizeof(T), left());
+    if (n > 0) std::memcpy(bytes, data_ + pos_, n);
+    pos_ += n;
+    T v;
+    std::memcpy(&v, bytes, sizeof(T));
+    return v;
+  }
+  /// Up to n bytes (fewer at the end of the input).
+  std::vector<std::uint8_t> bytes(std::size_t n) {
+    n = std::min(n, left());
+    std::vector<std::uint8_t> out(data_ + pos_, data_ + pos_ + n);
+    pos_ += n;
+    return out;
+  }
+
+ private:
+  const std::uint8_t* data_;
+  std::size_t size_;
+  std::size_t pos_ = 0;
+};
+
+/// The encoder matching Input (for make_seeds.cpp and tests).
+class Output {
+ public:
+  template <typename T>
+  void put(T v) {
+    unsigned char b[sizeof(T)];
+    std::memcpy(b, &v, sizeof(T));
+    bytes_.insert(bytes_.end(), b, b + sizeof(T));
+  }
+  void putBytes(const std::vector<std::uint8_t>& b) {
+    bytes_.insert(bytes_.end(), b.begin(), b.end());
+  }
+  const std::vector<std::uint8_t>& bytes() const { return bytes_; }
+
+ private:
+  std::vector<std::uint8_t> bytes_;
+};
+
+inline const char* const kFieldNames[4] = {"x", "y", "z", "intensity"};
+
+inline sensor_msgs::PointCloud2 decodeCloud(Input& in, std::size_t max_data) {
+  sensor_msgs::PointCloud2 msg;
+  const int nfields = in.take<std::uint8_t>() % 9;
+  for (int i = 0; i < nfields; ++i) {
+    sensor_msgs::PointField f;
+    const std::uint8_t tag = in.take<std::uint8_t>();
+    if (tag < 4) {
+      f.name = kFieldNames[tag];
+    } else {
+      const std::vector<std::uint8_t> name = in.bytes(static_cast<std::size_t>((tag - 4) % 8));
+      f.name.assign(name.begin(), name.end());
+    }
+    f.offset = in.take<std::uint32_t>();
+    f.datatype = in.take<std::uint8_t>();
+    f.count = in.take<std::uint32_t>();
+    msg.fields.push_back(f);
+  }
+  msg.width = in.take<std::uint32_t>();
+  msg.height = in.take<std::uint32_t>();
+  msg.point_step = in.take<std::uint32_t>();
+  msg.row_step = in.take<std::uint32_t>();
+  const std::uint8_t flags = in.take<std::uint8_t>();
+  msg.is_bigendian = (flags & 1) != 0;
+  msg.is_dense = (flags & 2) != 0;
+  const std::size_t size = std::min<std::size_t>(in.take<std::uint32_t>(), max_data);
+  msg.data = in.bytes(size);
+  const std::size_t given = msg.data.size();
+  msg.data.resize(size);
+  for (std::size_t filled = given; given > 0 && filled < size;) {
+    const std::size_t n = std::min(filled, size - filled);
+    std::memcpy(msg.data.data() + filled, msg.data.data(), n);
+    filled += n;
+  }
+  return msg;
+}
+
+/// Encodes `msg` so that decodeCloud returns it (field names other than x/y/z/intensity must be
+/// at most 7 bytes; data at most the decoder's cap).
+inline void encodeCloud(const sensor_msgs::PointCloud2& msg, Output* out) {
+  out->put<std::uint8_t>(static_cast<std::uint8_t>(msg.fields.size()));
+  for (const sensor_msgs::PointField& f : msg.fields) {
+    int tag = -1;
+    for (int i = 0; i < 4; ++i) {
+      if (f.name == kFieldNames[i]) tag = i;
+    }
+    if (tag >= 0) {
+      out->put<std::uint8_t>(static_cast<std::uint8_t>(tag));
+    } else {
+      out->put<std::uint8_t>(static_cast<std::uint8_t>(4 + f.name.size()));
+      out->putBytes(std::vector<std::uint8_t>(f.name.begin(), f.name.end()));
+    }
+    out->put<std::uint32_t>(f.offset);
+    out->put<std::uint8_t>(f.datatype);
+    out->put<std::uint32_t>(f.count);
+  }
+  out->put<std::uint32_t>(msg.width);
+  out->put<std::uint32_t>(msg.height);
+  out->put<std::uint32_t>(msg.point_step);
+  out->put<std::uint32_t>(msg.row_step);
+  out->put<std::uint8_t>(
+      static_cast<std::uint8_t>((msg.is_bigendian ? 1 : 0) | (msg.is_dense ? 2 : 0)));
+  out->put<std::uint32_t>(static_cast<std::uint32_t>(msg.data.size()));
+  out->putBytes(msg.data);
+}
+
+/// readPointCloud2 plus the invariants of its contract (conversions.hpp).
+inline std::string checkedRead(const sensor_msgs::PointCloud2& msg, PointVector* points,
+                               std::size_t* non_finite) {
+  *non_finite = 12345;
+  const std::string err = readPointCloud2(msg, points, non_finite);
+  if (!err.empty()) {
+    require(points->empty(), "a rejected cloud left points in the output");
+    return err;
+  }
+  const std::uint64_t n = static_cast<std::uint64_t>(msg.width) * msg.height;
+  require(points->size() + *non_finite == n, "points + non-finite != width*height");
+  for (const Eigen::Vector3f& p : *points) require(p.allFinite(), "a non-finite point was read");
+  return err;
+}
+
+// ---- fuzz_conversions ------------------------------------------------------------------------
+
+inline int fuzzConversions(const std::uint8_t* data, std::size_t size) {
+  Input in(data, size);
+  const sensor_msgs::PointCloud2 msg = decodeCloud(in, kMaxConversionData);
+  PointVector points;
+  std::size_t non_finite = 0;
+  if (!checkedRead(msg, &points, &non_finite).empty()) return 0;
+  // The write side on what was read: a dense FLOAT32 cloud that reads back to the same points.
+  sensor_msgs::PointCloud2 back;
+  writePointCloud2(points, Eigen::Isometry3d::Identity(), msg.header, &back);
+  PointVector again;
+  require(checkedRead(back, &again, &non_finite).empty(), "a written cloud does not read back");
+  require(again == points, "a written cloud reads back different points");
+  return 0;
+}
+
+// ---- fuzz_sweep ------------------------------------------------------------------------------
+
+/// Small grid so that the whole per-sweep path runs fast: 16 m × 16 m × 10 m of 0.5 m voxels.
+inline GridParams fuzzGridParams() {
+  GridParams g;
+  g.voxel_size = 0.5;
+  g.half_extent_xy = 8.0;
+  g.z_min = -4.0;
+  g.z_max = 6.0;
+  g.max_points_per_voxel = 20;
+  return g;
+}
+
+/// Points of a small scene (ground, two walls, a back wall, poles) seen from a sensor at (x, y)
+/// with heading yaw, in the sensor frame; deterministic for a seed. ~1,500 points.
+inline PointVector syntheticScene(std::uint8_t seed, float x, float y, float yaw) {
+  std::uint32_t rng = 0x9E3779B9u ^ (static_cast<std::uint32_t>(seed) * 2654435761u);
+  auto noise = [&rng]() {
+    rng ^= rng << 13;
+    rng ^= rng >> 17;
+    rng ^= rng << 5;
+    return (static_cast<float>(rng & 0xFFFF) / 65535.0f - 0.5f) * 0.02f;
+  };
+  PointVector world;
+  for (float a = -6.0f; a <= 6.0f; a += 0.4f) {
+    for (float b = -4.8f; b <= 4.8f; b += 0.4f) world.emplace_back(a, b, -1.5f + noise());
+    for (float z = -1.5f; z <= 2.0f; z += 0.4f) {
+      world.emplace_back(a, 5.0f + noise(), z);
+      world.emplace_back(a, -5.0f + noise(), z);
+    }
+  }
+  for (float b = -4.8f; b <= 4.8f; b += 0.4f) {
+    for (float z = -1.5f; z <= 2.0f; z += 0.4f) world.emplace_back(6.5f + noise(), b, z);
+  }
+  for (float z = -1.5f; z <= 2.5f; z += 0.1f) {
+    world.emplace_back(2.0f + noise(), 3.0f, z);
+    world.emplace_back(-3.0f, -2.0f + noise(), z);
+  }
+  const float c = std::cos(yaw), s = std::sin(yaw);
+  PointVector out;
+  out.reserve(world.size());
+  for (const Eigen::Vector3f& p : world) {
+    const float dx = p.x() - x, dy = p.y() - y;
+    out.emplace_back(c * dx + s * dy, -s * dx + c * dy, p.z());
+  }
+  return out;
+}
+
+inline Eigen::Vector3d takeVector3(Input& in) {
+  const double x = in.take<double>(), y = in.take<double>(), z = in.take<double>();
+  return Eigen::Vector3d(x, y, z);
+}
+
+inline geometry_msgs::Transform takeTransform(Input& in) {
+  geometry_msgs::Transform t;
+  t.translation.x = in.take<double>();
+  t.translation.y = in.take<double>();
+  t.translation.z = in.take<double>();
+  t.rotation.w = in.take<double>();
+  t.rotation.x = in.take<double>();
+  t.rotation.y = in.take<double>();
+  t.rotation.z = in.take<double>();
+  return t;
+}
+
+inline bool fuzzValidFrame(const std::string& f) { return !f.empty() && f[0] != '/'; }
+
+inline void requireRigid(const Eigen::Isometry3d& T, const char* what) {
+  require(T.matrix().allFinite(), what);
+  require((T.linear() * T.linear().transpose() - Eigen::Matrix3d::Identity()).norm() < 1e-6, what);
+}
+
+/// The nodelet's per-sweep path (AlignerRos::processCloud and publishOutputs, src/ros/
+/// aligner_ros.cpp) mirrored without a master: the same conversion, frame checks, Tracker call
+/// and output conversions in the same order. tf2 lookups are replaced by the fuzzed transforms
+/// they would return (gravity: the third row of gravity_frame ← cloud, as lookupGravity; hint:
+/// cloud_prev ← cloud, as lookupMotionHint); publishing is replaced by building the messages.
+class SweepHarness {
+ public:
+  explicit SweepHarness(std::uint8_t config) {
+    AlignerParams a;
+    a.max_iterations = 10 + (config & 7);
+    a.max_alignment_points = 300;
+    a.accelerate = (config & 8) != 0;
+    a.gate_distance = (config & 16) != 0 ? 0.3 : 0.0;
+    TrackerParams t;
+    t.coarse_levels = (config >> 5) & 3;
+    t.require_convergence = (config & 128) != 0;
+    t.max_consecutive_failures = 3;
+    tracker_.emplace(fuzzGridParams(), a, t);
+  }
+
+  void sweep(Input& in) {
+    const int kind = in.take<std::uint8_t>() % 4;
+    if (kind == 2) {  // the ~reset service (AlignerRos::resetService)
+      tracker_->reset();
+      path_.clear();
+      return;
+    }
+    sensor_msgs::PointCloud2 msg;
+    if (kind == 0) {
+      msg = decodeCloud(in, kMaxSweepData);
+    } else {
+      const std::uint8_t seed = in.take<std::uint8_t>();
+      const float x = in.take<float>(), y = in.take<float>(), yaw = in.take<float>();
+      writePointCloud2(syntheticScene(seed, x, y, yaw), Eigen::Isometry3d::Identity(),
+                       std_msgs::Header(), &msg);
+      if (kind == 3) {
+        const int n = in.take<std::uint8_t>();
+        for (int i = 0; i < n && !msg.data.empty(); ++i) {
+          const std::size_t pos = in.take<std::uint16_t>() % msg.data.size();
+          msg.data[pos] ^= in.take<std::uint8_t>();
+        }
+      }
+    }
+    static const char* const kFrames[] = {"velodyne", "grid", "", "/velodyne", "lidar"};
+    msg.header.frame_id = kFrames[in.take<std::uint8_t>() % 5];
+    // Stamp: as the message carries it (mode 0), or relative to the previous one.
+    double core_stamp = 0.0;
+    const int smode = in.take<std::uint8_t>() % 4;
+    if (smode == 0) {
+      msg.header.stamp.sec = in.take<std::uint32_t>();
+      msg.header.stamp.nsec = in.take<std::uint32_t>();  // unnormalized nsec are possible
+      core_stamp = msg.header.stamp.toSec();
+    } else if (smode == 3) {
+      core_stamp = in.take<double>();  // NaN, ±inf: the Tracker's own guard (not via ROS)
+    } else {
+      const double d = in.take<std::uint8_t>() * 0.01;
+      core_stamp = prev_core_stamp_ + (smode == 1 ? d : -d);
+      if (core_stamp >= 0.0 && core_stamp < 4.0e9) msg.header.stamp.fromSec(core_stamp);
+    }
+    std::optional<Eigen::Vector3d> up;
+    const int gmode = in.take<std::uint8_t>() % 3;
+    if (gmode == 1) {
+      up = takeVector3(in);
+    } else if (gmode == 2) {
+      geometry_msgs::Transform t = takeTransform(in);
+      const Eigen::Vector3d u = toEigen(t).linear().row(2).transpose();  // as lookupGravity
+      if (u.allFinite()) up = u;
+    }
+    std::optional<geometry_msgs::Transform> hint_msg, child_msg;
+    if (in.take<std::uint8_t>() % 2 == 1) hint_msg = takeTransform(in);
+    if (in.take<std::uint8_t>() % 2 == 1) child_msg = takeTransform(in);
+    try {
+      processCloud(msg, core_stamp, up, hint_msg, child_msg);
+    } catch (const std::exception&) {
+      // AlignerRos::workerLoop catches, logs and goes on; what was done before the throw stays.
+      ++exceptions_;
+    }
+  }
+
+  int exceptions() const { return exceptions_; }
+
+ private:
+  void processCloud(const sensor_msgs::PointCloud2& msg, double stamp,
+                    const std::optional<Eigen::Vector3d>& up,
+                    const std::optional<geometry_msgs::Transform>& hint_msg,
+                    const std::optional<geometry_msgs::Transform>& child_msg) {
+    const std::string& frame = msg.header.frame_id;
+    PointVector points;
+    std::size_t non_finite = 0;
+    std::string error = checkedRead(msg, &points, &non_finite);
+    if (error.empty() && !fuzzValidFrame(frame)) {
+      error = "invalid frame";
+    } else if (error.empty() && frame == grid_frame_) {
+      error = "grid frame";
+    } else if (error.empty() && points.empty()) {
+      error = "no finite point";
+    }
+    if (!error.empty()) return;
+
+    if (tracker_->started() && frame != cloud_frame_) {
+      tracker_->reset();
+      path_.clear();
+    }
+    cloud_frame_ = frame;
+    std::optional<Eigen::Isometry3d> hint;
+    if (hint_msg && tracker_->started()) hint = toEigen(*hint_msg);  // as lookupMotionHint
+    const SweepResult result = tracker_->process(points, stamp, up, hint);
+    if (std::isfinite(stamp)) prev_core_stamp_ = stamp;
+    if (result.reset) path_.clear();
+    const bool published = result.status != SweepResult::Status::kSkipped &&
+                           !(result.status == SweepResult::Status::kRejected && result.reset);
+    if (!published) return;
+    // What the nodelet publishes must be a rigid transform: tf2 refuses NaN, and a sheared
+    // rotation would distort everything downstream.
+    requireRigid(result.grid_from_cloud,
+                 "the published grid_from_cloud is not a finite rigid "
+                 "transform");
+    path_.emplace_back();
+    path_.back().header.stamp = msg.header.stamp;
+    path_.back().pose = toPoseMsg(result.grid_from_cloud);
+    while (path_.size() > 4) path_.pop_front();
+    publishOutputs(msg, points, result, child_msg);
+    // The diagnostics' latency, (ros::Time::now() - stamp).toSec(), with "now" in 2023.
+    latency_ = (ros::Time(1700000000, 0) - msg.header.stamp).toSec();
+  }
+
+  void publishOutputs(const sensor_msgs::PointCloud2& msg, const PointVector& points,
+                      const SweepResult& result,
+                      const std::optional<geometry_msgs::Transform>& child_msg) {
+    const Eigen::Isometry3d& grid_from_cloud = result.grid_from_cloud;
+    geometry_msgs::Transform t;
+    if (!child_msg) {
+      t = toTransformMsg(grid_from_cloud);
+    } else {
+      t = toTransformMsg(grid_from_cloud * toEigen(*child_msg).inverse());
+    }
+    const Eigen::Isometry3d back = toEigen(toTransformMsg(grid_from_cloud));
+    require((back.matrix() - grid_from_cloud.matrix()).cwiseAbs().maxCoeff() <=
+                1e-9 * (1.0 + grid_from_cloud.translation().norm()),
+            "toTransformMsg/toEigen do not round-trip the published pose");
+    const geometry_msgs::Pose pose = toPoseMsg(grid_from_cloud);
+    requireRigid(toEigen(pose), "toPoseMsg/toEigen gives a non-rigid pose");
+    std_msgs::Header header;
+    header.stamp = msg.header.stamp;
+    header.frame_id = grid_frame_;
+    sensor_msgs::PointCloud2 aligned;
+    writePointCloud2(points, grid_from_cloud, header, &aligned);
+    PointVector again;
+    std::size_t non_finite = 0;
+    require(checkedRead(aligned, &again, &non_finite).empty(),
+            "the aligned cloud does not read back");
+    // ~surfels (AlignerRos::publishSurfels): every surfel of the grid as a square in its plane.
+    const VoxelGrid& grid = tracker_->grid();
+    const double half = 0.4 * grid.voxelSize();
+    std::size_t corners = 0;
+    for (const VoxelMoments& v : grid.allVoxels()) {
+      if (!v.has_surfel) continue;
+      const std::optional<Eigen::Vector4d> plane = grid.surfelPlaneAt(v.mean);
+      if (!plane) continue;
+      const Eigen::Vector3d n = plane->head<3>();
+      const Eigen::Vector3d c = v.mean - (n.dot(v.mean) - (*plane)[3]) * n;
+      const Eigen::Vector3d a = n.unitOrthogonal() * half;
+      const Eigen::Vector3d b = n.cross(a);
+      require((c + a + b).allFinite(), "a surfel marker is not finite");
+      corners += 6;
+    }
+    require(corners <= 6 * grid.numSurfels(), "more surfels drawn than the grid counts");
+    require(grid.numVoxels() <= 32u * 32u * 20u, "more voxels than the bounded volume holds");
+  }
+
+  std::optional<Tracker> tracker_;
+  const std::string grid_frame_ = "grid";
+  std::string cloud_frame_;
+  double prev_core_stamp_ = 0.0;
+  std::deque<geometry_msgs::PoseStamped> path_;
+  double latency_ = 0.0;
+  int exceptions_ = 0;
+};
+
+inline int fuzzSweep(const std::uint8_t* data, std::size_t size) {
+  Input in(data, size);
+  SweepHarness harness(in.take<std::uint8_t>());
+  for (int i = 0; i < kMaxSweeps && in.left() > 0; ++i) harness.sweep(in);
+  return 0;
+}
+
+}  // namespace fuzz
+}  // namespace ll3d_aligner

@@ -1,0 +1,202 @@
+// Writes the seed corpus of the fuzz targets in their input encoding (fuzz_targets.hpp):
+//   make_seeds DIR   ->  DIR/fuzz_conversions/seed_*, DIR/fuzz_sweep/seed_*
+// The seeds are valid clouds and plausible sweep sequences, so that the fuzzer starts from inputs
+// that reach deep into the reader and the Tracker. Deterministic; the output is kept in git.
+#include <sys/stat.h>
+
+#include <cstdio>
+#include <string>
+
+#include "fuzz_targets.hpp"
+
+using namespace ll3d_aligner;
+using namespace ll3d_aligner::fuzz;
+using sensor_msgs::PointField;
+
+namespace {
+
+sensor_msgs::PointField field(const std::string& name, std::uint32_t offset, std::uint8_t type) {
+  sensor_msgs::PointField f;
+  f.name = name;
+  f.offset = offset;
+  f.datatype = type;
+  f.count = 1;
+  return f;
+}
+
+template <typename T>
+void put(sensor_msgs::PointCloud2* msg, std::size_t pos, T v) {
+  std::memcpy(msg->data.data() + pos, &v, sizeof(T));
+}
+
+// A driver-like layout: x y z intensity ring time (FLOAT32) in 32 bytes, or z intensity x y ring
+// time with FLOAT64 coordinates in 48 bytes; `pad` bytes at the end of each row.
+sensor_msgs::PointCloud2 driverCloud(const PointVector& pts, std::uint32_t width, bool f64,
+                                     std::uint32_t pad) {
+  sensor_msgs::PointCloud2 msg;
+  msg.width = width;
+  msg.height = static_cast<std::uint32_t>(pts.size() / width);
+  if (f64) {
+    msg.fields = {field("z", 0, PointField::FLOAT64),    field("intensity", 8, PointField::FLOAT32),
+                  field("x", 16, PointField::FLOAT64),   field("y", 24, PointField::FLOAT64),
+                  field("ring", 32, PointField::UINT16), field("time", 36, PointField::FLOAT32)};
+    msg.point_step = 48;
+  } else {
+    msg.fields = {
+        field("x", 0, PointField::FLOAT32),    field("y", 4, PointField::FLOAT32),
+        field("z", 8, PointField::FLOAT32),    field("intensity", 16, PointField::FLOAT32),
+        field("ring", 20, PointField::UINT16), field("time", 24, PointField::FLOAT32)};
+    msg.point_step = 32;
+  }
+  msg.row_step = width * msg.point_step + pad;
+  msg.data.assign(static_cast<std::size_t>(msg.row_step) * msg.height, 0);
+  for (std::uint32_t r = 0; r < msg.height; ++r) {
+    for (std::uint32_t c = 0; c < width; ++c) {
+      const Eigen::Vector3f& p = pts[r * width + c];
+      const std::size_t b = static_cast<std::size_t>(r) * msg.row_step + c * msg.point_step;
+      if (f64) {
+        put<double>(&msg, b + 0, p.z());
+        put<double>(&msg, b + 16, p.x());
+        put<double>(&msg, b + 24, p.y());
+        put<std::uint16_t>(&msg, b + 32, static_cast<std::uint16_t>(r));
+      } else {
+        put<float>(&msg, b + 0, p.x());
+        put<float>(&msg, b + 4, p.y());
+        put<float>(&msg, b + 8, p.z());
+        put<std::uint16_t>(&msg, b + 20, static_cast<std::uint16_t>(r));
+      }
+    }
+  }
+  return msg;
+}
+
+void write(const std::string& path, const Output& out) {
+  FILE* f = std::fopen(path.c_str(), "wb");
+  if (f == nullptr) {
+    std::perror(path.c_str());
+    std::exit(1);
+  }
+  std::fwrite(out.bytes().data(), 1, out.bytes().size(), f);
+  std::fclose(f);
+  std::printf("%s (%zu bytes)\n", path.c_str(), out.bytes().size());
+}
+
+void putTransform(Output* o, double x, double y, double z, double qw, double qx, double qy,
+                  double qz) {
+  for (double v : {x, y, z, qw, qx, qy, qz}) o->put<double>(v);
+}
+
+// One synthetic sweep (kind 1) at (x, y, yaw), stamp previous + dt_steps·10 ms, level gravity.
+void syntheticSweep(Output* o, std::uint8_t seed, float x, float y, float yaw,
+                    std::uint8_t dt_steps, bool hint, bool child) {
+  o->put<std::uint8_t>(1);  // kind: synthetic scene
+  o->put<std::uint8_t>(seed);
+  o->put<float>(x);
+  o->put<float>(y);
+  o->put<float>(yaw);
+  o->put<std::uint8_t>(0);  // frame "velodyne"
+  o->put<std::uint8_t>(1);  // stamp: previous + dt
+  o->put<std::uint8_t>(dt_steps);
+  o->put<std::uint8_t>(2);  // gravity: quaternion of gravity_frame <- cloud
+  putTransform(o, 0, 0, 0, std::cos(yaw / 2), 0, 0, std::sin(yaw / 2));
+  o->put<std::uint8_t>(hint ? 1 : 0);
+  if (hint) putTransform(o, 0.3, 0, 0, 1, 0, 0, 0);
+  o->put<std::uint8_t>(child ? 1 : 0);
+  if (child) putTransform(o, 0, 0, -1.8, 1, 0, 0, 0);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (argc != 2) {
+    std::fprintf(stderr, "usage: make_seeds DIR\n");
+    return 2;
+  }
+  const std::string dir = argv[1];
+  const std::string conv = dir + "/fuzz_conversions", sweep = dir + "/fuzz_sweep";
+  ::mkdir(dir.c_str(), 0755);
+  ::mkdir(conv.c_str(), 0755);
+  ::mkdir(sweep.c_str(), 0755);
+
+  // ---- fuzz_conversions: valid clouds of each layout the reader supports ----
+  const PointVector scene = syntheticScene(1, 0.0f, 0.0f, 0.0f);
+  PointVector some(scene.begin(), scene.begin() + 64);
+  some[5] = Eigen::Vector3f(NAN, 0.0f, 1.0f);  // a non-finite point is skipped
+  {
+    Output o;
+    encodeCloud(driverCloud(some, 16, false, 0), &o);
+    write(conv + "/seed_float32_driver", o);
+  }
+  {
+    Output o;
+    encodeCloud(driverCloud(some, 8, true, 24), &o);
+    write(conv + "/seed_float64_row_padding", o);
+  }
+  {
+    Output o;
+    sensor_msgs::PointCloud2 msg;
+    writePointCloud2(some, Eigen::Isometry3d::Identity(), std_msgs::Header(), &msg);
+    encodeCloud(msg, &o);
+    write(conv + "/seed_dense_xyz", o);
+  }
+  {
+    Output o;
+    sensor_msgs::PointCloud2 msg = driverCloud(some, 16, false, 0);
+    msg.width = msg.height = 0;
+    msg.data.clear();
+    encodeCloud(msg, &o);
+    write(conv + "/seed_empty", o);
+  }
+
+  // ---- fuzz_sweep: drives through the small scene ----
+  {
+    // Straight ahead, 0.3 m and 100 ms a sweep, level gravity, constant-velocity prediction.
+    Output o;
+    o.put<std::uint8_t>(0x6F);  // config: 17 iterations, accelerate, coarse levels 3
+    for (int i = 0; i < 6; ++i)
+      syntheticSweep(&o, static_cast<std::uint8_t>(i), 0.3f * i, 0, 0, 10, false, false);
+    write(sweep + "/seed_straight", o);
+  }
+  {
+    // With an odometry hint and publish_child_frame, turning slowly.
+    Output o;
+    o.put<std::uint8_t>(0xAB);  // gate on, require convergence, coarse levels 1
+    for (int i = 0; i < 6; ++i) {
+      syntheticSweep(&o, static_cast<std::uint8_t>(i), 0.3f * i, 0.02f * i, 0.01f * i, 10, true,
+                     true);
+    }
+    write(sweep + "/seed_hint_child", o);
+  }
+  {
+    // Time trouble: a duplicate stamp, a stamp going backwards, a reset request, a raw cloud.
+    Output o;
+    o.put<std::uint8_t>(0x2C);
+    syntheticSweep(&o, 1, 0, 0, 0, 10, false, false);
+    syntheticSweep(&o, 2, 0.3f, 0, 0, 10, false, false);
+    syntheticSweep(&o, 3, 0.6f, 0, 0, 0, false, false);  // duplicate stamp
+    o.put<std::uint8_t>(1);                              // backwards by 50 ms
+    o.put<std::uint8_t>(4);
+    o.put<float>(0.9f);
+    o.put<float>(0.0f);
+    o.put<float>(0.0f);
+    o.put<std::uint8_t>(0);
+    o.put<std::uint8_t>(2);
+    o.put<std::uint8_t>(5);
+    o.put<std::uint8_t>(0);
+    o.put<std::uint8_t>(0);
+    o.put<std::uint8_t>(0);
+    o.put<std::uint8_t>(2);  // the reset service
+    o.put<std::uint8_t>(0);  // a raw driver-layout cloud, stamped (sec, nsec)
+    encodeCloud(driverCloud(PointVector(scene.begin(), scene.begin() + 512), 64, true, 0), &o);
+    o.put<std::uint8_t>(0);
+    o.put<std::uint8_t>(0);
+    o.put<std::uint32_t>(1700000000u);
+    o.put<std::uint32_t>(500000000u);
+    o.put<std::uint8_t>(1);  // gravity as a raw vector
+    for (double v : {0.0, 0.0, 1.0}) o.put<double>(v);
+    o.put<std::uint8_t>(0);
+    o.put<std::uint8_t>(0);
+    write(sweep + "/seed_time_trouble", o);
+  }
+  return 0;
+}
