@@ -33,7 +33,8 @@ add_library(ll3d_aligner_core STATIC
   src/core/voxel_grid.cpp
   src/core/aligner.cpp
   src/core/tracker.cpp
-  src/core/params.cpp)
+  src/core/params.cpp
+  src/core/map_io.cpp)
 target_include_directories(ll3d_aligner_core PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> ${EIGEN3_INCLUDE_DIRS})
 target_link_libraries(ll3d_aligner_core PUBLIC Threads::Threads)
@@ -48,7 +49,7 @@ target_compile_definitions(ll3d_aligner_sim PRIVATE
 # Debian config fails without MPI targets, so the few PCL libraries needed are found directly.
 find_path(PCL_INCLUDE_DIR pcl/point_types.h PATH_SUFFIXES pcl-1.13 pcl-1.12 pcl-1.11 REQUIRED)
 set(LL3D_PCL_LIBS)
-foreach(lib pcl_registration pcl_filters pcl_search pcl_kdtree pcl_sample_consensus pcl_common)
+foreach(lib pcl_registration pcl_filters pcl_search pcl_kdtree pcl_sample_consensus pcl_io pcl_common)
   find_library(${lib}_LIB ${lib} REQUIRED)
   list(APPEND LL3D_PCL_LIBS ${${lib}_LIB})
 endforeach()
@@ -95,6 +96,9 @@ if(CATKIN_ENABLE_TESTING)
   ll3d_add_gtest(test_voxel_grid ll3d_aligner_core ll3d_aligner_sim)
   ll3d_add_gtest(test_aligner ll3d_aligner_core ll3d_aligner_sim)
   ll3d_add_gtest(test_tracker ll3d_aligner_core ll3d_aligner_sim)
+  # Map save/load; its PCD export is read back with PCL's own reader.
+  ll3d_add_gtest(test_map_io ll3d_aligner_core ll3d_aligner_sim ${LL3D_PCL_LIBS})
+  target_include_directories(test_map_io SYSTEM PRIVATE ${PCL_INCLUDE_DIR})
   ll3d_add_gtest(test_sim ll3d_aligner_sim)
 
   ll3d_add_gtest(test_kitti ll3d_aligner_sim ${LL3D_PCL_LIBS})

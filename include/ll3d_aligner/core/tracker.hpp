@@ -3,6 +3,7 @@
 #pragma once
 
 #include <cstdint>
+#include <limits>
 #include <optional>
 #include <string>
 #include <vector>
@@ -72,6 +73,21 @@ class Tracker {
 
   /// Drops the grid and the trajectory; the next sweep starts a new grid.
   void reset();
+
+  /// Continues on a saved grid (core/map_io) instead of starting a new one: the next sweep is
+  /// aligned to `grid` from `grid_from_cloud` (the pose when the map was saved) as the first sweep
+  /// after a start is (no velocity yet: coarse-to-fine), not inserted at the identity. `grid`
+  /// must have this tracker's GridParams (the loader checks them).
+  void resume(VoxelGrid&& grid, const Eigen::Isometry3d& grid_from_cloud) {
+    const std::uint64_t resets = resets_;
+    reset();
+    resets_ = resets;  // a resume is not a reset
+    grid_ = std::move(grid);
+    started_ = true;
+    last_pose_ = grid_from_cloud;
+    // No stamp yet: with NaN the next sweep is neither "backwards" nor a velocity sample.
+    last_stamp_ = std::numeric_limits<double>::quiet_NaN();
+  }
 
   const VoxelGrid& grid() const { return grid_; }
   bool started() const { return started_; }

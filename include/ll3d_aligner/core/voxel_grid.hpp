@@ -1,8 +1,10 @@
 // The voxel grid G = (H, P) of the formulation (section II) over the bounded LL3D volume.
 #pragma once
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <limits>
 #include <optional>
 #include <string>
 #include <vector>
@@ -110,6 +112,55 @@ class VoxelGrid {
   std::optional<VoxelMoments> moments(const Eigen::Vector3i& key) const;
   /// All voxels (order unspecified).
   std::vector<VoxelMoments> allVoxels() const;
+
+  /// One voxel exactly as the grid holds it, for core/map_io. A map saved through moments() and
+  /// loaded through setVoxel() is not bit-identical: moments() goes through an absolute double
+  /// mean (a mean far from the grid origin loses its last float bits) and a surfel's offset
+  /// carries the float rounding of the recenters since its last refresh, which a refresh redoes
+  /// differently. Kept inline here so that a change of Voxel's layout updates it in one place.
+  struct StoredVoxel {
+    Eigen::Vector3i key;
+    float count;           ///< capped weight
+    Eigen::Vector3f mean;  ///< relative to the voxel centre
+    float cov[6];          ///< covariance xx xy xz yy yz zz
+    Surfel surfel;         ///< local coordinates; NaN normal.x() = no surfel
+  };
+  /// The live voxels in storage order (the order coarsened() sums them in).
+  std::vector<StoredVoxel> storedVoxels() const {
+    std::vector<StoredVoxel> out;
+    out.reserve(numVoxels());
+    for (std::size_t v = 0; v < voxels_.size(); ++v) {
+      const Voxel& x = voxels_[v];
+      if (!x.alive) continue;
+      StoredVoxel s{x.key, x.count, x.mean, {}, surfels_[v]};
+      std::copy(std::begin(x.cov), std::end(x.cov), std::begin(s.cov));
+      if (!x.has_surfel) {
+        // Only normal.x() marks "none" in the grid; the rest is stale: write a canonical form.
+        s.surfel = Surfel{Eigen::Vector3f(std::numeric_limits<float>::quiet_NaN(), 0.f, 0.f), 0.f};
+      }
+      out.push_back(s);
+    }
+    return out;
+  }
+  /// Adds a voxel as stored, surfel included (no refresh). The caller (core/map_io) has checked
+  /// the values; false when the key is outside the box or already present.
+  bool addStoredVoxel(const StoredVoxel& s) {
+    const std::int32_t slot = slotOfKey(s.key);
+    if (slot < 0 || slot_to_voxel_[static_cast<std::size_t>(slot)] >= 0) return false;
+    const std::int32_t v = allocateVoxel();
+    slot_to_voxel_[static_cast<std::size_t>(slot)] = v;
+    Voxel& x = voxels_[static_cast<std::size_t>(v)];
+    x.key = s.key;
+    x.count = s.count;
+    x.mean = s.mean;
+    std::copy(std::begin(s.cov), std::end(s.cov), std::begin(x.cov));
+    x.has_surfel = !std::isnan(s.surfel.normal.x());
+    x.dirty = false;
+    x.alive = true;
+    surfels_[static_cast<std::size_t>(v)] = s.surfel;
+    if (x.has_surfel) ++num_surfels_;
+    return true;
+  }
 
   /// Timing of the last insert() (for benchmarks and diagnostics).
   struct InsertStats {
