@@ -1,6 +1,7 @@
 // Times the per-sweep pipeline (Tracker: align + insert) on the real KITTI scans and on a
 // synthetic HDL-64-like drive. Prints figures; asserts nothing.
-// Usage: ll3d_bench_core [--repeats N] [--sweeps N] [--<param> value ...]
+// Usage: ll3d_bench_core [--repeats N] [--sweeps N] [--<param> value ...] (any core parameter
+// of config/aligner.yaml)
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -10,6 +11,7 @@
 #include <string>
 #include <vector>
 
+#include "ll3d_aligner/core/params.hpp"
 #include "ll3d_aligner/core/tracker.hpp"
 #include "ll3d_aligner/io/kitti_bin.hpp"
 #include "ll3d_aligner/sim/drive.hpp"
@@ -19,16 +21,12 @@ using Clock = std::chrono::steady_clock;
 
 namespace {
 
-struct Config {
-  GridParams grid;
-  AlignerParams aligner;
-  TrackerParams tracker;
-};
+using Config = CoreParams;
 
 struct Sample {
   double total_ms = 0, assoc_ms = 0, solve_ms = 0, insert_ms = 0, refresh_ms = 0;
   int iterations = 0;
-  std::size_t points = 0, align_points = 0;
+  std::size_t points = 0, align_points = 0, lookups = 0;
   double inliers = 0;
   bool accepted = false;
   double err_t = -1.0, err_r_deg = -1.0;  // against the truth, when known
@@ -61,6 +59,7 @@ std::vector<Sample> runSequence(const std::vector<PointVector>& sweeps, int repe
       s.insert_ms = r.inserted > 0 ? 1e3 * st.insert_seconds : 0.0;
       s.refresh_ms = r.inserted > 0 ? 1e3 * st.refresh_seconds : 0.0;
       s.iterations = a.iterations;
+      s.lookups = a.lookups;
       s.points = sweeps[k].size();
       s.align_points = a.num_points;
       s.inliers = a.inlier_fraction;
@@ -78,7 +77,7 @@ std::vector<Sample> runSequence(const std::vector<PointVector>& sweeps, int repe
 }
 
 void report(const char* label, const std::vector<Sample>& s) {
-  std::vector<double> total, assoc, solve, ins, refr, iters, nspi, inl, et, er;
+  std::vector<double> total, assoc, solve, ins, refr, iters, nspi, inl, et, er, lookups;
   double pts = 0;
   int rejected = 0;
   for (const Sample& x : s) {
@@ -89,10 +88,8 @@ void report(const char* label, const std::vector<Sample>& s) {
     refr.push_back(x.refresh_ms);
     iters.push_back(x.iterations);
     inl.push_back(x.inliers);
-    // association passes = iterations + the final evaluation
-    nspi.push_back(
-        1e6 * x.assoc_ms /
-        (static_cast<double>(std::max<std::size_t>(1, x.align_points)) * (x.iterations + 1)));
+    lookups.push_back(static_cast<double>(x.lookups));
+    nspi.push_back(1e6 * x.assoc_ms / static_cast<double>(std::max<std::size_t>(1, x.lookups)));
     pts += static_cast<double>(x.points);
     rejected += x.accepted ? 0 : 1;
     if (x.err_t >= 0.0) {
@@ -109,8 +106,10 @@ void report(const char* label, const std::vector<Sample>& s) {
       "  split, median ms  association %.2f  solve %.3f  insert %.2f  surfel refresh %.2f\n",
       percentile(assoc, 0.5), percentile(solve, 0.5), percentile(ins, 0.5), percentile(refr, 0.5));
   std::printf(
-      "  iterations        median %.0f  p95 %.0f;  association ns/point/iteration median %.1f\n",
-      percentile(iters, 0.5), percentile(iters, 0.95), percentile(nspi, 0.5));
+      "  iterations        median %.0f  p95 %.0f;  voxel lookups/sweep median %.0f  p95 %.0f;  "
+      "association ns/lookup median %.1f\n",
+      percentile(iters, 0.5), percentile(iters, 0.95), percentile(lookups, 0.5),
+      percentile(lookups, 0.95), percentile(nspi, 0.5));
   std::printf("  |I|/N             median %.3f\n", percentile(inl, 0.5));
   if (!et.empty()) {
     std::printf(
@@ -118,36 +117,6 @@ void report(const char* label, const std::vector<Sample>& s) {
         "%.4f deg\n",
         percentile(et, 0.5), percentile(et, 1.0), percentile(er, 0.5), percentile(er, 1.0));
   }
-}
-
-bool setOption(Config* c, const std::string& k, double v) {
-  if (k == "threads")
-    c->aligner.threads = static_cast<int>(v);
-  else if (k == "max_alignment_points")
-    c->aligner.max_alignment_points = static_cast<int>(v);
-  else if (k == "max_iterations")
-    c->aligner.max_iterations = static_cast<int>(v);
-  else if (k == "translation_tolerance")
-    c->aligner.translation_tolerance = v;
-  else if (k == "rotation_tolerance")
-    c->aligner.rotation_tolerance = v;
-  else if (k == "gate_distance")
-    c->aligner.gate_distance = v;
-  else if (k == "accelerate")
-    c->aligner.accelerate = v != 0.0;
-  else if (k == "pitch_roll_weight")
-    c->aligner.pitch_roll_weight = v;
-  else if (k == "voxel_size")
-    c->grid.voxel_size = v;
-  else if (k == "min_points")
-    c->grid.min_points = static_cast<int>(v);
-  else if (k == "max_planarity_ratio")
-    c->grid.max_planarity_ratio = v;
-  else if (k == "coarse_levels")
-    c->tracker.coarse_levels = static_cast<int>(v);
-  else
-    return false;
-  return true;
 }
 
 }  // namespace
@@ -324,8 +293,8 @@ int main(int argc, char** argv) {
       open_stretch = v != 0.0;
     } else if (k == "drive") {
       n_drive = static_cast<int>(v);
-    } else if (!setOption(&cfg, k, v)) {
-      std::fprintf(stderr, "unknown option %s\n", argv[i]);
+    } else if (const std::string err = setParam(&cfg, k, argv[i + 1]); !err.empty()) {
+      std::fprintf(stderr, "%s\n", err.c_str());
       return 2;
     }
   }

@@ -87,7 +87,9 @@ TEST_F(StructuredScene, AlignsPerturbedSweepBack) {
     EXPECT_FALSE(r.regularized);
     EXPECT_EQ(r.num_points, static_cast<std::size_t>(p.max_alignment_points));
     EXPECT_EQ(static_cast<int>(r.iteration_costs.size()), r.iterations);
-    EXPECT_LT(r.cost, r.iteration_costs.front());
+    // iteration_costs are over the active points (the coarse subset first): compare with C at
+    // the initial transform over all N.
+    EXPECT_LT(r.cost, aligner.cost(grid_, init));
     EXPECT_DOUBLE_EQ(r.cost, aligner.cost(grid_, r.grid_from_cloud));
     EXPECT_DOUBLE_EQ(r.regularized_cost, r.cost);
   }

@@ -67,6 +67,12 @@ std::string validate(const AlignerParams& p) {
   } else if (p.max_alignment_points < 0) {
     e << "max_alignment_points must be >= 0 (0 = all points) (got " << p.max_alignment_points
       << ")";
+  } else if (p.coarse_alignment_points < 0) {
+    e << "coarse_alignment_points must be >= 0 (0 = no coarse stage) (got "
+      << p.coarse_alignment_points << ")";
+  } else if (!(p.coarse_tolerance_factor >= 1.0) || !std::isfinite(p.coarse_tolerance_factor)) {
+    e << "coarse_tolerance_factor must be finite and >= 1 (got " << p.coarse_tolerance_factor
+      << ")";
   } else if (p.threads < 1 || p.threads > 16) {
     e << "threads must be in [1, 16] (got " << p.threads << ")";
   } else if (!(p.gate_distance >= 0.0) || !std::isfinite(p.gate_distance)) {
@@ -115,9 +121,24 @@ void Aligner::selectPoints(const PointVector& points) {
   }
 }
 
-void Aligner::associate(const VoxelGrid& grid, const Eigen::Isometry3d& T, double gate,
-                        Association* out) const {
+std::size_t Aligner::orderCoarseFirst() {
   const std::size_t n = selected_.size();
+  const std::size_t want = static_cast<std::size_t>(params_.coarse_alignment_points);
+  if (want == 0 || n < 2 * want) return n;  // too few points for two stages to pay
+  // Every k-th selected point first: the selection is spread over the sweep, so is this.
+  const std::size_t k = n / want;
+  scratch_.clear();
+  scratch_.reserve(n);
+  for (std::size_t i = 0; i < n; i += k) scratch_.push_back(selected_[i]);
+  const std::size_t coarse = scratch_.size();
+  for (std::size_t i = 0; i < n; ++i)
+    if (i % k != 0) scratch_.push_back(selected_[i]);
+  selected_.swap(scratch_);
+  return coarse;
+}
+
+void Aligner::associate(const VoxelGrid& grid, const Eigen::Isometry3d& T, double gate,
+                        std::size_t n, Association* out) const {
   // A thread is started per pass (~70 µs here): worth it only for large subsets (measured:
   // 10k points, 2 threads 3.6 → 5.3 ms a sweep; 124k points 110 → 88 ms).
   const int threads = n >= 20000 ? std::max(1, params_.threads) : 1;
@@ -192,7 +213,7 @@ Matrix6d Aligner::information(const VoxelGrid& grid, const Eigen::Isometry3d& T)
 
 double Aligner::cost(const VoxelGrid& grid, const Eigen::Isometry3d& grid_from_cloud) const {
   Association a;
-  associate(grid, grid_from_cloud, 0.0, &a);
+  associate(grid, grid_from_cloud, 0.0, selected_.size(), &a);
   return a.cost;
 }
 
@@ -206,6 +227,7 @@ AlignResult Aligner::align(const VoxelGrid& grid, const PointVector& points,
   const std::size_t N = selected_.size();
   res.num_points = N;
   if (N == 0) return res;
+  const std::size_t n_coarse = orderCoarseFirst();
 
   PitchRollRegularizer reg;
   const bool use_reg =
@@ -220,6 +242,12 @@ AlignResult Aligner::align(const VoxelGrid& grid, const PointVector& points,
   const Eigen::Vector3d& o = grid.localOrigin();
   const double gate = params_.gate_distance;
   bool gated_stage = false;  // two-stage gate: converge ungated first, then gated
+  // Coarse stage first (on the first n_coarse points), then all N: the same cost, eq. 5, on a
+  // subset, so that the large early steps are cheap. The regularizer's λN/(2|I|) (eq. 14) uses
+  // the active count, so that the weight per point is the same in both stages.
+  bool coarse_stage = n_coarse < N;
+  std::size_t n_active = coarse_stage ? n_coarse : N;
+  if (use_reg) reg.num_points = n_active;
   Eigen::Isometry3d T = initial;
   Association a;
   res.iteration_costs.reserve(static_cast<std::size_t>(params_.max_iterations));
@@ -228,30 +256,56 @@ AlignResult Aligner::align(const VoxelGrid& grid, const PointVector& points,
   Vector6d xi_prev = Vector6d::Zero();
   int aligned_steps = 0;
   bool extrapolated = false;
-  double cost_before_extrapolation = 0.0;
+  double cost_before_extrapolation = 0.0, step_before_extrapolation = 0.0;
   Eigen::Isometry3d fallback = T;
-  for (int it = 0; it < params_.max_iterations; ++it) {
+  // One Algorithm 1 step from T on the active points: associate, then the closed form.
+  // Returns false when I = ∅ (T* is returned unchanged, Algorithm 1).
+  auto step = [&](const Eigen::Isometry3d& from, Eigen::Isometry3d* to) {
     auto t0 = Clock::now();
-    associate(grid, T, gated_stage ? gate : 0.0, &a);
-    if (extrapolated && a.cost > cost_before_extrapolation) {
-      // The extrapolated pose raised the cost: step from the plain result instead.
-      T = fallback;
-      associate(grid, T, gated_stage ? gate : 0.0, &a);
-      --res.extrapolations;
-      aligned_steps = 0;
-    }
-    extrapolated = false;
+    associate(grid, from, gated_stage ? gate : 0.0, n_active, &a);
+    res.lookups += n_active;
     res.association_seconds += secondsSince(t0);
-    res.iteration_costs.push_back(a.cost);
-    if (a.sums.count == 0) break;  // I = ∅: T* is returned unchanged (Algorithm 1)
+    if (a.sums.count == 0) return false;
     t0 = Clock::now();
     // The step is solved in local coordinates: g(p, T) − o = R p + (t − o).
-    const Eigen::Isometry3d Tn =
-        translated(o, solveStep(a.sums, translated(-o, T), use_reg ? &reg : nullptr));
+    *to = translated(o, solveStep(a.sums, translated(-o, from), use_reg ? &reg : nullptr));
     res.solve_seconds += secondsSince(t0);
+    return true;
+  };
+  Eigen::Isometry3d Tn;
+  for (int it = 0; it < params_.max_iterations; ++it) {
+    bool have_step = step(T, &Tn);
+    if (extrapolated) {
+      // Keep the extrapolation only if it brought T closer to the fixed point of the steps: the
+      // step from it must be shorter than the one before it. C(T) itself is no test here: its
+      // l² terms jump by l² whenever a point changes voxel, which in the tail of the iterations
+      // outweighs the change of the point-to-plane terms. A rise of C above 1 % still rejects
+      // it (a jump into another basin).
+      const bool keep = have_step && increment(T, Tn).norm() < step_before_extrapolation &&
+                        a.cost <= 1.01 * cost_before_extrapolation;
+      if (!keep) {
+        T = fallback;
+        have_step = step(T, &Tn);
+        --res.extrapolations;
+        aligned_steps = 0;
+      }
+      extrapolated = false;
+    }
+    res.iteration_costs.push_back(a.cost);
+    if (!have_step) break;
     ++res.iterations;
     const double dt = (Tn.translation() - T.translation()).norm();
     const double dr = rotationAngle(Tn.linear() * T.linear().transpose());
+    if (coarse_stage && dt < params_.coarse_tolerance_factor * params_.translation_tolerance &&
+        dr < params_.coarse_tolerance_factor * params_.rotation_tolerance) {
+      T = Tn;
+      coarse_stage = false;
+      n_active = N;
+      if (use_reg) reg.num_points = N;
+      aligned_steps = 0;
+      xi_prev.setZero();
+      continue;
+    }
     if (dt < params_.translation_tolerance && dr < params_.rotation_tolerance) {
       T = Tn;
       if (gate > 0.0 && !gated_stage) {
@@ -268,12 +322,13 @@ AlignResult Aligner::align(const VoxelGrid& grid, const PointVector& points,
       aligned_steps =
           (np > 0.0 && nx > 0.0 && xi.dot(xi_prev) > cos_aligned * nx * np) ? aligned_steps + 1 : 0;
       xi_prev = xi;
-      if (aligned_steps >= 2 && nx < np) {
+      if (aligned_steps >= 1 && nx < np) {
         // Linear convergence with ratio ρ leaves Σ_{j≥1} ρ^j = ρ/(1−ρ) steps of this size.
         const double rho = nx / np;
         const double ahead = std::min(rho / (1.0 - rho), 25.0);
         fallback = Tn;
         cost_before_extrapolation = a.cost;
+        step_before_extrapolation = nx;
         T = applyIncrement(Tn, ahead * xi);
         extrapolated = true;
         aligned_steps = 0;
@@ -285,9 +340,10 @@ AlignResult Aligner::align(const VoxelGrid& grid, const PointVector& points,
     T = Tn;
   }
   if (extrapolated) {  // the loop ended on an unverified extrapolation
-    Association check;
-    associate(grid, T, gated_stage ? gate : 0.0, &check);
-    if (check.cost > cost_before_extrapolation) {
+    Eigen::Isometry3d check;
+    const bool have_step = step(T, &check);
+    if (!have_step || increment(T, check).norm() >= step_before_extrapolation ||
+        a.cost > 1.01 * cost_before_extrapolation) {
       T = fallback;
       --res.extrapolations;
     }
@@ -295,8 +351,9 @@ AlignResult Aligner::align(const VoxelGrid& grid, const PointVector& points,
   res.grid_from_cloud = T;
 
   auto t0 = Clock::now();
-  associate(grid, T, 0.0, &a);
+  associate(grid, T, 0.0, N, &a);
   res.association_seconds += secondsSince(t0);
+  res.lookups += 2 * N;  // this pass and information()
   res.cost = a.cost;
   res.num_associated = a.associated;
   res.inlier_fraction = static_cast<double>(a.associated) / static_cast<double>(N);

@@ -24,13 +24,20 @@ struct AlignerParams {
   /// Points used for alignment (a spread random subset; all points are still inserted).
   /// 0 uses every point.
   int max_alignment_points = 10000;
+  /// Coarse stage: ICP first runs on this many of the alignment points (spread over the sweep)
+  /// until its steps fall below coarse_tolerance_factor × the tolerances, then continues on all
+  /// of them. The fixed point is that of the full subset; the coarse stage only makes the first,
+  /// large steps cheaper. 0 disables it.
+  int coarse_alignment_points = 2500;
+  double coarse_tolerance_factor = 3.0;  ///< see coarse_alignment_points (≥ 1).
   /// Second stage: after the ungated ICP converges, continue keeping only associations with
   /// point-to-surfel distance below this [m]. 0 disables the second stage.
   double gate_distance = 0.0;
-  /// Besl & McKay's accelerated ICP ([1] of the formulation, section IV-C): when three successive
-  /// steps point the same way (within 10°), the geometric tail of the sequence is extrapolated
-  /// (at most 25 steps ahead) and kept only if it does not raise C(T). Each step stays the exact
-  /// Algorithm 1; this only removes the slow linear convergence along planes.
+  /// Besl & McKay's accelerated ICP ([1] of the formulation, section IV-C): when two successive
+  /// steps point the same way (within 10°) and shrink, the geometric tail of the sequence is
+  /// extrapolated (at most 25 steps ahead) and kept only if the step from there is shorter
+  /// (and C(T) has not risen by more than 1 %). Each step stays the exact Algorithm 1; this only
+  /// removes the slow linear convergence along planes.
   bool accelerate = true;
   std::uint32_t subsample_seed = 1;  ///< seed of the deterministic subsampling.
   /// Threads for the association passes of subsets of ≥ 20000 points (a thread per extra chunk
@@ -60,9 +67,12 @@ struct AlignResult {
   double residual_rms = 0.0;  ///< √(Σ_{i∈I} ‖g(p_i,T) − r_i‖² / |I|) at the final transform [m]
   bool regularized = false;       ///< the pitch/roll regularizer was on
   double regularized_cost = 0.0;  ///< C̄(T) of eq. 13 (equals cost when not regularized) [m²]
-  std::vector<double> iteration_costs;      ///< C(T*) at the start of each step [m²]
+  /// C(T*) at the start of each step over the points active in it (the coarse subset during the
+  /// coarse stage, all N after) [m²]
+  std::vector<double> iteration_costs;
   int extrapolations = 0;                   ///< accepted accelerations (AlignerParams::accelerate)
   Matrix6d information = Matrix6d::Zero();  ///< see Matrix6d above
+  std::size_t lookups = 0;  ///< point → voxel lookups made (a machine-independent work count)
   double association_seconds = 0.0;         ///< time spent in voxel lookups and sums
   double solve_seconds = 0.0;               ///< time spent in the closed-form steps
 };
@@ -93,14 +103,16 @@ class Aligner {
     std::size_t associated = 0;  // |I| ungated
   };
   void selectPoints(const PointVector& points);
+  std::size_t orderCoarseFirst();  // moves the coarse subset to the front; returns its size
   Matrix6d information(const VoxelGrid& grid, const Eigen::Isometry3d& T) const;
   void associateRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, double gate,
                       std::size_t begin, std::size_t end, Association* out) const;
-  void associate(const VoxelGrid& grid, const Eigen::Isometry3d& T, double gate,
+  // Associates the first n selected points (the coarse subset is at the front).
+  void associate(const VoxelGrid& grid, const Eigen::Isometry3d& T, double gate, std::size_t n,
                  Association* out) const;
 
   AlignerParams params_;
-  PointVector selected_;
+  PointVector selected_, scratch_;
 };
 
 /// Convenience: one-shot alignment with a temporary Aligner.
