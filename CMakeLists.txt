@@ -167,6 +167,11 @@ if(CATKIN_ENABLE_TESTING)
   add_rostest_gtest(test_params test/ros/test_params.test test/ros/test_params.cpp)
   target_link_libraries(test_params ll3d_aligner_nodelet)
   add_dependencies(test_params ll3d_aligner_nodelet ll3d_aligner_node)
+  # Map persistence through the nodelet: save, reload and continue, refusals, SIGKILL in a save.
+  add_rostest_gtest(test_map_persistence test/ros/test_map_persistence.test
+    test/ros/test_map_persistence.cpp)
+  target_link_libraries(test_map_persistence ll3d_aligner_nodelet ll3d_aligner_sim)
+  add_dependencies(test_map_persistence ll3d_aligner_nodelet)
   # The nodelet and ll3d_align_bag on the same sample drive: the same trajectory (issue 4).
   add_rostest_gtest(test_nodelet_vs_offline test/ros/test_nodelet_vs_offline.test
     test/ros/test_nodelet_vs_offline.cpp)

@@ -44,3 +44,8 @@ tf_timeout: 0.05               # wait for each tf lookup at most this [s] (0..10
 path_length: 1000              # poses kept in ~path [count] (1..1000000)
 surfels_rate: 1.0              # ~surfels publication rate [Hz] (0..100; 0 = off)
 queue_size: 2                  # subscriber queue of metaspin [messages] (1..100)
+
+# ---- map persistence (RosSettings; core/map_io) ----
+map_file: ""                   # "" = off; else loaded at start when it exists (refused if corrupt or made with other grid parameters) and written by ~save_map [path; absolute, in an existing directory]
+save_map_on_shutdown: false    # also save to map_file when the nodelet is unloaded [bool] (needs map_file)
+map_pcd_file: ""               # "" = off; else every save also exports the surfels here as PCD (x y z normal_*) [path] (needs map_file)

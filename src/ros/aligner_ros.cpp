@@ -1,16 +1,21 @@
 #include "ll3d_aligner/ros/aligner_ros.hpp"
 
 #include <algorithm>
+#include <cerrno>
 #include <cmath>
+#include <iomanip>
 #include <limits>
 #include <sstream>
 #include <stdexcept>
+
+#include <sys/stat.h>
 
 #include <nav_msgs/Path.h>
 #include <tf2/exceptions.h>
 #include <visualization_msgs/MarkerArray.h>
 #include <boost/make_shared.hpp>
 
+#include "ll3d_aligner/core/map_io.hpp"
 #include "ll3d_aligner/ros/conversions.hpp"
 
 namespace ll3d_aligner {
@@ -48,6 +53,19 @@ void check(bool ok, const ros::NodeHandle& pnh, const std::string& name, const s
 }
 
 bool validFrame(const std::string& f) { return !f.empty() && f[0] != '/'; }
+
+// The directory a file would be written in exists (a typo is found at start, not at the first
+// save, possibly on shutdown).
+bool parentDirectoryExists(const std::string& path) {
+  const std::size_t slash = path.rfind('/');
+  if (slash != std::string::npos && slash + 1 == path.size()) return false;  // "dir/"
+  const std::string dir =
+      slash == std::string::npos ? "." : (slash == 0 ? "/" : path.substr(0, slash));
+  struct stat sb;
+  return stat(dir.c_str(), &sb) == 0 && S_ISDIR(sb.st_mode);
+}
+
+double msBetween(const ros::WallTime& a, const ros::WallTime& b) { return (b - a).toSec() * 1e3; }
 
 std::string describe(SweepResult::Status s) {
   switch (s) {
@@ -114,6 +132,9 @@ AlignerRosParams loadParams(const ros::NodeHandle& pnh) {
   readParam(pnh, "path_length", &r.path_length);
   readParam(pnh, "surfels_rate", &r.surfels_rate);
   readParam(pnh, "queue_size", &r.queue_size);
+  readParam(pnh, "map_file", &r.map_file);
+  readParam(pnh, "save_map_on_shutdown", &r.save_map_on_shutdown);
+  readParam(pnh, "map_pcd_file", &r.map_pcd_file);
   check(validFrame(r.grid_frame), pnh, "grid_frame", "a non-empty frame id without leading '/'");
   check(r.gravity_frame.empty() || validFrame(r.gravity_frame), pnh, "gravity_frame",
         "\"\" (no gravity) or a frame id without leading '/'");
@@ -131,6 +152,14 @@ AlignerRosParams loadParams(const ros::NodeHandle& pnh) {
   check(std::isfinite(r.surfels_rate) && r.surfels_rate >= 0.0 && r.surfels_rate <= 100.0, pnh,
         "surfels_rate", "in [0, 100] Hz (0 = off)");
   check(r.queue_size >= 1 && r.queue_size <= 100, pnh, "queue_size", "in [1, 100]");
+  check(r.map_file.empty() || parentDirectoryExists(r.map_file), pnh, "map_file",
+        "\"\" (no map persistence) or a file path in an existing directory");
+  check(!r.save_map_on_shutdown || !r.map_file.empty(), pnh, "save_map_on_shutdown",
+        "false when map_file is \"\"");
+  check(r.map_pcd_file.empty() || (!r.map_file.empty() && r.map_pcd_file != r.map_file &&
+                                   parentDirectoryExists(r.map_pcd_file)),
+        pnh, "map_pcd_file",
+        "\"\" (no export) or, with map_file set, another file path in an existing directory");
 
   // A misspelt parameter would silently keep its default: name the ones nobody reads.
   std::vector<std::string> all;
@@ -164,7 +193,8 @@ const std::vector<std::string>& parameterNames() {
       "degeneracy_threshold", "max_consecutive_failures",
       // RosSettings
       "grid_frame", "gravity_frame", "publish_tf", "publish_child_frame", "odom_frame",
-      "tf_timeout", "path_length", "surfels_rate", "queue_size",
+      "tf_timeout", "path_length", "surfels_rate", "queue_size", "map_file", "save_map_on_shutdown",
+      "map_pcd_file",
       // read by others in the same private namespace
       "diagnostic_period", "num_worker_threads"};
   return names;
@@ -199,6 +229,8 @@ AlignerRos::AlignerRos(ros::NodeHandle nh, ros::NodeHandle pnh)
   surfels_pub_ = pnh_.advertise<visualization_msgs::MarkerArray>("surfels", 1);
   path_pub_ = pnh_.advertise<nav_msgs::Path>("path", 1);
   reset_srv_ = pnh_.advertiseService("reset", &AlignerRos::resetService, this);
+  save_map_srv_ = pnh_.advertiseService("save_map", &AlignerRos::saveMapService, this);
+  if (!settings_.map_file.empty()) loadMapAtStart();
 
   updater_.setHardwareID("none");
   updater_.add("aligner", this, &AlignerRos::diagnose);
@@ -217,6 +249,8 @@ AlignerRos::AlignerRos(ros::NodeHandle nh, ros::NodeHandle pnh)
 
 AlignerRos::~AlignerRos() {
   cloud_sub_.shutdown();
+  reset_srv_.shutdown();
+  save_map_srv_.shutdown();
   diag_timer_.stop();
   {
     std::lock_guard<std::mutex> lock(mailbox_mutex_);
@@ -224,6 +258,19 @@ AlignerRos::~AlignerRos() {
   }
   mailbox_cv_.notify_all();
   if (worker_.joinable()) worker_.join();
+  if (settings_.save_map_on_shutdown) {
+    std::string message;
+    if (map_refused_) {
+      ROS_WARN(
+          "%s: not saving on shutdown over %s, which was refused at start (call ~save_map to "
+          "replace it)",
+          pnh_.getNamespace().c_str(), settings_.map_file.c_str());
+    } else if (saveMap(&message)) {
+      ROS_INFO("%s: on shutdown: %s", pnh_.getNamespace().c_str(), message.c_str());
+    } else {
+      ROS_ERROR("%s: on shutdown: %s", pnh_.getNamespace().c_str(), message.c_str());
+    }
+  }
 }
 
 void AlignerRos::cloudCallback(const sensor_msgs::PointCloud2ConstPtr& msg) {
@@ -283,7 +330,10 @@ std::optional<Eigen::Vector3d> AlignerRos::lookupGravity(const std::string& clou
 
 std::optional<Eigen::Isometry3d> AlignerRos::lookupMotionHint(const std::string& cloud_frame,
                                                               const ros::Time& stamp) {
-  if (settings_.odom_frame.empty() || !tracker_.started()) return std::nullopt;
+  // No previous stamp after resuming on a loaded map: tf2 would read time 0 as "latest".
+  if (settings_.odom_frame.empty() || !tracker_.started() || prev_stamp_.isZero()) {
+    return std::nullopt;
+  }
   try {
     // cloud_prev_from_cloud through the odometry frame (tf2's time-travel lookup).
     const geometry_msgs::TransformStamped t =
@@ -325,11 +375,13 @@ void AlignerRos::processCloud(const sensor_msgs::PointCloud2& msg) {
   }
 
   std::lock_guard<std::mutex> tracker_lock(tracker_mutex_);
-  if (tracker_.started() && frame != cloud_frame_) {
+  // (A map loaded without a sensor frame takes the first sweep's.)
+  if (tracker_.started() && !cloud_frame_.empty() && frame != cloud_frame_) {
     ROS_WARN("%s: metaspin frame changed from '%s' to '%s': grid reset",
              pnh_.getNamespace().c_str(), cloud_frame_.c_str(), frame.c_str());
     tracker_.reset();
     path_.clear();
+    resumed_ = false;
   }
   cloud_frame_ = frame;
   const std::optional<Eigen::Vector3d> up = lookupGravity(frame, stamp);
@@ -338,6 +390,12 @@ void AlignerRos::processCloud(const sensor_msgs::PointCloud2& msg) {
   if (result.reset) {
     ROS_WARN("%s: %s", pnh_.getNamespace().c_str(), result.message.c_str());
     path_.clear();
+    resumed_ = false;
+  } else if (resumed_ && result.status == SweepResult::Status::kAligned) {
+    // The motion since the map was saved is unknown: no velocity from this first sweep, so the
+    // next one is aligned coarse-to-fine too (as the second sweep after a start).
+    tracker_.forgetVelocity();
+    resumed_ = false;
   }
   const bool published = result.status != SweepResult::Status::kSkipped &&
                          !(result.status == SweepResult::Status::kRejected && result.reset);
@@ -503,6 +561,7 @@ bool AlignerRos::resetService(std_srvs::Trigger::Request&, std_srvs::Trigger::Re
     std::lock_guard<std::mutex> lock(tracker_mutex_);
     tracker_.reset();
     path_.clear();
+    resumed_ = false;
     std::lock_guard<std::mutex> stats_lock(stats_mutex_);
     stats_.resets = tracker_.resets();
     stats_.voxels = stats_.surfels = 0;
@@ -511,6 +570,133 @@ bool AlignerRos::resetService(std_srvs::Trigger::Request&, std_srvs::Trigger::Re
   res.success = true;
   res.message = "grid reset; the next metaspin starts a new grid";
   return true;
+}
+
+bool AlignerRos::saveMapService(std_srvs::Trigger::Request&, std_srvs::Trigger::Response& res) {
+  res.success = saveMap(&res.message);
+  if (res.success) {
+    ROS_INFO("%s: %s", pnh_.getNamespace().c_str(), res.message.c_str());
+  } else {
+    ROS_ERROR("%s: ~save_map: %s", pnh_.getNamespace().c_str(), res.message.c_str());
+  }
+  return true;
+}
+
+bool AlignerRos::saveMap(std::string* message) {
+  if (settings_.map_file.empty()) {
+    *message = "map_file is not set (\"\" = no map persistence): nothing saved";
+    return false;
+  }
+  std::lock_guard<std::mutex> save_lock(save_mutex_);
+  const ros::WallTime t0 = ros::WallTime::now();
+  MapSnapshot snapshot;
+  MapInfo info;
+  {
+    // Only the copy of the voxels happens under the lock the sweep worker needs; encoding and
+    // the file system (fsync can take long) happen after it is released.
+    std::lock_guard<std::mutex> lock(tracker_mutex_);
+    if (!tracker_.started()) {
+      *message = "no map to save yet (no sweep since the start or the last reset); " +
+                 settings_.map_file + " left as it is";
+      return false;
+    }
+    snapshot = snapshotOf(tracker_.grid());
+    info.frame_id = settings_.grid_frame;
+    info.sensor_frame = cloud_frame_;
+    info.has_pose = true;
+    info.grid_from_sensor = tracker_.lastPose();
+  }
+  const ros::WallTime t1 = ros::WallTime::now();
+  std::vector<std::uint8_t> bytes;
+  MapStatus st = encodeMap(snapshot, info, &bytes);
+  if (st.ok) st = writeFileAtomically(settings_.map_file, bytes);
+  const ros::WallTime t2 = ros::WallTime::now();
+  std::ostringstream m;
+  if (st.ok) {
+    m << "saved " << snapshot.voxels.size() << " voxels (" << snapshot.surfels << " surfels, "
+      << bytes.size() << " bytes) to " << settings_.map_file << " in " << std::fixed
+      << std::setprecision(1) << msBetween(t0, t2) << " ms (tracker lock held " << msBetween(t0, t1)
+      << " ms)";
+  } else {
+    m << "saving " << settings_.map_file << " failed: " << st.message;
+  }
+  bool ok = st.ok;
+  if (ok && !settings_.map_pcd_file.empty()) {
+    const MapStatus pcd =
+        writeFileAtomically(settings_.map_pcd_file, encodeSurfelsPcd(snapshot, info.frame_id));
+    if (pcd.ok) {
+      m << "; " << snapshot.surfels << " surfels exported to " << settings_.map_pcd_file;
+    } else {
+      m << "; the surfel export failed: " << pcd.message;
+      ok = false;
+    }
+  }
+  *message = m.str();
+  {
+    std::lock_guard<std::mutex> lock(tracker_mutex_);
+    if (st.ok) map_refused_ = false;  // the refused file has been replaced on purpose
+  }
+  std::lock_guard<std::mutex> lock(stats_mutex_);
+  stats_.map_status = *message;
+  stats_.map_warning = !ok;
+  return ok;
+}
+
+void AlignerRos::loadMapAtStart() {
+  const std::string& path = settings_.map_file;
+  const char* ns = pnh_.getNamespace().c_str();
+  struct stat sb;
+  std::string status;
+  bool warning = false;
+  if (stat(path.c_str(), &sb) != 0 && errno == ENOENT) {
+    status = "no map file yet (" + path + "): building a new map";
+    ROS_INFO("%s: %s", ns, status.c_str());
+  } else {
+    const ros::WallTime t0 = ros::WallTime::now();
+    VoxelGrid grid(params_.grid);
+    MapInfo info;
+    MapStatus st = loadMap(path, params_.grid, &grid, &info);
+    if (st.ok && info.frame_id != settings_.grid_frame) {
+      st.ok = false;
+      st.message = path + ": the map is in frame '" + info.frame_id + "' but grid_frame is '" +
+                   settings_.grid_frame + "'";
+    }
+    if (!st.ok) {
+      map_refused_ = true;
+      warning = true;
+      status = "refused at start, started with an empty map: " + st.message;
+      ROS_ERROR(
+          "%s: refusing the map file: %s; starting with an empty map (the file is left as "
+          "it is: save_map_on_shutdown will not overwrite it, ~save_map will)",
+          ns, st.message.c_str());
+    } else {
+      if (!info.has_pose) {
+        ROS_WARN("%s: %s holds no pose: the first sweep is aligned from the grid origin", ns,
+                 path.c_str());
+      }
+      const std::size_t voxels = grid.numVoxels(), surfels = grid.numSurfels();
+      const std::size_t memory = grid.memoryBytes();
+      // Continue where the map was saved: the next sweep is aligned from the saved pose.
+      tracker_.resume(std::move(grid),
+                      info.has_pose ? info.grid_from_sensor : Eigen::Isometry3d::Identity());
+      cloud_frame_ = info.sensor_frame;
+      resumed_ = true;
+      std::ostringstream m;
+      m << "loaded " << voxels << " voxels (" << surfels << " surfels, " << st.bytes
+        << " bytes) from " << path << " in " << std::fixed << std::setprecision(1)
+        << msBetween(t0, ros::WallTime::now()) << " ms";
+      status = m.str();
+      ROS_INFO("%s: %s; continuing from the saved pose of '%s'", ns, status.c_str(),
+               info.sensor_frame.c_str());
+      std::lock_guard<std::mutex> lock(stats_mutex_);
+      stats_.voxels = voxels;
+      stats_.surfels = surfels;
+      stats_.memory_bytes = memory;
+    }
+  }
+  std::lock_guard<std::mutex> lock(stats_mutex_);
+  stats_.map_status = status;
+  stats_.map_warning = warning;
 }
 
 void AlignerRos::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
@@ -526,6 +712,8 @@ void AlignerRos::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
   using diagnostic_msgs::DiagnosticStatus;
   if (s.error_since_diag) {
     stat.summaryf(DiagnosticStatus::WARN, "metaspin rejected: %s", s.last_error.c_str());
+  } else if (s.map_warning) {
+    stat.summaryf(DiagnosticStatus::WARN, "map file: %s", s.map_status.c_str());
   } else if (!s.have_sweep) {
     stat.summary(DiagnosticStatus::WARN, "no metaspin processed yet");
   } else if (s.last_status.rfind("aligned", 0) != 0 && s.last_status.rfind("started", 0) != 0) {
@@ -560,6 +748,8 @@ void AlignerRos::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
   stat.add("grid surfels", s.surfels);
   stat.add("grid memory [bytes]", s.memory_bytes);
   stat.add("resets", s.resets);
+  stat.add("map file", settings_.map_file.empty() ? std::string("off") : settings_.map_file);
+  stat.add("map status", s.map_status);
 }
 
 }  // namespace ll3d_aligner

@@ -88,6 +88,13 @@ class Tracker {
     // No stamp yet: with NaN the next sweep is neither "backwards" nor a velocity sample.
     last_stamp_ = std::numeric_limits<double>::quiet_NaN();
   }
+  /// The next sweep is aligned as if the motion were unknown (coarse-to-fine from the last pose,
+  /// like the second sweep after a start). For the sweep after the first one on a resumed map:
+  /// that first sweep, aligned from the saved pose, gave no velocity sample.
+  void forgetVelocity() {
+    have_velocity_ = false;
+    last_increment_dt_ = 0.0;
+  }
 
   const VoxelGrid& grid() const { return grid_; }
   bool started() const { return started_; }

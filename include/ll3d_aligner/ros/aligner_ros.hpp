@@ -44,6 +44,11 @@ struct RosSettings {
   int path_length = 1000;                   ///< poses kept in ~path
   double surfels_rate = 1.0;                ///< ~surfels publication rate [Hz]; 0 = off
   int queue_size = 2;                       ///< subscriber queue of metaspin
+  /// Map persistence (core/map_io): "" = off. Loaded at start when the file exists; written by
+  /// ~save_map (and at shutdown when save_map_on_shutdown).
+  std::string map_file;
+  bool save_map_on_shutdown = false;  ///< save to map_file when the nodelet is unloaded
+  std::string map_pcd_file;           ///< "" = off; else each save also exports the surfels here
 };
 
 /// Every setting of the node.
@@ -85,6 +90,12 @@ class AlignerRos {
                       const SweepResult& result);
   void publishSurfels(const ros::Time& stamp);
   bool resetService(std_srvs::Trigger::Request& req, std_srvs::Trigger::Response& res);
+  bool saveMapService(std_srvs::Trigger::Request& req, std_srvs::Trigger::Response& res);
+  // Loads map_file into the tracker, or says why not (constructor, before the worker starts).
+  void loadMapAtStart();
+  // Saves the tracker's grid to map_file (and map_pcd_file); the tracker lock is held only to
+  // copy the voxels. Returns false with the reason in *message.
+  bool saveMap(std::string* message);
   void diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat);
 
   ros::NodeHandle nh_, pnh_;
@@ -96,7 +107,7 @@ class AlignerRos {
   tf2_ros::TransformBroadcaster tf_broadcaster_;
   ros::Subscriber cloud_sub_;
   ros::Publisher pose_pub_, cloud_pub_, surfels_pub_, path_pub_;
-  ros::ServiceServer reset_srv_;
+  ros::ServiceServer reset_srv_, save_map_srv_;
   diagnostic_updater::Updater updater_;
   ros::Timer diag_timer_;
 
@@ -115,6 +126,11 @@ class AlignerRos {
   std::deque<geometry_msgs::PoseStamped> path_;
   ros::Time last_surfels_;
 
+  bool resumed_ = false;      // on a loaded map, before its first aligned sweep
+  std::mutex save_mutex_;     // one save at a time (the service and the shutdown save)
+  bool map_refused_ = false;  // map_file existed but was refused at start: kept from the
+                              // shutdown save (an explicit ~save_map replaces it)
+
   // Figures for /diagnostics (guarded by stats_mutex_).
   struct Stats {
     std::uint64_t received = 0, processed = 0, dropped = 0, rejected_messages = 0;
@@ -129,6 +145,8 @@ class AlignerRos {
     std::size_t voxels = 0, surfels = 0, memory_bytes = 0;
     std::string last_status, last_error;
     bool error_since_diag = false;
+    std::string map_status = "off";  // what happened to map_file last (load, save, refusal)
+    bool map_warning = false;        // the last map operation failed
   };
   std::mutex stats_mutex_;
   Stats stats_;
