@@ -219,6 +219,25 @@ void runMicro(const std::vector<PointVector>& kitti, const Config& cfg) {
       "association micro (KITTI, %zu points a pass, 15 rounds of 50 passes): median %.2f ns "
       "per point per pass, min %.2f (checksum %.3g)\n",
       r.num_points, percentile(ns, 0.5), percentile(ns, 0.0), sink);
+
+  // Insert: the last KITTI sweep into copies of a grid built from the others (the copy is not
+  // timed), so that every round does the same work on a warm map.
+  VoxelGrid base(cfg.grid);
+  for (std::size_t k = 0; k + 1 < kitti.size(); ++k) base.insert(kitti[k], Eigen::Isometry3d::Identity());
+  std::vector<double> ins, refr;
+  std::size_t refreshed = 0;
+  for (int round = 0; round < 15; ++round) {
+    VoxelGrid g = base;
+    g.insert(kitti.back(), Eigen::Isometry3d::Identity());
+    ins.push_back(1e9 * g.lastInsertStats().insert_seconds / static_cast<double>(kitti.back().size()));
+    refr.push_back(1e3 * g.lastInsertStats().refresh_seconds);
+    refreshed = g.lastInsertStats().refreshed;
+  }
+  std::printf(
+      "insert micro (KITTI, %zu points into a 5-sweep map, 15 rounds): moments median %.2f ns per "
+      "point, min %.2f; surfel refresh median %.3f ms, min %.3f (%zu voxels)\n",
+      kitti.back().size(), percentile(ins, 0.5), percentile(ins, 0.0), percentile(refr, 0.5),
+      percentile(refr, 0.0), refreshed);
 }
 
 double rssMiB() {

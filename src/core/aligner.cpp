@@ -84,40 +84,30 @@ std::string validate(const AlignerParams& p) {
 
 void Aligner::selectPoints(const PointVector& points) {
   selected_.clear();
-  std::size_t finite = 0;
-  for (const Eigen::Vector3f& p : points) finite += p.allFinite() ? 1 : 0;
+  const std::size_t n = points.size();
   const std::size_t want = params_.max_alignment_points > 0
                                ? static_cast<std::size_t>(params_.max_alignment_points)
-                               : finite;
-  selected_.reserve(std::min(want, finite));
-  if (finite <= want) {
+                               : n;
+  if (n <= want) {
+    selected_.reserve(n);
     for (const Eigen::Vector3f& p : points)
       if (p.allFinite()) selected_.push_back(p);
     return;
   }
-  // Jittered stride over the finite points: one random point out of each block of finite/want,
-  // spread over the whole sweep (a plain stride can alias with the ring pattern).
-  const double block = static_cast<double>(finite) / static_cast<double>(want);
+  // Jittered stride: one random point out of each of `want` equal blocks, spread over the whole
+  // sweep (a plain stride can alias with the ring pattern). A non-finite pick is replaced by the
+  // next finite point of its block, so only the picks are visited (not all points).
+  selected_.reserve(want);
+  const double block = static_cast<double>(n) / static_cast<double>(want);
   std::uint32_t rng = params_.subsample_seed != 0 ? params_.subsample_seed : 1u;
-  std::size_t k = 0;  // index among finite points
-  double next_start = 0.0;
-  std::size_t pick = 0;
-  std::size_t picked = 0;
-  auto draw = [&]() {
+  for (std::size_t j = 0; j < want; ++j) {
+    const std::size_t begin = static_cast<std::size_t>(static_cast<double>(j) * block);
+    const std::size_t end =
+        std::min(n, static_cast<std::size_t>(static_cast<double>(j + 1) * block));
     const double u = (xorshift32(rng) & 0xFFFFFF) / static_cast<double>(0x1000000);
-    pick = static_cast<std::size_t>(next_start + u * block);
-  };
-  draw();
-  for (const Eigen::Vector3f& p : points) {
-    if (!p.allFinite()) continue;
-    if (k == pick && picked < want) {
-      selected_.push_back(p);
-      ++picked;
-      next_start = static_cast<double>(picked) * block;
-      draw();
-      if (pick <= k) pick = k + 1;
-    }
-    ++k;
+    std::size_t i = begin + static_cast<std::size_t>(u * static_cast<double>(end - begin));
+    while (i < end && !points[i].allFinite()) ++i;
+    if (i < end) selected_.push_back(points[i]);
   }
 }
 

@@ -57,7 +57,12 @@ VoxelGrid::VoxelGrid(const GridParams& params) : params_(params), s_(params.voxe
   fnx_ = static_cast<float>(nx_);
   fny_ = static_cast<float>(ny_);
   fnz_ = static_cast<float>(nz_);
-  slot_to_voxel_.assign(static_cast<std::size_t>(nx_) * ny_ * nz_, -1);
+  const int tiles_x = (nx_ + (1 << kTileX) - 1) >> kTileX;
+  tiles_y_ = (ny_ + (1 << kTileY) - 1) >> kTileY;
+  tiles_z_ = (nz_ + (1 << kTileZ) - 1) >> kTileZ;
+  slot_to_voxel_.assign(static_cast<std::size_t>(tiles_x) * tiles_y_ * tiles_z_
+                            << (kTileX + kTileY + kTileZ),
+                        -1);
   setWindow(-half, -half);
 }
 
@@ -115,24 +120,19 @@ void VoxelGrid::recenter(const Eigen::Vector3d& c) {
   const int nkx0 = static_cast<int>(kx), nky0 = static_cast<int>(ky);
   const int dx = nkx0 - kx0_, dy = nky0 - ky0_;
   if (dx == 0 && dy == 0) return;
-  const std::size_t plane_yz = static_cast<std::size_t>(ny_) * nz_;
   if (std::abs(dx) >= nx_ || std::abs(dy) >= ny_) {
     clear();
   } else {
+    auto drop = [this](int sx, int sy) {
+      for (int iz = 0; iz < nz_; ++iz) dropSlot(static_cast<std::size_t>(slotOfRing(sx, sy, iz)));
+    };
     // Columns whose x key leaves the box: [kx0, nkx0) when moving +x, [nkx0+nx, kx0+nx) when −x.
     const int x_lo = dx > 0 ? kx0_ : nkx0 + nx_, x_hi = dx > 0 ? nkx0 : kx0_ + nx_;
-    for (int k = x_lo; k < x_hi; ++k) {
-      const std::size_t base = static_cast<std::size_t>(floorMod(k, nx_)) * plane_yz;
-      for (std::size_t i = 0; i < plane_yz; ++i) dropSlot(base + i);
-    }
+    for (int k = x_lo; k < x_hi; ++k)
+      for (int sy = 0; sy < ny_; ++sy) drop(floorMod(k, nx_), sy);
     const int y_lo = dy > 0 ? ky0_ : nky0 + ny_, y_hi = dy > 0 ? nky0 : ky0_ + ny_;
-    for (int k = y_lo; k < y_hi; ++k) {
-      const std::size_t sy = static_cast<std::size_t>(floorMod(k, ny_));
-      for (int sx = 0; sx < nx_; ++sx) {
-        const std::size_t base = (static_cast<std::size_t>(sx) * ny_ + sy) * nz_;
-        for (int iz = 0; iz < nz_; ++iz) dropSlot(base + static_cast<std::size_t>(iz));
-      }
-    }
+    for (int k = y_lo; k < y_hi; ++k)
+      for (int sx = 0; sx < nx_; ++sx) drop(sx, floorMod(k, ny_));
   }
   const Eigen::Vector3d old_origin = origin_;
   setWindow(nkx0, nky0);
