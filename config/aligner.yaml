@@ -16,8 +16,10 @@ max_points_per_voxel: 100  # cap on a voxel's point weight, then moving average 
 max_iterations: 50             # closed-form steps per sweep, both stages [count] (1..10000)
 translation_tolerance: 1.0e-4  # stop when a step moves T by less than this [m] (> 0) ...
 rotation_tolerance: 1.0e-5     # ... and rotates it by less than this [rad] (> 0)
-pitch_roll_weight: 10.0        # lambda of eq. 13 [m^2 per point per unit of (1 - zeta)] (0..1; 0 = off)
+pitch_roll_weight: 10.0        # lambda of eq. 13 [m^2 per point per unit of (1 - zeta)] (>= 0; 0 = off)
 max_alignment_points: 10000    # points used for alignment (all are inserted) [count] (>= 0; 0 = all)
+coarse_alignment_points: 2500  # ICP starts on this many of them, then continues on all [count] (>= 0; 0 = off)
+coarse_tolerance_factor: 3.0   # the coarse stage ends when steps < this x the tolerances (>= 1)
 gate_distance: 0.0             # second-stage point-to-surfel gate [m] (>= 0; 0 = no second stage)
 accelerate: true               # Besl & McKay accelerated ICP [bool]
 subsample_seed: 1              # seed of the deterministic alignment subset [-] (>= 0)

@@ -100,6 +100,8 @@ AlignerRosParams loadParams(const ros::NodeHandle& pnh) {
   readParam(pnh, "rotation_tolerance", &a.rotation_tolerance);
   readParam(pnh, "pitch_roll_weight", &a.pitch_roll_weight);
   readParam(pnh, "max_alignment_points", &a.max_alignment_points);
+  readParam(pnh, "coarse_alignment_points", &a.coarse_alignment_points);
+  readParam(pnh, "coarse_tolerance_factor", &a.coarse_tolerance_factor);
   readParam(pnh, "gate_distance", &a.gate_distance);
   readParam(pnh, "accelerate", &a.accelerate);
   int seed = static_cast<int>(a.subsample_seed);
@@ -186,7 +188,8 @@ const std::vector<std::string>& parameterNames() {
       "max_points_per_voxel",
       // AlignerParams
       "max_iterations", "translation_tolerance", "rotation_tolerance", "pitch_roll_weight",
-      "max_alignment_points", "gate_distance", "accelerate", "subsample_seed", "threads",
+      "max_alignment_points", "coarse_alignment_points", "coarse_tolerance_factor", "gate_distance",
+      "accelerate", "subsample_seed", "threads",
       // TrackerParams
       "min_inlier_fraction", "min_relative_inlier_fraction", "max_residual_rms",
       "max_jump_translation", "max_jump_rotation", "require_convergence", "coarse_levels",
