@@ -1,7 +1,8 @@
 // ll3d_pcl_peers: PCL's registration run as a scan-to-scan LiDAR odometry, the way PCL users
 // build one, over the sweeps that dump_bag.py wrote (NNNNNN.npy, float32 N×3, and stamps.npy):
-// each sweep is voxel-grid downsampled, then registered to the previous downsampled sweep by
-// point-to-plane ICP, GICP or NDT from a constant-velocity guess (the previous step). Part of the
+// each sweep is voxel-grid downsampled, then registered to the previous sweep (downsampled; for
+// NDT at full resolution) by point-to-plane ICP, GICP or NDT from a constant-velocity guess (the
+// previous step). Part of the
 // peer comparison (benchmarks/peers/run_peers.py); not linked to ll3d_aligner.
 //
 // Writes the poses (TUM 'stamp tx ty tz qx qy qz qw', world_from_cloud with the first sweep at the
@@ -129,7 +130,9 @@ class ScanToScan {
   ScanToScan(std::string method, float leaf) : method_(std::move(method)), leaf_(leaf) {
     // Settings as PCL's tutorials and typical LiDAR odometry code use them: correspondences up
     // to 1 m (the constant-velocity guess is within a few cm), at most 50 iterations; NDT with
-    // the tutorial's resolution 1 m, step 0.1, epsilon 0.01, 35 iterations.
+    // the tutorial's resolution 1 m, step 0.1 and 35 iterations. The tutorial's epsilon 0.01
+    // is compared with the squared translation of a step in PCL 1.13 and so ends NDT after its
+    // first 0.1 m step; 1e-4 is the tutorial's 1 cm.
     icp_.setMaxCorrespondenceDistance(1.0);
     icp_.setMaximumIterations(50);
     icp_.setTransformationEpsilon(1e-8);
@@ -138,7 +141,7 @@ class ScanToScan {
     gicp_.setMaximumIterations(50);
     ndt_.setResolution(1.0f);
     ndt_.setStepSize(0.1);
-    ndt_.setTransformationEpsilon(0.01);
+    ndt_.setTransformationEpsilon(1e-4);
     ndt_.setMaximumIterations(35);
   }
 
@@ -172,14 +175,18 @@ class ScanToScan {
         T = gicp_.getFinalTransformation();
       }
     } else {
-      if (prev_) {
+      // NDT's target is the previous sweep at full resolution, as in PCL's NDT tutorial: a
+      // downsampled target leaves most 1 m cells below the 6 points a cell needs for its normal
+      // distribution. Only the source is downsampled.
+      if (prev_raw_) {
         Cloud aligned;
         ndt_.setInputSource(ds);
-        ndt_.setInputTarget(prev_);
+        ndt_.setInputTarget(prev_raw_);
         ndt_.align(aligned, guess);
         *converged = ndt_.hasConverged();
         T = ndt_.getFinalTransformation();
       }
+      prev_raw_ = raw;
     }
     prev_ = ds;
     return T;
@@ -189,6 +196,7 @@ class ScanToScan {
   std::string method_;
   float leaf_;
   Cloud::Ptr prev_;
+  Cloud::ConstPtr prev_raw_;
   NormalCloud::Ptr prev_n_;
   pcl::IterativeClosestPointWithNormals<pcl::PointNormal, pcl::PointNormal> icp_;
   pcl::GeneralizedIterativeClosestPoint<pcl::PointXYZ, pcl::PointXYZ> gicp_;

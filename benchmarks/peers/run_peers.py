@@ -518,7 +518,8 @@ NOTES = """\
 - **Fairness.** Every peer gets the points only and predicts by constant velocity. ll3d_aligner's
   headline rows also read the gravity direction from the bag's INS tf for its pitch/roll regularizer
   (the design of the package); the *no gravity* row takes points only, exactly like the peers; the
-  *INS motion hint* row also uses the INS motion between sweeps. `threads` of ll3d_aligner acts on
+  *INS motion hint* row also uses the INS motion between sweeps. The KITTI bag has no tf, so there
+  ll3d_aligner runs without gravity, on the points only. `threads` of ll3d_aligner acts on
   association passes of ≥ 20k points only, so with the default 10k-point alignment subset 2 threads
   change nothing.
 - **KITTI.** No ground truth: for each step k→k+1 the consensus is the component-wise median of
@@ -555,7 +556,7 @@ def plot(results, path, title):
     ax.set_xlabel("ms per sweep (log), simulated drive")
     ax.set_title("Time per sweep (registration + map update)")
     ax.grid(True, axis="x", which="both", alpha=0.3)
-    ax.legend(fontsize=8, loc="lower right")
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3)
 
     def accbar(ax, key, xlabel, t):
         v = [r.get("acc", {}).get(key, np.nan) if r.get("acc") else np.nan for r in drive]
@@ -667,9 +668,15 @@ def main():
 
     elapsed = time.monotonic() - t_start
     mach["loadavg_end"] = os.getloadavg()
+    others = [r["others_cores"] for r in results if "others_cores" in r]
+    mach["others_cores_mean"] = float(np.mean(others)) if others else float("nan")
+    o = mach["others_cores_mean"]
+    busy = ("idle" if o < 0.1 else "lightly loaded" if o < 0.5 else
+            "BUSY: the timings are inflated and the 2-thread figures unreliable")
     head = (f"Machine: {mach['nproc']} cores, {mach['cpu']}, {mach['memory']}, Linux {mach['kernel']}; "
             f"load average {mach['loadavg_start'][0]:.2f} at the start, {mach['loadavg_end'][0]:.2f} at "
-            f"the end. Peers: " + ", ".join(f"{k} {v}" for k, v in versions.items() if k != "numpy") +
+            f"the end; other processes kept {mach['others_cores_mean']:.2f} of the {mach['nproc']} cores "
+            f"busy on average during the measurements ({busy}). Peers: " + ", ".join(f"{k} {v}" for k, v in versions.items() if k != "numpy") +
             f". Command: `{cmdline}` ({elapsed / 60:.1f} min, {time.strftime('%Y-%m-%d %H:%M')}).")
     tabs = tables(results, args.sweeps)
     print()
@@ -698,7 +705,8 @@ def main():
                    "elapsed_s": elapsed, "results": results}, fh, indent=1, default=str)
     try:
         plot(results, os.path.join(OUT, "peers.png"),
-             f"ll3d_aligner against its peers — {mach['nproc']} cores, {mach['cpu']} — {cmdline}")
+             f"ll3d_aligner against its peers — {mach['nproc']} cores, {mach['cpu']}, other load "
+             f"{mach['others_cores_mean']:.2f} cores — {cmdline}")
     except Exception as e:  # a missing matplotlib must not lose the tables
         log(f"plot failed: {e}")
     print()
