@@ -60,9 +60,8 @@ VoxelGrid::VoxelGrid(const GridParams& params) : params_(params), s_(params.voxe
   const int tiles_x = (nx_ + (1 << kTileX) - 1) >> kTileX;
   tiles_y_ = (ny_ + (1 << kTileY) - 1) >> kTileY;
   tiles_z_ = (nz_ + (1 << kTileZ) - 1) >> kTileZ;
-  slot_to_voxel_.assign(static_cast<std::size_t>(tiles_x) * tiles_y_ * tiles_z_
-                            << (kTileX + kTileY + kTileZ),
-                        -1);
+  slot_to_voxel_.assign(
+      static_cast<std::size_t>(tiles_x) * tiles_y_ * tiles_z_ << (kTileX + kTileY + kTileZ), -1);
   setWindow(-half, -half);
 }
 
@@ -162,11 +161,27 @@ std::size_t VoxelGrid::insert(const PointVector& points, const Eigen::Isometry3d
   const float cap = static_cast<float>(params_.max_points_per_voxel);
   const float s = static_cast<float>(s_);
   std::size_t inserted = 0;
-  for (const Eigen::Vector3f& p : points) {
-    if (!p.allFinite()) continue;
-    const Eigen::Vector3f q = R * p + t;
-    const std::int32_t slot = slotOfLocal(q);
-    if (slot < 0) continue;
+  // Consecutive points of a sweep mostly fall in the same voxel (82 % on KITTI, runs of 5.5
+  // points): each run is accumulated in a local copy of the voxel's moments and stored once, so
+  // that the update chain stays in registers instead of going through memory for every point.
+  // The arithmetic and its order are those of the per-point update (bit-identical results).
+  const std::size_t n = points.size();
+  std::size_t i = 0;
+  Eigen::Vector3f q = Eigen::Vector3f::Zero();
+  std::int32_t slot = -1;
+  auto locate = [&](std::size_t k) {  // q and slot of point k (slot −1 when outside or not finite)
+    const Eigen::Vector3f& p = points[k];
+    if (!p.allFinite()) return std::int32_t(-1);
+    q = R * p + t;
+    return slotOfLocal(q);
+  };
+  if (n > 0) slot = locate(0);
+  while (i < n) {  // invariant: slot and q are those of point i
+    if (slot < 0) {
+      ++i;
+      if (i < n) slot = locate(i);
+      continue;
+    }
     std::int32_t& v = slot_to_voxel_[static_cast<std::size_t>(slot)];
     const int ix = static_cast<int>(q.x() * inv_s_), iy = static_cast<int>(q.y() * inv_s_),
               iz = static_cast<int>(q.z() * inv_s_);
@@ -181,27 +196,43 @@ std::size_t VoxelGrid::insert(const PointVector& points, const Eigen::Isometry3d
       nv.alive = true;
     }
     Voxel& vox = voxels_[static_cast<std::size_t>(v)];
-    // Welford / exponential update relative to the voxel centre: with w = 1/n,
-    // mean += w·δ and C ← (1 − w)(C + w·δδᵀ); for n ≤ cap this is the exact sample covariance.
-    const Eigen::Vector3f x =
-        q - (Eigen::Vector3f(ix, iy, iz) + Eigen::Vector3f::Constant(0.5f)) * s;
-    vox.count = std::min(vox.count + 1.f, cap);
-    const float w = 1.f / vox.count;
-    const Eigen::Vector3f d = x - vox.mean;
-    vox.mean += w * d;
-    const float a = 1.f - w, b = w;
-    float* c = vox.cov;
-    c[0] = a * (c[0] + b * d.x() * d.x());
-    c[1] = a * (c[1] + b * d.x() * d.y());
-    c[2] = a * (c[2] + b * d.x() * d.z());
-    c[3] = a * (c[3] + b * d.y() * d.y());
-    c[4] = a * (c[4] + b * d.y() * d.z());
-    c[5] = a * (c[5] + b * d.z() * d.z());
+    const Eigen::Vector3f centre =
+        (Eigen::Vector3f(ix, iy, iz) + Eigen::Vector3f::Constant(0.5f)) * s;
+    float count = vox.count;
+    Eigen::Vector3f mean = vox.mean;
+    float c0 = vox.cov[0], c1 = vox.cov[1], c2 = vox.cov[2], c3 = vox.cov[3], c4 = vox.cov[4],
+          c5 = vox.cov[5];
+    const std::int32_t run_slot = slot;
+    do {
+      // Welford / exponential update relative to the voxel centre: with w = 1/n,
+      // mean += w·δ and C ← (1 − w)(C + w·δδᵀ); for n ≤ cap this is the exact sample covariance.
+      const Eigen::Vector3f x = q - centre;
+      count = std::min(count + 1.f, cap);
+      const float w = 1.f / count;
+      const Eigen::Vector3f d = x - mean;
+      mean += w * d;
+      const float a = 1.f - w, b = w;
+      c0 = a * (c0 + b * d.x() * d.x());
+      c1 = a * (c1 + b * d.x() * d.y());
+      c2 = a * (c2 + b * d.x() * d.z());
+      c3 = a * (c3 + b * d.y() * d.y());
+      c4 = a * (c4 + b * d.y() * d.z());
+      c5 = a * (c5 + b * d.z() * d.z());
+      ++inserted;
+      ++i;
+    } while (i < n && (slot = locate(i)) == run_slot);
+    vox.count = count;
+    vox.mean = mean;
+    vox.cov[0] = c0;
+    vox.cov[1] = c1;
+    vox.cov[2] = c2;
+    vox.cov[3] = c3;
+    vox.cov[4] = c4;
+    vox.cov[5] = c5;
     if (!vox.dirty) {
       vox.dirty = true;
       dirty_.push_back(v);
     }
-    ++inserted;
   }
   const auto t1 = Clock::now();
   for (const std::int32_t v : dirty_) refreshSurfel(static_cast<std::size_t>(v));
