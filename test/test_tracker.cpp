@@ -163,3 +163,98 @@ TEST_F(Drive, DegenerateSweepsAreSkippedOrRejected) {
             SweepResult::Status::kRejected);
   EXPECT_TRUE(sameGrid(before, tracker.grid()));
 }
+
+TEST_F(Drive, DuplicateStampIsSkippedAndTheMapIsUnchanged) {
+  Tracker tracker{GridParams(), AlignerParams(), TrackerParams()};
+  for (int k = 0; k < 3; ++k) tracker.process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
+  const VoxelGrid before = tracker.grid();
+  const SweepResult r = tracker.process(sweeps_[2], 0.2, upInCloud(truth_[2]));
+  EXPECT_EQ(r.status, SweepResult::Status::kSkipped);
+  EXPECT_NE(r.message.find("duplicate"), std::string::npos);
+  EXPECT_FALSE(r.reset);
+  EXPECT_TRUE(sameGrid(before, tracker.grid()));
+  // The next sweep is aligned as if the duplicate had not come.
+  const SweepResult next = tracker.process(sweeps_[3], 0.3, upInCloud(truth_[3]));
+  EXPECT_EQ(next.status, SweepResult::Status::kAligned) << next.message;
+  EXPECT_LT(
+      (next.grid_from_cloud.translation() - (gridFromWorld() * truth_[3]).translation()).norm(),
+      0.03);
+}
+
+TEST_F(Drive, LongForwardGapResetsUnlessOdometryBridgesIt) {
+  // Without a motion hint: a 5 s gap (a dropped sensor) starts a new grid at this sweep.
+  Tracker cv{GridParams(), AlignerParams(), TrackerParams()};
+  for (int k = 0; k < 3; ++k) cv.process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
+  const SweepResult r = cv.process(sweeps_[8], 5.2, upInCloud(truth_[8]));
+  EXPECT_TRUE(r.reset);
+  EXPECT_EQ(r.status, SweepResult::Status::kStarted);
+  EXPECT_NE(r.message.find("forward"), std::string::npos) << r.message;
+  EXPECT_EQ(cv.resets(), 1u);
+  // With odometry over the gap the grid is kept and the sweep is aligned.
+  Tracker odo{GridParams(), AlignerParams(), TrackerParams()};
+  for (int k = 0; k < 3; ++k) odo.process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
+  const Eigen::Isometry3d hint = truth_[2].inverse() * truth_[8];
+  const SweepResult h = odo.process(sweeps_[8], 5.2, upInCloud(truth_[8]), hint);
+  EXPECT_FALSE(h.reset);
+  EXPECT_EQ(h.status, SweepResult::Status::kAligned) << h.message;
+  EXPECT_LT((h.grid_from_cloud.translation() - (gridFromWorld() * truth_[8]).translation()).norm(),
+            0.03);
+}
+
+// A straight tunnel: floor, two walls and a ceiling, featureless along x. Translation along the
+// tunnel is unobservable; the tracker must report it as degenerate and keep the prediction there
+// (the odometry's error), not slide, while the constrained directions stay accurate.
+TEST(Tunnel, AlongTunnelErrorStaysBoundedByThePrediction) {
+  sim::Scene scene;
+  scene.setFlatGround(0.0);
+  const double length = 400.0;
+  scene.addBox({Eigen::Vector3d(150.0, 4.25, 3.0), Eigen::Vector3d(length / 2, 0.25, 3.0)});
+  scene.addBox({Eigen::Vector3d(150.0, -4.25, 3.0), Eigen::Vector3d(length / 2, 0.25, 3.0)});
+  scene.addBox({Eigen::Vector3d(150.0, 0.0, 6.25), Eigen::Vector3d(length / 2, 4.5, 0.25)});
+  const sim::LidarModel lidar;
+  auto truth = [](int k) {
+    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+    T.translation() = Eigen::Vector3d(1.0 * k, 0.3 * std::sin(0.05 * k), 1.8);
+    return T;
+  };
+  // Odometry that over-reports the distance by 3 %: the prediction's own error grows 3 cm a sweep.
+  const double scale_error = 0.03;
+  Tracker tracker{GridParams(), AlignerParams(), TrackerParams()};
+  int degenerate_sweeps = 0;
+  double max_lateral = 0.0, max_along_excess = 0.0;
+  Eigen::Isometry3d odo_pose = Eigen::Isometry3d::Identity();  // dead-reckoned odometry alone
+  const int sweeps = 40;
+  for (int k = 0; k < sweeps; ++k) {
+    const PointVector pts = sim::sweepPoints(
+        sim::simulateSweep(scene, truth(k), lidar, 500 + static_cast<unsigned>(k)));
+    std::optional<Eigen::Isometry3d> hint;
+    if (k > 0) {
+      Eigen::Isometry3d d = truth(k - 1).inverse() * truth(k);
+      d.translation() *= 1.0 + scale_error;
+      hint = d;
+      odo_pose = odo_pose * d;
+    }
+    const SweepResult r = tracker.process(pts, 0.1 * k, Eigen::Vector3d::UnitZ(), hint);
+    ASSERT_NE(r.status, SweepResult::Status::kSkipped) << k << ": " << r.message;
+    if (k == 0) continue;
+    EXPECT_EQ(r.status, SweepResult::Status::kAligned) << k << ": " << r.message;
+    const Eigen::Isometry3d expected = truth(0).inverse() * truth(k);  // grid = first cloud
+    const Eigen::Vector3d e = r.grid_from_cloud.translation() - expected.translation();
+    const double odo_err = std::abs(odo_pose.translation().x() - expected.translation().x());
+    max_lateral = std::max(max_lateral, std::hypot(e.y(), e.z()));
+    max_along_excess = std::max(max_along_excess, std::abs(e.x()) - odo_err);
+    if (!r.degenerate_directions.empty()) {
+      ++degenerate_sweeps;
+      // The weakest direction is the translation along the tunnel.
+      const Eigen::Matrix<double, 6, 1>& v = r.degenerate_directions.front();
+      EXPECT_GT(std::abs(v(3)), 0.9) << k;
+    }
+  }
+  std::printf(
+      "tunnel: %d of %d sweeps degenerate; along-tunnel error minus the odometry's: max %.3f m; "
+      "lateral/vertical error max %.3f m\n",
+      degenerate_sweeps, sweeps - 1, max_along_excess, max_lateral);
+  EXPECT_GE(degenerate_sweeps, sweeps - 2);
+  EXPECT_LT(max_along_excess, 0.05);  // never worse than the prediction (+ 5 cm)
+  EXPECT_LT(max_lateral, 0.03);
+}

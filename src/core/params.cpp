@@ -71,6 +71,7 @@ const std::map<std::string, Setter>& table() {
       {"min_inlier_fraction", num(&CoreParams::tracker, &TrackerParams::min_inlier_fraction)},
       {"min_relative_inlier_fraction",
        num(&CoreParams::tracker, &TrackerParams::min_relative_inlier_fraction)},
+      {"max_stamp_gap", num(&CoreParams::tracker, &TrackerParams::max_stamp_gap)},
       {"max_residual_rms", num(&CoreParams::tracker, &TrackerParams::max_residual_rms)},
       {"max_jump_translation", num(&CoreParams::tracker, &TrackerParams::max_jump_translation)},
       {"max_jump_rotation", num(&CoreParams::tracker, &TrackerParams::max_jump_rotation)},

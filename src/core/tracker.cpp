@@ -23,6 +23,8 @@ std::string validate(const TrackerParams& p) {
       << ")";
   } else if (!(p.max_residual_rms > 0.0) || !std::isfinite(p.max_residual_rms)) {
     e << "max_residual_rms must be finite and > 0 m (got " << p.max_residual_rms << ")";
+  } else if (!(p.max_stamp_gap >= 0.0) || !std::isfinite(p.max_stamp_gap)) {
+    e << "max_stamp_gap must be finite and >= 0 s (0 = no limit) (got " << p.max_stamp_gap << ")";
   } else if (p.max_consecutive_failures < 1) {
     e << "max_consecutive_failures must be >= 1 (got " << p.max_consecutive_failures << ")";
   }
@@ -74,9 +76,23 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     out.message = "non-finite stamp";
     return out;
   }
+  if (started_ && stamp == last_stamp_) {
+    // The same sweep twice (a republished message, a bag played with a loop of one message):
+    // inserting it again would count its points twice.
+    out.message = "duplicate stamp: the sweep was not processed";
+    return out;
+  }
   if (started_ && stamp < last_stamp_) {
     std::ostringstream m;
     m << "stamp went backwards by " << (last_stamp_ - stamp) << " s: grid reset";
+    reset();
+    out.reset = true;
+    out.message = m.str();
+  } else if (started_ && params_.max_stamp_gap > 0.0 && !hint &&
+             stamp - last_stamp_ > params_.max_stamp_gap) {
+    std::ostringstream m;
+    m << "stamp jumped forward by " << (stamp - last_stamp_) << " s > max_stamp_gap "
+      << params_.max_stamp_gap << " s without odometry: grid reset";
     reset();
     out.reset = true;
     out.message = m.str();

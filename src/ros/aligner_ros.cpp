@@ -119,6 +119,7 @@ AlignerRosParams loadParams(const ros::NodeHandle& pnh) {
   readParam(pnh, "coarse_levels", &t.coarse_levels);
   readParam(pnh, "degeneracy_threshold", &t.degeneracy_threshold);
   readParam(pnh, "max_consecutive_failures", &t.max_consecutive_failures);
+  readParam(pnh, "max_stamp_gap", &t.max_stamp_gap);
   for (const std::string& err : {validate(g), validate(a), validate(t)}) {
     // The core's messages start with the field name, which is the parameter name.
     if (!err.empty()) throw std::invalid_argument("parameter " + pnh.getNamespace() + "/" + err);
@@ -193,7 +194,7 @@ const std::vector<std::string>& parameterNames() {
       // TrackerParams
       "min_inlier_fraction", "min_relative_inlier_fraction", "max_residual_rms",
       "max_jump_translation", "max_jump_rotation", "require_convergence", "coarse_levels",
-      "degeneracy_threshold", "max_consecutive_failures",
+      "degeneracy_threshold", "max_consecutive_failures", "max_stamp_gap",
       // RosSettings
       "grid_frame", "gravity_frame", "publish_tf", "publish_child_frame", "odom_frame",
       "tf_timeout", "path_length", "surfels_rate", "queue_size", "map_file", "save_map_on_shutdown",
@@ -231,9 +232,10 @@ AlignerRos::AlignerRos(ros::NodeHandle nh, ros::NodeHandle pnh)
   cloud_pub_ = pnh_.advertise<sensor_msgs::PointCloud2>("aligned_cloud", 2);
   surfels_pub_ = pnh_.advertise<visualization_msgs::MarkerArray>("surfels", 1);
   path_pub_ = pnh_.advertise<nav_msgs::Path>("path", 1);
+  // The map is in place before any service can touch the tracker.
+  if (!settings_.map_file.empty()) loadMapAtStart();
   reset_srv_ = pnh_.advertiseService("reset", &AlignerRos::resetService, this);
   save_map_srv_ = pnh_.advertiseService("save_map", &AlignerRos::saveMapService, this);
-  if (!settings_.map_file.empty()) loadMapAtStart();
 
   updater_.setHardwareID("none");
   updater_.add("aligner", this, &AlignerRos::diagnose);

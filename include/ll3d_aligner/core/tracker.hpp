@@ -40,6 +40,10 @@ struct TrackerParams {
   double degeneracy_threshold = 0.005;
   /// After this many consecutive rejected sweeps the grid is rebuilt from the next sweep.
   int max_consecutive_failures = 10;
+  /// A sweep stamped more than this after the last one, without a motion hint, resets the grid:
+  /// constant velocity over a gap (a dropped sensor, a paused bag) predicts nothing useful [s].
+  /// 0 disables the check (the prediction is then capped at 3 sweep intervals).
+  double max_stamp_gap = 1.0;
 };
 
 std::string validate(const TrackerParams& p);
