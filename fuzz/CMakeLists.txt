@@ -10,30 +10,31 @@ if(NOT CMAKE_CXX_COMPILER_ID MATCHES Clang)
 endif()
 
 # Everything the targets execute is instrumented: the core and the conversions are compiled here
-# again with coverage feedback, ASan and UBSan, with assertions (Eigen's too) on. The core gets
-# edge coverage only: comparison tracing inside Eigen's loops cost ~10x the speed of fuzz_sweep.
+# again with ASan, UBSan and coverage feedback. The library gets edge coverage only: comparison
+# tracing inside Eigen's loops took most of fuzz_sweep's time (and the linker keeps one copy of
+# each Eigen template instance for all objects). The reader's own target compiles conversions.cpp
+# again with the full fuzzer instrumentation. NDEBUG stays (Release): with Eigen's assertions on,
+# nothing of Eigen was inlined any more under the sanitizers.
 set(LL3D_FUZZ_SAN -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer)
-set(LL3D_FUZZ_OPT -O2 -g -UNDEBUG)
-add_library(ll3d_fuzz_core STATIC
+set(LL3D_FUZZ_OPT -O2 -g)
+add_library(ll3d_fuzz_code STATIC
   ${PROJECT_SOURCE_DIR}/src/core/closed_form.cpp
   ${PROJECT_SOURCE_DIR}/src/core/voxel_grid.cpp
   ${PROJECT_SOURCE_DIR}/src/core/aligner.cpp
-  ${PROJECT_SOURCE_DIR}/src/core/tracker.cpp)
-target_include_directories(ll3d_fuzz_core PUBLIC ${PROJECT_SOURCE_DIR}/include)
-target_include_directories(ll3d_fuzz_core SYSTEM PUBLIC ${EIGEN3_INCLUDE_DIRS})
-target_compile_options(ll3d_fuzz_core PUBLIC ${LL3D_FUZZ_SAN} ${LL3D_FUZZ_OPT}
+  ${PROJECT_SOURCE_DIR}/src/core/tracker.cpp
+  ${PROJECT_SOURCE_DIR}/src/ros/conversions.cpp)
+target_include_directories(ll3d_fuzz_code PUBLIC ${PROJECT_SOURCE_DIR}/include)
+target_include_directories(ll3d_fuzz_code SYSTEM PUBLIC ${catkin_INCLUDE_DIRS} ${EIGEN3_INCLUDE_DIRS})
+target_compile_options(ll3d_fuzz_code PUBLIC ${LL3D_FUZZ_SAN} ${LL3D_FUZZ_OPT}
   PRIVATE -fsanitize-coverage=inline-8bit-counters,pc-table)
-target_link_options(ll3d_fuzz_core PUBLIC -fsanitize=address,undefined)
-target_link_libraries(ll3d_fuzz_core PUBLIC Threads::Threads)
+target_link_options(ll3d_fuzz_code PUBLIC -fsanitize=address,undefined)
+target_link_libraries(ll3d_fuzz_code PUBLIC ${catkin_LIBRARIES} Threads::Threads)
 
-add_library(ll3d_fuzz_code STATIC ${PROJECT_SOURCE_DIR}/src/ros/conversions.cpp)
-target_include_directories(ll3d_fuzz_code SYSTEM PUBLIC ${catkin_INCLUDE_DIRS})
-target_compile_options(ll3d_fuzz_code PRIVATE -fsanitize=fuzzer-no-link)
-target_link_libraries(ll3d_fuzz_code PUBLIC ll3d_fuzz_core ${catkin_LIBRARIES})
-
+add_executable(fuzz_conversions fuzz_conversions.cpp ${PROJECT_SOURCE_DIR}/src/ros/conversions.cpp)
+target_compile_options(fuzz_conversions PRIVATE -fsanitize=fuzzer)
+add_executable(fuzz_sweep fuzz_sweep.cpp)
+target_compile_options(fuzz_sweep PRIVATE -fsanitize-coverage=inline-8bit-counters,pc-table)
 foreach(target fuzz_conversions fuzz_sweep)
-  add_executable(${target} ${target}.cpp)
-  target_compile_options(${target} PRIVATE -fsanitize=fuzzer)
   target_link_options(${target} PRIVATE -fsanitize=fuzzer)
   target_link_libraries(${target} ll3d_fuzz_code)
 endforeach()
