@@ -165,6 +165,31 @@ def ensure_venv():
     return py, v
 
 
+def source_state():
+    """The commit measured and the files that differ from it (the tree is shared while it runs)."""
+    def git(*a):
+        r = subprocess.run(["git", "-C", ROOT] + list(a), capture_output=True, text=True)
+        return r.stdout.strip() if r.returncode == 0 else ""
+    dirty = git("diff", "--name-only", "HEAD").split()
+    return {"commit": git("rev-parse", "--short", "HEAD"), "modified": dirty}
+
+
+def refresh_build(ws, targets):
+    """Brings the tools measured up to date right before measuring. Other engineers edit the same
+    tree: a header that changes during `./run build` leaves objects of two layouts in one binary
+    (seen here as heap corruption at exit). make rebuilds what is older than its sources."""
+    build = os.path.join(ws, "build", "ll3d_aligner")
+    log_path = os.path.join(OUT, "refresh_build.log")
+    with open(log_path, "w") as lf:
+        r = subprocess.run(["cmake", "--build", build, "--target"] + targets, stdout=lf, stderr=lf)
+    if r.returncode != 0:
+        raise SystemExit(f"[bench] bringing {' '.join(targets)} up to date failed: {log_path}\n" +
+                         tail(log_path, 20))
+    rebuilt = sum(1 for line in open(log_path) if "Building CXX" in line)
+    if rebuilt:
+        log(f"the sources changed after the build: rebuilt {rebuilt} objects ({log_path})")
+
+
 def ensure_pcl_peers(ws):
     """ll3d_pcl_peers, built by benchmarks/peers/CMakeLists.txt. A build tree configured before that
     file existed does not know the target: configure it again and build just that target."""
@@ -636,6 +661,10 @@ def main():
     versions["PCL"] = pcl_version
     for what, why in missing.items():
         log(f"NOT RUN: {what}: {why}")
+    refresh_build(ws, ["ll3d_align_bag"] + (["ll3d_pcl_peers"] if pcl_bin else []))
+    src = source_state()
+    log(f"measuring commit {src['commit']}" +
+        (f" with uncommitted changes in {', '.join(src['modified'])}" if src["modified"] else ""))
 
     entries = systems(args, bin_dir, venv_py, pcl_bin)
     if args.only:
@@ -676,7 +705,9 @@ def main():
     head = (f"Machine: {mach['nproc']} cores, {mach['cpu']}, {mach['memory']}, Linux {mach['kernel']}; "
             f"load average {mach['loadavg_start'][0]:.2f} at the start, {mach['loadavg_end'][0]:.2f} at "
             f"the end; other processes kept {mach['others_cores_mean']:.2f} of the {mach['nproc']} cores "
-            f"busy on average during the measurements ({busy}). Peers: " + ", ".join(f"{k} {v}" for k, v in versions.items() if k != "numpy") +
+            f"busy on average during the measurements ({busy}). Measured: commit {src['commit']}" +
+            (f" + uncommitted changes in {', '.join(src['modified'])}" if src["modified"] else "") +
+            ". Peers: " + ", ".join(f"{k} {v}" for k, v in versions.items() if k != "numpy") +
             f". Command: `{cmdline}` ({elapsed / 60:.1f} min, {time.strftime('%Y-%m-%d %H:%M')}).")
     tabs = tables(results, args.sweeps)
     print()
@@ -701,7 +732,8 @@ def main():
     with open(os.path.join(OUT, "peers.md"), "w") as fh:
         fh.write("\n".join(md))
     with open(os.path.join(OUT, "peers.json"), "w") as fh:
-        json.dump({"machine": mach, "command": cmdline, "versions": versions, "missing": missing,
+        json.dump({"machine": mach, "command": cmdline, "source": src, "versions": versions,
+                   "missing": missing,
                    "elapsed_s": elapsed, "results": results}, fh, indent=1, default=str)
     try:
         plot(results, os.path.join(OUT, "peers.png"),
