@@ -581,7 +581,7 @@ def plot(results, path, title):
     ax.set_xlabel("ms per sweep (log), simulated drive")
     ax.set_title("Time per sweep (registration + map update)")
     ax.grid(True, axis="x", which="both", alpha=0.3)
-    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.17), ncol=3)
 
     def accbar(ax, key, xlabel, t):
         v = [r.get("acc", {}).get(key, np.nan) if r.get("acc") else np.nan for r in drive]
