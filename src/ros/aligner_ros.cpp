@@ -353,6 +353,36 @@ std::optional<Eigen::Isometry3d> AlignerRos::lookupMotionHint(const std::string&
   return std::nullopt;
 }
 
+namespace {
+
+// "along x", "yaw", ... for each direction ξ = (ω·L, τ) kept at the prediction: the name of its
+// dominant component, with the component's share when the direction mixes (|ξ_i| < 0.9).
+std::string describeDirections(const std::vector<Eigen::Matrix<double, 6, 1>>& directions) {
+  if (directions.empty()) return "none";
+  static const char* const kNames[6] = {"roll", "pitch", "yaw", "along x", "along y", "along z"};
+  std::ostringstream out;
+  out << std::fixed << std::setprecision(2);
+  for (std::size_t k = 0; k < directions.size(); ++k) {
+    const Eigen::Matrix<double, 6, 1> d = directions[k].normalized();
+    Eigen::Index i = 0;
+    d.cwiseAbs().maxCoeff(&i);
+    if (k > 0) out << ", ";
+    out << kNames[i];
+    if (std::fabs(d[i]) < 0.9) out << " (" << std::fabs(d[i]) << ")";
+  }
+  return out.str();
+}
+
+// The q-quantile (nearest rank) of `v` (not empty).
+double quantile(std::vector<double> v, double q) {
+  const std::size_t k = std::min(
+      v.size() - 1, static_cast<std::size_t>(std::ceil(q * static_cast<double>(v.size()))) - 1);
+  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(k), v.end());
+  return v[k];
+}
+
+}  // namespace
+
 void AlignerRos::processCloud(const sensor_msgs::PointCloud2& msg) {
   const ros::WallTime t0 = ros::WallTime::now();
   const std::string& frame = msg.header.frame_id;
@@ -380,6 +410,7 @@ void AlignerRos::processCloud(const sensor_msgs::PointCloud2& msg) {
   }
 
   std::lock_guard<std::mutex> tracker_lock(tracker_mutex_);
+  bool frame_changed = false;
   // (A map loaded without a sensor frame takes the first sweep's.)
   if (tracker_.started() && !cloud_frame_.empty() && frame != cloud_frame_) {
     ROS_WARN("%s: metaspin frame changed from '%s' to '%s': grid reset",
@@ -387,6 +418,7 @@ void AlignerRos::processCloud(const sensor_msgs::PointCloud2& msg) {
     tracker_.reset();
     path_.clear();
     resumed_ = false;
+    frame_changed = true;
   }
   cloud_frame_ = frame;
   const std::optional<Eigen::Vector3d> up = lookupGravity(frame, stamp);
@@ -443,6 +475,24 @@ void AlignerRos::processCloud(const sensor_msgs::PointCloud2& msg) {
   s.surfels = tracker_.grid().numSurfels();
   s.memory_bytes = tracker_.grid().memoryBytes();
   s.last_status = describe(result.status) + (result.message.empty() ? "" : ": " + result.message);
+  // Faults (issue 6).
+  const bool skipped = result.status == SweepResult::Status::kSkipped;
+  if (!skipped && !up) ++s.no_gravity;
+  if (skipped && result.message.rfind("duplicate stamp", 0) == 0) ++s.duplicates;
+  if (result.reset && (result.message.rfind("stamp went backwards", 0) == 0 ||
+                       result.message.rfind("stamp jumped forward", 0) == 0)) {
+    ++s.time_jump_resets;
+  }
+  if (frame_changed) ++s.frame_change_resets;
+  if (!skipped) {
+    if (!result.degenerate_directions.empty()) ++s.degenerate_sweeps;
+    s.degenerate_directions = describeDirections(result.degenerate_directions);
+  }
+  if (published && tf_ok && settings_.publish_tf) {
+    s.latencies[s.latency_next] = s.latency;
+    s.latency_next = (s.latency_next + 1) % Stats::kLatencyWindow;
+    s.latency_count = std::min(s.latency_count + 1, Stats::kLatencyWindow);
+  }
 }
 
 bool AlignerRos::publishOutputs(const sensor_msgs::PointCloud2& msg, const PointVector& points,
@@ -755,6 +805,22 @@ void AlignerRos::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
   stat.add("resets", s.resets);
   stat.add("map file", settings_.map_file.empty() ? std::string("off") : settings_.map_file);
   stat.add("map status", s.map_status);
+  stat.add("sweeps without gravity reference (regularizer off)", s.no_gravity);
+  stat.add("sweeps with degenerate directions", s.degenerate_sweeps);
+  stat.add("degenerate directions", s.degenerate_directions);
+  stat.add("duplicate stamps skipped", s.duplicates);
+  stat.add("resets (time jump)", s.time_jump_resets);
+  stat.add("resets (cloud frame changed)", s.frame_change_resets);
+  if (s.latency_count > 0) {
+    const std::vector<double> window(
+        s.latencies.begin(), s.latencies.begin() + static_cast<std::ptrdiff_t>(s.latency_count));
+    stat.add("latency p50 [s]", quantile(window, 0.5));
+    stat.add("latency p99 [s]", quantile(window, 0.99));
+  } else {
+    stat.add("latency p50 [s]", "n/a");
+    stat.add("latency p99 [s]", "n/a");
+  }
+  stat.add("latency window [sweeps]", s.latency_count);
 }
 
 }  // namespace ll3d_aligner

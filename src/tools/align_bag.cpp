@@ -32,7 +32,12 @@ void usage() {
       "                      [--set NAME=VALUE ...] [--gravity-frame local_utm | --no-gravity]\n"
       "                      [--odom-frame FRAME] [--out-bag OUT.bag] [--grid-frame grid] "
       "[--quiet]\n"
-      "  TRAJ.tum: 'stamp tx ty tz qx qy qz qw' of grid_from_cloud per sweep.\n");
+      "                      [--loop N (1)] [--rss-every K (0)]\n"
+      "  TRAJ.tum: 'stamp tx ty tz qx qy qz qw' of grid_from_cloud per sweep.\n"
+      "  --loop N: plays the bag N times (a soak); pass k's stamps are shifted forward by\n"
+      "    k * (bag duration + 2 s), so each pass starts after a gap > max_stamp_gap without an\n"
+      "    odometry hint (none across the seam): the grid resets at each pass.\n"
+      "  --rss-every K: prints 'rss SWEEPS KiB' (VmRSS of this process) every K sweeps.\n");
 }
 
 int fail(const std::string& m) {
@@ -49,12 +54,23 @@ std::optional<Eigen::Isometry3d> lookup(const tf2::BufferCore& tf, const std::st
   }
 }
 
+// VmRSS of this process [KiB] (0 when /proc is not readable).
+long rssKiB() {
+  std::ifstream status("/proc/self/status");
+  std::string line;
+  while (std::getline(status, line)) {
+    if (line.rfind("VmRSS:", 0) == 0) return std::atol(line.c_str() + 6);
+  }
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
   std::string in, out, out_bag, topic = "/metaspin", params_file, gravity_frame = "local_utm",
                                 odom_frame, grid_frame = "grid";
   bool quiet = false;
+  long loops = 1, rss_every = 0;
   CoreParams params;
   std::vector<std::string> sets;
   for (int i = 1; i < argc; ++i) {
@@ -86,6 +102,10 @@ int main(int argc, char** argv) {
       grid_frame = next();
     else if (a == "--quiet")
       quiet = true;
+    else if (a == "--loop")
+      loops = std::atol(next().c_str());
+    else if (a == "--rss-every")
+      rss_every = std::atol(next().c_str());
     else if (a == "-h" || a == "--help") {
       usage();
       return 0;
@@ -96,7 +116,7 @@ int main(int argc, char** argv) {
       return 2;
     }
   }
-  if (in.empty() || out.empty()) {
+  if (in.empty() || out.empty() || loops < 1 || rss_every < 0) {
     usage();
     return 2;
   }
@@ -159,7 +179,7 @@ int main(int argc, char** argv) {
   }
 
   rosbag::View clouds(bag, rosbag::TopicQuery(topic));
-  const std::size_t total = clouds.size();
+  const std::size_t total = clouds.size() * static_cast<std::size_t>(loops);
   Tracker tracker(params.grid, params.aligner, params.tracker);
   PointVector points;
   std::vector<double> ms;
@@ -167,68 +187,77 @@ int main(int argc, char** argv) {
   std::optional<Eigen::Isometry3d> prev_odom;
   const auto t_start = Clock::now();
   try {
-    for (const rosbag::MessageInstance& m : clouds) {
-      const auto cloud = m.instantiate<sensor_msgs::PointCloud2>();
-      ++done;
-      if (!cloud) continue;
-      std::size_t skipped = 0;
-      const std::string err = readPointCloud2(*cloud, &points, &skipped);
-      if (!err.empty()) {
-        ++rejected_msgs;
-        std::fprintf(stderr, "\nll3d_align_bag: message %zu rejected: %s\n", done, err.c_str());
-        continue;
-      }
-      const ros::Time stamp = cloud->header.stamp;
-      std::optional<Eigen::Vector3d> up;
-      if (!gravity_frame.empty()) {
-        if (const auto T = lookup(tf, gravity_frame, cloud->header.frame_id, stamp)) {
-          up = T->linear().transpose() * Eigen::Vector3d::UnitZ();  // u = R_L^C ẑ (eq. 9)
-        } else {
-          ++no_gravity;
+    for (long pass = 0; pass < loops; ++pass) {
+      // --loop: this pass's stamps are shifted; tf is looked up at the bag's own stamps.
+      const ros::Duration shift(static_cast<double>(pass) * (duration + 2.0));
+      prev_odom.reset();  // no odometry hint across the seam between two passes
+      for (const rosbag::MessageInstance& m : clouds) {
+        const auto cloud = m.instantiate<sensor_msgs::PointCloud2>();
+        ++done;
+        if (rss_every > 0 && done % static_cast<std::size_t>(rss_every) == 0) {
+          std::fprintf(stderr, "rss %zu %ld\n", done, rssKiB());
         }
-      }
-      std::optional<Eigen::Isometry3d> hint;
-      if (!odom_frame.empty()) {
-        const auto odom = lookup(tf, odom_frame, cloud->header.frame_id, stamp);
-        if (odom && prev_odom) hint = prev_odom->inverse() * *odom;
-        prev_odom = odom;
-      }
-      const auto t0 = Clock::now();
-      const SweepResult r = tracker.process(points, stamp.toSec(), up, hint);
-      ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
-      if (r.reset && !quiet) std::fprintf(stderr, "\nll3d_align_bag: %s\n", r.message.c_str());
-      if (r.status == SweepResult::Status::kSkipped) continue;
-      const Eigen::Isometry3d& T = r.grid_from_cloud;
-      const Eigen::Quaterniond q(T.linear());
-      traj << stamp.toSec() << ' ' << T.translation().x() << ' ' << T.translation().y() << ' '
-           << T.translation().z() << ' ' << q.x() << ' ' << q.y() << ' ' << q.z() << ' ' << q.w()
-           << '\n';
-      if (obag.isOpen()) {
-        tf2_msgs::TFMessage tfm;
-        geometry_msgs::TransformStamped ts;
-        ts.header.stamp = stamp;
-        ts.header.frame_id = grid_frame;
-        ts.child_frame_id = cloud->header.frame_id;
-        ts.transform = toTransformMsg(T);
-        tfm.transforms.push_back(ts);
-        obag.write("/tf", stamp, tfm);
-        sensor_msgs::PointCloud2 aligned;
-        std_msgs::Header h = cloud->header;
-        h.frame_id = grid_frame;
-        writePointCloud2(points, T, h, &aligned);
-        obag.write("/aligned_cloud", stamp, aligned);
-      }
-      // A bar on a terminal; a line every 10 % in a log.
-      const bool tty = isatty(fileno(stderr)) != 0;
-      const std::size_t every = tty ? 5 : std::max<std::size_t>(1, total / 10);
-      if (!quiet && (done % every == 0 || done == total)) {
-        const double el = std::chrono::duration<double>(Clock::now() - t_start).count();
-        const int bar = static_cast<int>(30.0 * done / std::max<std::size_t>(1, total));
-        std::fprintf(stderr,
-                     tty ? "\r[%-30s] %zu/%zu sweeps  %.1f sweeps/s  rejected %llu"
-                         : "[%-30s] %zu/%zu sweeps  %.1f sweeps/s  rejected %llu\n",
-                     std::string(bar, '#').c_str(), done, total, done / std::max(1e-9, el),
-                     static_cast<unsigned long long>(tracker.sweepsRejected()));
+        if (!cloud) continue;
+        std::size_t skipped = 0;
+        const std::string err = readPointCloud2(*cloud, &points, &skipped);
+        if (!err.empty()) {
+          ++rejected_msgs;
+          std::fprintf(stderr, "\nll3d_align_bag: message %zu rejected: %s\n", done, err.c_str());
+          continue;
+        }
+        const ros::Time bag_stamp = cloud->header.stamp;
+        const ros::Time stamp = bag_stamp + shift;
+        std::optional<Eigen::Vector3d> up;
+        if (!gravity_frame.empty()) {
+          if (const auto T = lookup(tf, gravity_frame, cloud->header.frame_id, bag_stamp)) {
+            up = T->linear().transpose() * Eigen::Vector3d::UnitZ();  // u = R_L^C ẑ (eq. 9)
+          } else {
+            ++no_gravity;
+          }
+        }
+        std::optional<Eigen::Isometry3d> hint;
+        if (!odom_frame.empty()) {
+          const auto odom = lookup(tf, odom_frame, cloud->header.frame_id, bag_stamp);
+          if (odom && prev_odom) hint = prev_odom->inverse() * *odom;
+          prev_odom = odom;
+        }
+        const auto t0 = Clock::now();
+        const SweepResult r = tracker.process(points, stamp.toSec(), up, hint);
+        ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
+        if (r.reset && !quiet) std::fprintf(stderr, "\nll3d_align_bag: %s\n", r.message.c_str());
+        if (r.status == SweepResult::Status::kSkipped) continue;
+        const Eigen::Isometry3d& T = r.grid_from_cloud;
+        const Eigen::Quaterniond q(T.linear());
+        traj << stamp.toSec() << ' ' << T.translation().x() << ' ' << T.translation().y() << ' '
+             << T.translation().z() << ' ' << q.x() << ' ' << q.y() << ' ' << q.z() << ' ' << q.w()
+             << '\n';
+        if (obag.isOpen()) {
+          tf2_msgs::TFMessage tfm;
+          geometry_msgs::TransformStamped ts;
+          ts.header.stamp = stamp;
+          ts.header.frame_id = grid_frame;
+          ts.child_frame_id = cloud->header.frame_id;
+          ts.transform = toTransformMsg(T);
+          tfm.transforms.push_back(ts);
+          obag.write("/tf", stamp, tfm);
+          sensor_msgs::PointCloud2 aligned;
+          std_msgs::Header h = cloud->header;
+          h.frame_id = grid_frame;
+          writePointCloud2(points, T, h, &aligned);
+          obag.write("/aligned_cloud", stamp, aligned);
+        }
+        // A bar on a terminal; a line every 10 % in a log.
+        const bool tty = isatty(fileno(stderr)) != 0;
+        const std::size_t every = tty ? 5 : std::max<std::size_t>(1, total / 10);
+        if (!quiet && (done % every == 0 || done == total)) {
+          const double el = std::chrono::duration<double>(Clock::now() - t_start).count();
+          const int bar = static_cast<int>(30.0 * done / std::max<std::size_t>(1, total));
+          std::fprintf(stderr,
+                       tty ? "\r[%-30s] %zu/%zu sweeps  %.1f sweeps/s  rejected %llu"
+                           : "[%-30s] %zu/%zu sweeps  %.1f sweeps/s  rejected %llu\n",
+                       std::string(bar, '#').c_str(), done, total, done / std::max(1e-9, el),
+                       static_cast<unsigned long long>(tracker.sweepsRejected()));
+        }
       }
     }
   } catch (const std::exception& e) {  // a truncated or corrupted bag

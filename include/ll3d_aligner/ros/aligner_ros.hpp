@@ -9,6 +9,7 @@
 // queue (queue_size) are not visible to us; the callback is O(1), so that queue does not fill up.
 #pragma once
 
+#include <array>
 #include <atomic>
 #include <condition_variable>
 #include <cstdint>
@@ -147,6 +148,17 @@ class AlignerRos {
     bool error_since_diag = false;
     std::string map_status = "off";  // what happened to map_file last (load, save, refusal)
     bool map_warning = false;        // the last map operation failed
+    // Faults (issue 6): sweeps given to the tracker without a gravity reference, sweeps with
+    // directions kept at the prediction (and those of the last sweep, readable), duplicate
+    // stamps skipped, resets on a time jump (backwards, or forward > max_stamp_gap) and on a
+    // change of the cloud frame.
+    std::uint64_t no_gravity = 0, degenerate_sweeps = 0, duplicates = 0;
+    std::uint64_t time_jump_resets = 0, frame_change_resets = 0;
+    std::string degenerate_directions = "none";
+    // Latency stamp -> tf published [s] of the last kLatencyWindow published sweeps (ring).
+    static constexpr std::size_t kLatencyWindow = 500;
+    std::array<double, kLatencyWindow> latencies{};
+    std::size_t latency_count = 0, latency_next = 0;
   };
   std::mutex stats_mutex_;
   Stats stats_;
