@@ -1,6 +1,7 @@
 #include "ll3d_aligner/ros/aligner_ros.hpp"
 
 #include <algorithm>
+#include <cctype>
 #include <cerrno>
 #include <cmath>
 #include <iomanip>
@@ -121,9 +122,20 @@ AlignerRosParams loadParams(const ros::NodeHandle& pnh) {
   readParam(pnh, "max_consecutive_failures", &t.max_consecutive_failures);
   readParam(pnh, "max_stamp_gap", &t.max_stamp_gap);
   for (const std::string& err : {validate(g), validate(a), validate(t)}) {
-    // The core's messages start with the field name, which is the parameter name.
-    if (!err.empty()) throw std::invalid_argument("parameter " + pnh.getNamespace() + "/" + err);
+    if (err.empty()) continue;
+    // The core's messages start with the field name, which is the parameter name; the others
+    // (the volume's size) name the parameters inside.
+    const bool named = std::find(parameterNames().begin(), parameterNames().end(),
+                                 err.substr(0, err.find_first_of(" /"))) != parameterNames().end();
+    throw std::invalid_argument((named ? "parameter " + pnh.getNamespace() + "/"
+                                       : "parameters of " + pnh.getNamespace() + ": ") +
+                                err);
   }
+  // Beyond the core's checks: voxel keys are ints (a z bound beyond 1e9 voxels cannot be
+  // indexed), and the coarse-to-fine grids count up to max_points_per_voxel·8^coarse_levels.
+  check(std::fabs(g.z_min / g.voxel_size) <= 1e9, pnh, "z_min", "within 1e9 voxel sizes of 0");
+  check(std::fabs(g.z_max / g.voxel_size) <= 1e9, pnh, "z_max", "within 1e9 voxel sizes of 0");
+  check(g.max_points_per_voxel <= 100000, pnh, "max_points_per_voxel", "in [min_points, 100000]");
 
   RosSettings& r = p.ros;
   readParam(pnh, "grid_frame", &r.grid_frame);
@@ -138,16 +150,22 @@ AlignerRosParams loadParams(const ros::NodeHandle& pnh) {
   readParam(pnh, "map_file", &r.map_file);
   readParam(pnh, "save_map_on_shutdown", &r.save_map_on_shutdown);
   readParam(pnh, "map_pcd_file", &r.map_pcd_file);
-  check(validFrame(r.grid_frame), pnh, "grid_frame", "a non-empty frame id without leading '/'");
-  check(r.gravity_frame.empty() || validFrame(r.gravity_frame), pnh, "gravity_frame",
-        "\"\" (no gravity) or a frame id without leading '/'");
+  // A frame id with whitespace is a typo in a launch file, never a frame of the tree.
+  const auto frameOk = [](const std::string& f) {
+    return validFrame(f) &&
+           std::none_of(f.begin(), f.end(), [](unsigned char c) { return std::isspace(c); });
+  };
+  check(frameOk(r.grid_frame), pnh, "grid_frame",
+        "a non-empty frame id without leading '/' or whitespace");
+  check(r.gravity_frame.empty() || frameOk(r.gravity_frame), pnh, "gravity_frame",
+        "\"\" (no gravity) or a frame id without leading '/' or whitespace");
   check(r.gravity_frame != r.grid_frame, pnh, "gravity_frame", "different from grid_frame");
-  check(r.publish_child_frame.empty() || validFrame(r.publish_child_frame), pnh,
-        "publish_child_frame", "\"\" (the cloud frame) or a frame id without leading '/'");
+  check(r.publish_child_frame.empty() || frameOk(r.publish_child_frame), pnh, "publish_child_frame",
+        "\"\" (the cloud frame) or a frame id without leading '/' or whitespace");
   check(r.publish_child_frame != r.grid_frame, pnh, "publish_child_frame",
         "different from grid_frame");
-  check(r.odom_frame.empty() || validFrame(r.odom_frame), pnh, "odom_frame",
-        "\"\" (constant velocity) or a frame id without leading '/'");
+  check(r.odom_frame.empty() || frameOk(r.odom_frame), pnh, "odom_frame",
+        "\"\" (constant velocity) or a frame id without leading '/' or whitespace");
   check(r.odom_frame != r.grid_frame, pnh, "odom_frame", "different from grid_frame");
   check(std::isfinite(r.tf_timeout) && r.tf_timeout >= 0.0 && r.tf_timeout <= 10.0, pnh,
         "tf_timeout", "in [0, 10] s");

@@ -3,6 +3,12 @@
 // parameter does not run.
 #include <gtest/gtest.h>
 
+#include <cmath>
+#include <limits>
+#include <string>
+#include <utility>
+#include <vector>
+
 #include <ros/ros.h>
 #include <sensor_msgs/PointCloud2.h>
 
@@ -100,6 +106,117 @@ TEST(Params, BadValuesAreRefusedByName) {
   expectRefused("path_length", 0, "[1, 1000000]");
   expectRefused("surfels_rate", -1.0, "Hz");
   expectRefused("queue_size", 0);
+}
+
+// Issue 6: every invalid value gives a clear error at start. One case per line: the parameter,
+// the bad value, and a word the message must contain.
+TEST(Params, NegativeSizesAreRefused) {
+  for (const char* name :
+       {"voxel_size", "half_extent_xy", "max_planarity_ratio", "translation_tolerance",
+        "rotation_tolerance", "pitch_roll_weight", "gate_distance", "min_inlier_fraction",
+        "min_relative_inlier_fraction", "max_residual_rms", "max_jump_translation",
+        "max_jump_rotation", "degeneracy_threshold", "tf_timeout", "surfels_rate"}) {
+    SCOPED_TRACE(name);
+    expectRefused(name, -1.0);
+  }
+  for (const char* name : {"min_points", "max_points_per_voxel", "max_iterations",
+                           "max_alignment_points", "threads", "subsample_seed", "coarse_levels",
+                           "max_consecutive_failures", "path_length", "queue_size"}) {
+    SCOPED_TRACE(name);
+    expectRefused(name, -1);
+  }
+}
+
+TEST(Params, NonFiniteValuesAreRefused) {
+  for (const char* name : {"voxel_size", "half_extent_xy", "z_min", "z_max", "max_planarity_ratio",
+                           "translation_tolerance", "rotation_tolerance", "pitch_roll_weight",
+                           "gate_distance", "min_inlier_fraction", "min_relative_inlier_fraction",
+                           "max_residual_rms", "max_jump_translation", "max_jump_rotation",
+                           "degeneracy_threshold", "tf_timeout", "surfels_rate"}) {
+    for (const double v :
+         {std::numeric_limits<double>::quiet_NaN(), std::numeric_limits<double>::infinity(),
+          -std::numeric_limits<double>::infinity()}) {
+      SCOPED_TRACE(std::string(name) + " = " + std::to_string(v));
+      expectRefused(name, v);
+    }
+  }
+}
+
+TEST(Params, ParameterServerCarriesNaN) {
+  // The cases above rely on a NaN reaching loadParams as a NaN (XML-RPC "nan").
+  ros::NodeHandle nh("/nan_check");
+  nh.setParam("x", std::numeric_limits<double>::quiet_NaN());
+  double x = 0.0;
+  ASSERT_TRUE(nh.getParam("x", x));
+  EXPECT_TRUE(std::isnan(x));
+}
+
+TEST(Params, ZeroIterationsAndCountsAreRefused) {
+  expectRefused("max_iterations", 0, "max_iterations must be in [1, 10000]");
+  expectRefused("max_iterations", 10001);
+  expectRefused("threads", 17);
+  expectRefused("coarse_levels", 5);
+  expectRefused("max_consecutive_failures", 0);
+  expectRefused("path_length", 1000001);
+  expectRefused("queue_size", 101);
+  expectRefused("max_planarity_ratio", 0.0);
+  expectRefused("translation_tolerance", 0.0);
+  expectRefused("max_residual_rms", 0.0);
+  expectRefused("max_jump_translation", 0.0);
+  expectRefused("max_jump_rotation", 0.0);
+  expectRefused("degeneracy_threshold", 1.0);
+}
+
+namespace {
+// Sets several parameters in /bad at once and expects a refusal naming `name`.
+void expectRefusedTogether(const std::vector<std::pair<std::string, double>>& values,
+                           const std::string& name, const std::string& also = "") {
+  ros::NodeHandle nh("/bad");
+  nh.deleteParam("");
+  for (const auto& [k, v] : values) nh.setParam(k, v);
+  try {
+    loadParams(nh);
+    ADD_FAILURE() << "accepted; expected a refusal naming " << name;
+  } catch (const std::invalid_argument& e) {
+    const std::string what = e.what();
+    EXPECT_NE(what.find(name), std::string::npos) << what;
+    if (!also.empty()) {
+      EXPECT_NE(what.find(also), std::string::npos) << what;
+    }
+  }
+  for (const auto& kv : values) nh.deleteParam(kv.first);
+}
+}  // namespace
+
+TEST(Params, AVolumeSmallerThanAVoxelIsRefused) {
+  expectRefusedTogether({{"voxel_size", 2.0}, {"half_extent_xy", 1.0}}, "half_extent_xy",
+                        "voxel_size");
+  expectRefusedTogether({{"z_min", 1.0}, {"z_max", 1.2}}, "z_max", "voxel_size");
+  expectRefusedTogether({{"z_min", 3.0}, {"z_max", -3.0}}, "z_max");  // upside down
+  // A volume too large to index (more than 2^28 voxels) is refused too, not allocated.
+  expectRefusedTogether({{"voxel_size", 0.01}, {"half_extent_xy", 1000.0}}, "voxel_size",
+                        "parameters of /bad: the volume holds");
+}
+
+TEST(Params, ValuesBeyondTheGridIndexAreRefused) {
+  // Voxel keys are ints: a z bound or an extent beyond ±2^31 voxels cannot be indexed.
+  expectRefusedTogether({{"z_min", 1e12}, {"z_max", 1e12 + 10.0}}, "z_min");
+  expectRefusedTogether({{"z_min", -1e12}, {"z_max", -1e12 + 10.0}}, "z_min");
+  // The coarse-to-fine grids count up to max_points_per_voxel·8^coarse_levels points a voxel.
+  expectRefused("max_points_per_voxel", 2000000000);
+}
+
+TEST(Params, InvalidOrCollidingFramesAreRefused) {
+  for (const char* name : {"grid_frame", "gravity_frame", "publish_child_frame", "odom_frame"}) {
+    SCOPED_TRACE(name);
+    expectRefused(name, std::string("/leading_slash"));
+    expectRefused(name, std::string("two words"));
+    expectRefused(name, std::string("tab\tframe"));
+  }
+  expectRefused("grid_frame", std::string(""));
+  expectRefused("gravity_frame", std::string("grid"), "different from grid_frame");
+  expectRefused("publish_child_frame", std::string("grid"), "different from grid_frame");
+  expectRefused("odom_frame", std::string("grid"), "different from grid_frame");
 }
 
 TEST(Params, WrongTypesAreRefused) {
