@@ -128,7 +128,7 @@ void runDrive(int n, const Config& cfg, bool open_stretch, bool hint) {
   dp.open_stretch = open_stretch;
   const sim::Drive d = sim::makeDrive(dp);
   Tracker tracker(cfg.grid, cfg.aligner, cfg.tracker);
-  std::vector<double> ms, iters, rms;
+  std::vector<double> ms, iters, rms, assoc, ins, refr, refreshed, lookups;
   double max_z = 0.0, max_tilt = 0.0, final_t = 0.0;
   int rejected = 0;
   Eigen::Isometry3d world_from_grid = Eigen::Isometry3d::Identity();
@@ -142,6 +142,14 @@ void runDrive(int n, const Config& cfg, bool open_stretch, bool hint) {
     const SweepResult r = tracker.process(pts, d.stamps[k], up, motion);
     ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
     iters.push_back(r.alignment.iterations);
+    if (r.inserted > 0 && k > 0) {
+      const auto& st = tracker.grid().lastInsertStats();
+      ins.push_back(1e3 * st.insert_seconds);
+      refr.push_back(1e3 * st.refresh_seconds);
+      refreshed.push_back(static_cast<double>(st.refreshed));
+      assoc.push_back(1e3 * r.alignment.association_seconds);
+      lookups.push_back(static_cast<double>(r.alignment.lookups));
+    }
     if (k > 0) rms.push_back(r.alignment.residual_rms);
     if (k == 0) world_from_grid = d.world_from_sensor[0] * r.grid_from_cloud.inverse();
     if (r.status == SweepResult::Status::kRejected) ++rejected;
@@ -159,6 +167,11 @@ void runDrive(int n, const Config& cfg, bool open_stretch, bool hint) {
   std::printf("sample drive (%d sweeps, %.0f m, pitch_roll_weight %.1f, %s): %d rejected\n", n,
               d.length, cfg.aligner.pitch_roll_weight,
               hint ? "INS delta as motion hint" : "constant velocity", rejected);
+  std::printf(
+      "  split, median ms  association %.2f  insert %.2f  surfel refresh %.2f (%.0f voxels); "
+      "voxel lookups %.0f\n",
+      percentile(assoc, 0.5), percentile(ins, 0.5), percentile(refr, 0.5),
+      percentile(refreshed, 0.5), percentile(lookups, 0.5));
   std::printf("  align+insert ms   median %7.2f   p95 %7.2f;  iterations median %.0f p95 %.0f\n",
               percentile(ms, 0.5), percentile(ms, 0.95), percentile(iters, 0.5),
               percentile(iters, 0.95));

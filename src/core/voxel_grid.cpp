@@ -34,6 +34,8 @@ std::string validate(const GridParams& p) {
     e << "min_points must be >= 3 (a plane needs three points) (got " << p.min_points << ")";
   } else if (!(p.max_planarity_ratio > 0.0 && p.max_planarity_ratio <= 1.0)) {
     e << "max_planarity_ratio must be in (0, 1] (got " << p.max_planarity_ratio << ")";
+  } else if (!(p.surfel_refresh_fraction >= 0.0 && p.surfel_refresh_fraction <= 1.0)) {
+    e << "surfel_refresh_fraction must be in [0, 1] (got " << p.surfel_refresh_fraction << ")";
   } else if (p.max_points_per_voxel < p.min_points) {
     e << "max_points_per_voxel must be >= min_points (" << p.min_points << ") (got "
       << p.max_points_per_voxel << ")";
@@ -192,6 +194,7 @@ std::size_t VoxelGrid::insert(const PointVector& points, const Eigen::Isometry3d
       nv.count = 0.f;
       nv.mean.setZero();
       std::fill(std::begin(nv.cov), std::end(nv.cov), 0.f);
+      nv.pending = 0.f;
       nv.has_surfel = nv.dirty = false;
       nv.alive = true;
     }
@@ -203,6 +206,7 @@ std::size_t VoxelGrid::insert(const PointVector& points, const Eigen::Isometry3d
     float c0 = vox.cov[0], c1 = vox.cov[1], c2 = vox.cov[2], c3 = vox.cov[3], c4 = vox.cov[4],
           c5 = vox.cov[5];
     const std::int32_t run_slot = slot;
+    const std::size_t run_start = i;
     do {
       // Welford / exponential update relative to the voxel centre: with w = 1/n,
       // mean += w·δ and C ← (1 − w)(C + w·δδᵀ); for n ≤ cap this is the exact sample covariance.
@@ -222,6 +226,7 @@ std::size_t VoxelGrid::insert(const PointVector& points, const Eigen::Isometry3d
       ++i;
     } while (i < n && (slot = locate(i)) == run_slot);
     vox.count = count;
+    vox.pending += static_cast<float>(i - run_start);
     vox.mean = mean;
     vox.cov[0] = c0;
     vox.cov[1] = c1;
@@ -235,8 +240,18 @@ std::size_t VoxelGrid::insert(const PointVector& points, const Eigen::Isometry3d
     }
   }
   const auto t1 = Clock::now();
-  for (const std::int32_t v : dirty_) refreshSurfel(static_cast<std::size_t>(v));
-  stats_.refreshed = dirty_.size();
+  const float lazy = static_cast<float>(params_.surfel_refresh_fraction);
+  std::size_t refreshed = 0;
+  for (const std::int32_t v : dirty_) {
+    Voxel& vox = voxels_[static_cast<std::size_t>(v)];
+    vox.dirty = false;  // a skipped voxel is queued again by its next point
+    if (vox.pending >= lazy * vox.count) {
+      refreshSurfel(static_cast<std::size_t>(v));
+      vox.pending = 0.f;
+      ++refreshed;
+    }
+  }
+  stats_.refreshed = refreshed;
   dirty_.clear();
   stats_.insert_seconds = std::chrono::duration<double>(t1 - t0).count();
   stats_.refresh_seconds = std::chrono::duration<double>(Clock::now() - t1).count();
@@ -295,6 +310,7 @@ bool VoxelGrid::setVoxel(const VoxelMoments& m) {
   const float cov[6] = {float(C(0, 0)), float(C(0, 1)), float(C(0, 2)),
                         float(C(1, 1)), float(C(1, 2)), float(C(2, 2))};
   std::copy(std::begin(cov), std::end(cov), std::begin(vox.cov));
+  vox.pending = 0.f;
   refreshSurfel(static_cast<std::size_t>(v));
   return true;
 }

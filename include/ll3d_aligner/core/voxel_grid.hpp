@@ -27,6 +27,11 @@ struct GridParams {
   /// 1/max_points_per_voxel (an exponential moving average), so a voxel keeps adapting to a
   /// changing world instead of freezing after its first thousand points.
   int max_points_per_voxel = 100;
+  /// Lazy surfel refresh: a voxel's plane is refitted when the points added since its last fit
+  /// reach this fraction of its weight (young voxels at every insert, saturated far ones every
+  /// few sweeps); a surfel thus always reflects ≥ 1 − this of its voxel's weight. 0 refits every
+  /// changed voxel after every insert.
+  double surfel_refresh_fraction = 0.1;
 };
 
 /// Returns an empty string when `p` is valid, else a message naming the bad field and its range.
@@ -155,6 +160,7 @@ class VoxelGrid {
     x.mean = s.mean;
     std::copy(std::begin(s.cov), std::end(s.cov), std::begin(x.cov));
     x.has_surfel = !std::isnan(s.surfel.normal.x());
+    x.pending = 0.f;
     x.dirty = false;
     x.alive = true;
     surfels_[static_cast<std::size_t>(v)] = s.surfel;
@@ -181,6 +187,7 @@ class VoxelGrid {
     float count;           // capped weight
     Eigen::Vector3f mean;  // relative to the voxel centre
     float cov[6];          // covariance xx xy xz yy yz zz
+    float pending;         // points added since the surfel was last fitted
     bool has_surfel;
     bool dirty;
     bool alive;
@@ -223,7 +230,7 @@ class VoxelGrid {
   double s_;
   float inv_s_;
   int nx_, ny_, nz_;
-  int tiles_y_, tiles_z_;  // bricks along y and z (see slotOfRing)
+  int tiles_y_, tiles_z_;   // bricks along y and z (see slotOfRing)
   float fnx_, fny_, fnz_;   // the same as floats
   int kx0_, ky0_, kz0_;     // key of the box's minimum corner
   int ring_x_, ring_y_;     // kx0 mod nx, ky0 mod ny
