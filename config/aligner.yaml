@@ -11,6 +11,7 @@ z_max: 30.0                # upper z bound of the volume, grid frame [m] (z_max 
 min_points: 5              # points a voxel needs before it may hold a surfel [count] (>= 3)
 max_planarity_ratio: 0.1   # surfel valid when lambda0 < ratio * lambda1 [-] (in (0, 1])
 max_points_per_voxel: 100  # cap on a voxel's point weight, then moving average [count] (>= min_points)
+surfel_refresh_fraction: 0.1  # refit a voxel's plane once the points since its last fit reach this fraction of its weight [-] (0..1; 0 = every insert)
 
 # ---- ICP (AlignerParams) ----
 max_iterations: 50             # closed-form steps per sweep, both stages [count] (1..10000)

@@ -95,6 +95,7 @@ AlignerRosParams loadParams(const ros::NodeHandle& pnh) {
   readParam(pnh, "min_points", &g.min_points);
   readParam(pnh, "max_planarity_ratio", &g.max_planarity_ratio);
   readParam(pnh, "max_points_per_voxel", &g.max_points_per_voxel);
+  readParam(pnh, "surfel_refresh_fraction", &g.surfel_refresh_fraction);
   AlignerParams& a = p.aligner;
   readParam(pnh, "max_iterations", &a.max_iterations);
   readParam(pnh, "translation_tolerance", &a.translation_tolerance);
@@ -204,7 +205,7 @@ const std::vector<std::string>& parameterNames() {
   static const std::vector<std::string> names = {
       // GridParams
       "voxel_size", "half_extent_xy", "z_min", "z_max", "min_points", "max_planarity_ratio",
-      "max_points_per_voxel",
+      "max_points_per_voxel", "surfel_refresh_fraction",
       // AlignerParams
       "max_iterations", "translation_tolerance", "rotation_tolerance", "pitch_roll_weight",
       "max_alignment_points", "coarse_alignment_points", "coarse_tolerance_factor", "gate_distance",
