@@ -345,7 +345,8 @@ def systems(args, bin_dir, venv_py, pcl_bin):
                     c += ["--max-sweeps", str(args.pcl_max_sweeps)]
                 return c
             s.append((key, label, 1, ["drive", "kitti"], cmd, "pcl",
-                      f"scan-to-scan, {args.pcl_leaf} m voxel grid, constant-velocity guess"))
+                      f"scan-to-scan, {args.pcl_leaf} m voxel grid, constant-velocity guess" +
+                      (" (target at full resolution, 1 m cells)" if m == "ndt" else "")))
     return s
 
 
@@ -517,9 +518,11 @@ def text_table(title, header, rows):
 
 
 def md_table(title, header, rows):
-    out = [f"### {title}", "", "| " + " | ".join(header) + " |",
+    def row(cells):  # a '|' inside a cell (|z err|) would end the cell
+        return "| " + " | ".join(str(x).replace("|", "\\|") for x in cells) + " |"
+    out = [f"### {title}", "", row(header),
            "|" + "|".join("---" if i == 0 else "--:" for i in range(len(header))) + "|"]
-    out += ["| " + " | ".join(str(x) for x in r) + " |" for r in rows]
+    out += [row(r) for r in rows]
     return "\n".join(out)
 
 
@@ -614,6 +617,53 @@ def plot(results, path, title):
 # ---------------------------------------------------------------------------------------------
 
 
+def report(run):
+    """The tables on the terminal, peers.md and peers.png, from the figures of one run (peers.json)."""
+    mach, results, src, versions = run["machine"], run["results"], run["source"], run["versions"]
+    missing, cmdline, elapsed = run["missing"], run["command"], run["elapsed_s"]
+    o = mach["others_cores_mean"]
+    busy = ("idle" if o < 0.1 else "lightly loaded" if o < 0.5 else
+            "BUSY: the timings are inflated and the 2-thread figures unreliable")
+    head = (f"Machine: {mach['nproc']} cores, {mach['cpu']}, {mach['memory']}, Linux {mach['kernel']}; "
+            f"load average {mach['loadavg_start'][0]:.2f} at the start, {mach['loadavg_end'][0]:.2f} at "
+            f"the end; other processes kept {o:.2f} of the {mach['nproc']} cores "
+            f"busy on average during the measurements ({busy}). Measured: commit {src['commit']}" +
+            (f" + uncommitted changes in {', '.join(src['modified'])}" if src["modified"] else "") +
+            ". Peers: " + ", ".join(f"{k} {v}" for k, v in versions.items() if k != "numpy") +
+            f". Command: `{cmdline}` ({elapsed / 60:.1f} min, {run['date']}).")
+    tabs = tables(results, run["sweeps"])
+    print()
+    print(head.replace("`", ""))
+    for t in tabs:
+        print()
+        print(text_table(*t))
+    for what, why in missing.items():
+        print(f"\nNOT RUN: {what}: {why}")
+    md = ["# ll3d_aligner against its peers", "", head, ""]
+    for t in tabs:
+        md += [md_table(*t), ""]
+    if missing:
+        md += ["Not run: " + "; ".join(f"{k}: {v}" for k, v in missing.items()), ""]
+    md += ["### Settings", ""]
+    seen = set()
+    for r in results:
+        if r["note"] and (r["label"], r["note"]) not in seen:
+            seen.add((r["label"], r["note"]))
+            md.append(f"- {r['label']}: {r['note']}")
+    md += ["", "### How to read it", "", NOTES]
+    with open(os.path.join(OUT, "peers.md"), "w") as fh:
+        fh.write("\n".join(md))
+    try:
+        plot(results, os.path.join(OUT, "peers.png"),
+             f"ll3d_aligner against its peers — {mach['nproc']} cores, {mach['cpu']}, other load "
+             f"{o:.2f} cores — {cmdline}")
+    except Exception as e:  # a missing matplotlib must not lose the tables
+        log(f"plot failed: {e}")
+    print()
+    log(f"tables: {os.path.join(OUT, 'peers.md')}, plot: {os.path.join(OUT, 'peers.png')}, "
+        f"all figures: {os.path.join(OUT, 'peers.json')}; {elapsed / 60:.1f} min")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--ws", required=True, help="the colcon workspace ./run built into")
@@ -624,7 +674,14 @@ def main():
     ap.add_argument("--pcl-max-seconds", type=float, default=240.0,
                     help="stop a PCL peer once its timed total exceeds this (s, default 240)")
     ap.add_argument("--only", default="", help="comma-separated system keys to run (default: all)")
+    ap.add_argument("--report-only", action="store_true",
+                    help="measure nothing: print the tables and write peers.md/png again from the "
+                    "figures of the last run (.cache/bench/peers.json)")
     args = ap.parse_args()
+    if args.report_only:
+        with open(os.path.join(OUT, "peers.json")) as fh:
+            report(json.load(fh))
+        return 0
 
     t_start = time.monotonic()
     os.makedirs(OUT, exist_ok=True)
@@ -695,55 +752,15 @@ def main():
     add_ratios(results, truth, os.path.join(OUT, "runs", "drive"))
     kitti_agreement(results)
 
-    elapsed = time.monotonic() - t_start
     mach["loadavg_end"] = os.getloadavg()
     others = [r["others_cores"] for r in results if "others_cores" in r]
     mach["others_cores_mean"] = float(np.mean(others)) if others else float("nan")
-    o = mach["others_cores_mean"]
-    busy = ("idle" if o < 0.1 else "lightly loaded" if o < 0.5 else
-            "BUSY: the timings are inflated and the 2-thread figures unreliable")
-    head = (f"Machine: {mach['nproc']} cores, {mach['cpu']}, {mach['memory']}, Linux {mach['kernel']}; "
-            f"load average {mach['loadavg_start'][0]:.2f} at the start, {mach['loadavg_end'][0]:.2f} at "
-            f"the end; other processes kept {mach['others_cores_mean']:.2f} of the {mach['nproc']} cores "
-            f"busy on average during the measurements ({busy}). Measured: commit {src['commit']}" +
-            (f" + uncommitted changes in {', '.join(src['modified'])}" if src["modified"] else "") +
-            ". Peers: " + ", ".join(f"{k} {v}" for k, v in versions.items() if k != "numpy") +
-            f". Command: `{cmdline}` ({elapsed / 60:.1f} min, {time.strftime('%Y-%m-%d %H:%M')}).")
-    tabs = tables(results, args.sweeps)
-    print()
-    print(head.replace("`", ""))
-    for t in tabs:
-        print()
-        print(text_table(*t))
-    for what, why in missing.items():
-        print(f"\nNOT RUN: {what}: {why}")
-    md = ["# ll3d_aligner against its peers", "", head, ""]
-    for t in tabs:
-        md += [md_table(*t), ""]
-    if missing:
-        md += ["Not run: " + "; ".join(f"{k}: {v}" for k, v in missing.items()), ""]
-    md += ["### Settings", ""]
-    seen = set()
-    for r in results:
-        if r["note"] and (r["label"], r["note"]) not in seen:
-            seen.add((r["label"], r["note"]))
-            md.append(f"- {r['label']}: {r['note']}")
-    md += ["", "### How to read it", "", NOTES]
-    with open(os.path.join(OUT, "peers.md"), "w") as fh:
-        fh.write("\n".join(md))
+    run = {"machine": mach, "command": cmdline, "source": src, "versions": versions,
+           "missing": missing, "sweeps": args.sweeps, "elapsed_s": time.monotonic() - t_start,
+           "date": time.strftime("%Y-%m-%d %H:%M"), "results": results}
     with open(os.path.join(OUT, "peers.json"), "w") as fh:
-        json.dump({"machine": mach, "command": cmdline, "source": src, "versions": versions,
-                   "missing": missing,
-                   "elapsed_s": elapsed, "results": results}, fh, indent=1, default=str)
-    try:
-        plot(results, os.path.join(OUT, "peers.png"),
-             f"ll3d_aligner against its peers — {mach['nproc']} cores, {mach['cpu']}, other load "
-             f"{mach['others_cores_mean']:.2f} cores — {cmdline}")
-    except Exception as e:  # a missing matplotlib must not lose the tables
-        log(f"plot failed: {e}")
-    print()
-    log(f"tables: {os.path.join(OUT, 'peers.md')}, plot: {os.path.join(OUT, 'peers.png')}, "
-        f"all figures: {os.path.join(OUT, 'peers.json')}; {elapsed / 60:.1f} min")
+        json.dump(run, fh, indent=1, default=str)
+    report(run)
     return 0 if not any("error" in r for r in results) else 1
 
 
