@@ -23,7 +23,6 @@ import os
 import platform
 import re
 import shlex
-import shutil
 import subprocess
 import sys
 import time
@@ -110,8 +109,7 @@ def ensure_drive(bin_dir, sweeps):
     """The sample drive, cached exactly as `./run demo` caches it."""
     bag = os.path.join(CACHE, f"drive_seed1_{sweeps}.bag")
     truth = os.path.join(CACHE, f"drive_seed1_{sweeps}_truth.tum")
-    if not (os.path.getsize(bag) if os.path.exists(bag) else 0) or not (
-            os.path.getsize(truth) if os.path.exists(truth) else 0):
+    if not all(os.path.exists(p) and os.path.getsize(p) > 0 for p in (bag, truth)):
         log(f"generating the sample drive ({sweeps} sweeps, ~1 min, cached in {CACHE})")
         subprocess.run([os.path.join(bin_dir, "ll3d_simulate_drive"), "--bag", bag + ".tmp",
                         "--truth", truth, "--sweeps", str(sweeps)], check=True)
