@@ -152,16 +152,20 @@ def run_rate(rate, bag, ws, env, monitor, workdir, n_bag):
         if mgr is None:
             raise RuntimeError("nodelet manager not found")
         out = os.path.join(workdir, f"monitor_rate{rate:g}.txt")
-        start([monitor, out, "--idle", "2.0"])
+        # --idle must exceed rosbag play's --delay 2: it may publish one /clock before the delay.
+        start([monitor, out, "--idle", "5.0"])
         # Until the nodelet subscribes (the manager node owns the nodelet's subscription); the
         # monitor's /clock and /tf connections have had the same time.
         end = time.time() + 60
         while time.time() < end:
             r = subprocess.run(["rostopic", "info", "/metaspin"], env=env, capture_output=True,
                                text=True)
-            if "ll3d_aligner_manager" in r.stdout:
+            d = subprocess.run(["rostopic", "info", "/diagnostics"], env=env,
+                               capture_output=True, text=True)
+            if "ll3d_aligner_manager" in r.stdout and "overload_monitor" in d.stdout:
                 break
             time.sleep(1.0)
+        time.sleep(2.0)
         samples = []  # (wall, KiB)
         stop = threading.Event()
 
@@ -180,7 +184,7 @@ def run_rate(rate, bag, ws, env, monitor, workdir, n_bag):
         play = subprocess.run(["rosbag", "play", "--clock", "--hz", "1000", "--quiet", "--delay", "2", "-r",
                                str(rate), bag], env=env, stdout=log, stderr=subprocess.STDOUT)
         t1 = time.time()
-        # The monitor exits by itself after the bag (clock idle 2 s, then 3 s of its own clock).
+        # The monitor exits by itself after the bag (clock idle 5 s, then 3 s of its own clock).
         mon = procs[-1]
         try:
             mon.wait(timeout=30)
@@ -316,6 +320,12 @@ def main():
           "RSS start / peak / end [MiB] | load 1 min before / after |")
     print("|---|---|---|---|---|---|---|")
     for x in results:
+        if x["clock_msgs"] < 10:
+            # Seen at -r 20: rosbag play, far behind its schedule, published (almost) no /clock;
+            # the nodelet's tf waits are in ROS time and stall, the latency has no reference.
+            print(f"| {x['rate']:g} | INVALID: only {x['clock_msgs']} /clock messages reached "
+                  f"the monitor (received {x['received']}, processed {x['processed']}) |")
+            continue
         print(f"| {x['rate']:g} | {x['play_wall_s']:.1f} | {x['bag_sweeps']} / {x['received']} / "
               f"{x['processed']} / {x['dropped_busy']} / {x['tf_out']} | "
               f"{x['lat_wall_p50_ms']:.0f} / {x['lat_wall_p99_ms']:.0f} / "
