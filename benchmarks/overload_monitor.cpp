@@ -24,7 +24,7 @@
 namespace {
 
 std::mutex g_mutex;
-std::map<ros::Time, double> g_tf_wall;             // stamp -> wall arrival [s]
+std::map<ros::Time, double> g_tf_wall;           // stamp -> wall arrival [s]
 std::vector<std::pair<double, double>> g_clock;  // (sim, wall arrival) of each new /clock
 std::map<std::string, std::string> g_diag;
 ros::Time g_last_clock;
