@@ -85,9 +85,8 @@ std::string validate(const AlignerParams& p) {
 void Aligner::selectPoints(const PointVector& points) {
   selected_.clear();
   const std::size_t n = points.size();
-  const std::size_t want = params_.max_alignment_points > 0
-                               ? static_cast<std::size_t>(params_.max_alignment_points)
-                               : n;
+  const std::size_t want =
+      params_.max_alignment_points > 0 ? static_cast<std::size_t>(params_.max_alignment_points) : n;
   if (n <= want) {
     selected_.reserve(n);
     for (const Eigen::Vector3f& p : points)
@@ -266,13 +265,14 @@ AlignResult Aligner::align(const VoxelGrid& grid, const PointVector& points,
   for (int it = 0; it < params_.max_iterations; ++it) {
     bool have_step = step(T, &Tn);
     if (extrapolated) {
-      // Keep the extrapolation only if it brought T closer to the fixed point of the steps: the
-      // step from it must be shorter than the one before it. C(T) itself is no test here: its
-      // l² terms jump by l² whenever a point changes voxel, which in the tail of the iterations
-      // outweighs the change of the point-to-plane terms. A rise of C above 1 % still rejects
-      // it (a jump into another basin).
-      const bool keep = have_step && increment(T, Tn).norm() < step_before_extrapolation &&
-                        a.cost <= 1.01 * cost_before_extrapolation;
+      // Keep the extrapolation if it did not raise C(T) ([1]), or if it brought T closer to the
+      // fixed point of the steps (the step from it is shorter than the one before it) without
+      // raising C by more than 1 % (a jump into another basin). The second test matters in the
+      // tail of the iterations, where C's l² terms jump by l² whenever a point changes voxel and
+      // outweigh the change of its point-to-plane terms; the first in the large early steps.
+      const bool keep = have_step && (a.cost <= cost_before_extrapolation ||
+                                      (increment(T, Tn).norm() < step_before_extrapolation &&
+                                       a.cost <= 1.01 * cost_before_extrapolation));
       if (!keep) {
         T = fallback;
         have_step = step(T, &Tn);
@@ -332,8 +332,10 @@ AlignResult Aligner::align(const VoxelGrid& grid, const PointVector& points,
   if (extrapolated) {  // the loop ended on an unverified extrapolation
     Eigen::Isometry3d check;
     const bool have_step = step(T, &check);
-    if (!have_step || increment(T, check).norm() >= step_before_extrapolation ||
-        a.cost > 1.01 * cost_before_extrapolation) {
+    const bool keep = have_step && (a.cost <= cost_before_extrapolation ||
+                                    (increment(T, check).norm() < step_before_extrapolation &&
+                                     a.cost <= 1.01 * cost_before_extrapolation));
+    if (!keep) {
       T = fallback;
       --res.extrapolations;
     }

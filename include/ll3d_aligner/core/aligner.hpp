@@ -35,8 +35,8 @@ struct AlignerParams {
   double gate_distance = 0.0;
   /// Besl & McKay's accelerated ICP ([1] of the formulation, section IV-C): when two successive
   /// steps point the same way (within 10°) and shrink, the geometric tail of the sequence is
-  /// extrapolated (at most 25 steps ahead) and kept only if the step from there is shorter
-  /// (and C(T) has not risen by more than 1 %). Each step stays the exact Algorithm 1; this only
+  /// extrapolated (at most 25 steps ahead) and kept if C(T) did not rise, or if the step from
+  /// there is shorter and C(T) rose by less than 1 %. Each step stays the exact Algorithm 1; this only
   /// removes the slow linear convergence along planes.
   bool accelerate = true;
   std::uint32_t subsample_seed = 1;  ///< seed of the deterministic subsampling.
