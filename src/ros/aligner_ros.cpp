@@ -665,10 +665,12 @@ bool AlignerRos::saveMap(std::string* message) {
   const ros::WallTime t0 = ros::WallTime::now();
   MapSnapshot snapshot;
   MapInfo info;
+  ros::WallTime locked;
   {
     // Only the copy of the voxels happens under the lock the sweep worker needs; encoding and
     // the file system (fsync can take long) happen after it is released.
     std::lock_guard<std::mutex> lock(tracker_mutex_);
+    locked = ros::WallTime::now();
     if (!tracker_.started()) {
       *message = "no map to save yet (no sweep since the start or the last reset); " +
                  settings_.map_file + " left as it is";
@@ -689,8 +691,9 @@ bool AlignerRos::saveMap(std::string* message) {
   if (st.ok) {
     m << "saved " << snapshot.voxels.size() << " voxels (" << snapshot.surfels << " surfels, "
       << bytes.size() << " bytes) to " << settings_.map_file << " in " << std::fixed
-      << std::setprecision(1) << msBetween(t0, t2) << " ms (tracker lock held " << msBetween(t0, t1)
-      << " ms)";
+      << std::setprecision(1) << msBetween(t0, t2) << " ms (tracker lock held "
+      << msBetween(locked, t1) << " ms, after waiting " << msBetween(t0, locked)
+      << " ms for the sweep in progress)";
   } else {
     m << "saving " << settings_.map_file << " failed: " << st.message;
   }
