@@ -189,23 +189,23 @@ def refresh_build(ws, targets):
 
 
 def ensure_pcl_peers(ws):
-    """ll3d_pcl_peers, built by benchmarks/peers/CMakeLists.txt. A build tree configured before that
-    file existed does not know the target: configure it again and build just that target."""
-    for p in (os.path.join(ws, "install", "ll3d_aligner", "lib", "ll3d_aligner", "ll3d_pcl_peers"),
-              os.path.join(ws, "build", "ll3d_aligner", "devel", "lib", "ll3d_aligner",
-                           "ll3d_pcl_peers")):
-        if os.access(p, os.X_OK):
-            return p, None
+    """ll3d_pcl_peers (benchmarks/peers/CMakeLists.txt), built here: it is excluded from the
+    package's default build. A build tree configured before that file existed does not know the
+    target: configure it again first."""
     build = os.path.join(ws, "build", "ll3d_aligner")
-    log("ll3d_pcl_peers is not built yet: configuring the build tree again and building it")
-    with open(os.path.join(OUT, "pcl_peers_build.log"), "w") as lf:
-        ok = (subprocess.run(["cmake", build], stdout=lf, stderr=lf).returncode == 0 and
-              subprocess.run(["cmake", "--build", build, "--target", "ll3d_pcl_peers"], stdout=lf,
-                             stderr=lf).returncode == 0)
-    p = os.path.join(build, "devel", "lib", "ll3d_aligner", "ll3d_pcl_peers")
-    if ok and os.access(p, os.X_OK):
-        return p, None
-    return None, "building ll3d_pcl_peers failed (see %s)" % os.path.join(OUT, "pcl_peers_build.log")
+    exe = os.path.join(build, "devel", "lib", "ll3d_aligner", "ll3d_pcl_peers")
+    log_path = os.path.join(OUT, "pcl_peers_build.log")
+    with open(log_path, "w") as lf:
+        def make():
+            return subprocess.run(["cmake", "--build", build, "--target", "ll3d_pcl_peers"],
+                                  stdout=lf, stderr=lf).returncode == 0
+        if not os.access(exe, os.X_OK):
+            log("building ll3d_pcl_peers (PCL's registration templates: a minute or two)")
+        ok = make() or (subprocess.run(["cmake", build], stdout=lf, stderr=lf).returncode == 0 and
+                        make())
+    if ok and os.access(exe, os.X_OK):
+        return exe, None
+    return None, "building ll3d_pcl_peers failed (see %s)" % log_path
 
 
 # ---------------------------------------------------------------------------------------------
@@ -716,7 +716,7 @@ def main():
     versions["PCL"] = pcl_version
     for what, why in missing.items():
         log(f"NOT RUN: {what}: {why}")
-    refresh_build(ws, ["ll3d_align_bag"] + (["ll3d_pcl_peers"] if pcl_bin else []))
+    refresh_build(ws, ["ll3d_align_bag"])
     src = source_state()
     log(f"measuring commit {src['commit']}" +
         (f" with uncommitted changes in {', '.join(src['modified'])}" if src["modified"] else ""))
