@@ -198,7 +198,8 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     out.status = SweepResult::Status::kAligned;
     out.grid_from_cloud = estimate;
     consecutive_failures_ = 0;
-    have_velocity_ = true;
+    // A velocity needs a previous stamp (none after resuming on a loaded map: last_stamp_ NaN).
+    if (dt > 0.0) have_velocity_ = true;
     ++aligned_;
     // Running mean over ~10 sweeps.
     mean_inlier_fraction_ = mean_inlier_fraction_ > 0.0
