@@ -44,7 +44,7 @@ gravity_frame: local_utm       # frame whose z is opposite to gravity; "" = no r
 publish_tf: true               # broadcast grid -> cloud frame (or publish_child_frame) [bool]
 publish_child_frame: ""        # "" = cloud frame; else grid -> this frame (root of the cloud's tree) [frame id]
 odom_frame: ""                 # "" = constant-velocity prediction; else odometry hint from tf [frame id]
-tf_timeout: 0.05               # wait for each tf lookup at most this [s] (0..10)
+tf_timeout: 0.05               # wait for each tf lookup at most this [s, wall time] (0..10)
 path_length: 1000              # poses kept in ~path [count] (1..1000000)
 surfels_rate: 1.0              # ~surfels publication rate [Hz] (0..100; 0 = off)
 queue_size: 2                  # subscriber queue of metaspin [messages] (1..100)

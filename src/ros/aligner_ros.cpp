@@ -333,12 +333,25 @@ void AlignerRos::workerLoop() {
   }
 }
 
+bool AlignerRos::waitWall(const std::function<bool()>& available) const {
+  // tf2's own lookup timeout runs in ROS time, which stands still under `rosbag play --clock`
+  // when the player falls behind: the worker would wait until the clock moves (measured with
+  // benchmarks/overload.sh at -r 20). The wait is bounded in wall time instead.
+  const ros::WallTime deadline = ros::WallTime::now() + ros::WallDuration(settings_.tf_timeout);
+  while (!available()) {
+    if (ros::WallTime::now() >= deadline) return false;
+    ros::WallDuration(0.001).sleep();
+  }
+  return true;
+}
+
 std::optional<Eigen::Vector3d> AlignerRos::lookupGravity(const std::string& cloud_frame,
                                                          const ros::Time& stamp) {
   if (settings_.gravity_frame.empty()) return std::nullopt;
   try {
-    const geometry_msgs::TransformStamped t = tf_buffer_.lookupTransform(
-        settings_.gravity_frame, cloud_frame, stamp, ros::Duration(settings_.tf_timeout));
+    waitWall([&] { return tf_buffer_.canTransform(settings_.gravity_frame, cloud_frame, stamp); });
+    const geometry_msgs::TransformStamped t =
+        tf_buffer_.lookupTransform(settings_.gravity_frame, cloud_frame, stamp);
     // u = (R_C^L)ᵀ ẑ: the gravity frame's up axis in cloud coordinates (eq. 9; frames.md).
     const Eigen::Vector3d u = toEigen(t.transform).linear().row(2).transpose();
     if (u.allFinite()) return u;
@@ -360,9 +373,12 @@ std::optional<Eigen::Isometry3d> AlignerRos::lookupMotionHint(const std::string&
   }
   try {
     // cloud_prev_from_cloud through the odometry frame (tf2's time-travel lookup).
-    const geometry_msgs::TransformStamped t =
-        tf_buffer_.lookupTransform(cloud_frame, prev_stamp_, cloud_frame, stamp,
-                                   settings_.odom_frame, ros::Duration(settings_.tf_timeout));
+    waitWall([&] {
+      return tf_buffer_.canTransform(cloud_frame, prev_stamp_, cloud_frame, stamp,
+                                     settings_.odom_frame);
+    });
+    const geometry_msgs::TransformStamped t = tf_buffer_.lookupTransform(
+        cloud_frame, prev_stamp_, cloud_frame, stamp, settings_.odom_frame);
     return toEigen(t.transform);
   } catch (const tf2::TransformException& e) {
     ROS_WARN_THROTTLE(5.0, "%s: no odometry %s -> %s (%s): constant-velocity prediction",
@@ -537,8 +553,10 @@ bool AlignerRos::publishOutputs(const sensor_msgs::PointCloud2& msg, const Point
     } else {
       // grid_from_child = grid_from_cloud · (child_from_cloud)⁻¹ (frames.md, one-parent rule).
       try {
-        const geometry_msgs::TransformStamped c = tf_buffer_.lookupTransform(
-            settings_.publish_child_frame, frame, stamp, ros::Duration(settings_.tf_timeout));
+        waitWall(
+            [&] { return tf_buffer_.canTransform(settings_.publish_child_frame, frame, stamp); });
+        const geometry_msgs::TransformStamped c =
+            tf_buffer_.lookupTransform(settings_.publish_child_frame, frame, stamp);
         t.child_frame_id = settings_.publish_child_frame;
         t.transform = toTransformMsg(grid_from_cloud * toEigen(c.transform).inverse());
       } catch (const tf2::TransformException& e) {

@@ -14,6 +14,7 @@
 #include <condition_variable>
 #include <cstdint>
 #include <deque>
+#include <functional>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -83,6 +84,8 @@ class AlignerRos {
   void cloudCallback(const sensor_msgs::PointCloud2ConstPtr& msg);
   void workerLoop();
   void processCloud(const sensor_msgs::PointCloud2& msg);
+  // Waits until `available` or tf_timeout of wall time has passed; returns available().
+  bool waitWall(const std::function<bool()>& available) const;
   std::optional<Eigen::Vector3d> lookupGravity(const std::string& cloud_frame,
                                                const ros::Time& stamp);
   std::optional<Eigen::Isometry3d> lookupMotionHint(const std::string& cloud_frame,
