@@ -212,10 +212,13 @@ inline int fuzzConversions(const std::uint8_t* data, std::size_t size) {
 
 // ---- fuzz_sweep ------------------------------------------------------------------------------
 
-/// Small grid so that the whole per-sweep path runs fast: 16 m × 16 m × 10 m of 0.5 m voxels.
+/// Small grid so that the whole per-sweep path runs fast: 16 m × 16 m × 10 m of 1 m voxels (the
+/// synthetic scene's 0.4 m spacing puts ~6 points in a voxel of a plane: surfels, associations and
+/// accepted sweeps; with 0.5 m voxels no voxel ever held a surfel and every sweep was rejected).
+constexpr std::size_t kFuzzGridSlots = 16 * 16 * 10;
 inline GridParams fuzzGridParams() {
   GridParams g;
-  g.voxel_size = 0.5;
+  g.voxel_size = 1.0;
   g.half_extent_xy = 8.0;
   g.z_min = -4.0;
   g.z_max = 6.0;
@@ -279,7 +282,7 @@ inline bool fuzzValidFrame(const std::string& f) { return !f.empty() && f[0] != 
 
 inline void requireRigid(const Eigen::Isometry3d& T, const char* what) {
   require(T.matrix().allFinite(), what);
-  require((T.linear() * T.linear().transpose() - Eigen::Matrix3d::Identity()).norm() < 1e-6, what);
+  require((T.linear() * T.linear().transpose() - Eigen::Matrix3d::Identity()).norm() < 1e-9, what);
 }
 
 /// The nodelet's per-sweep path (AlignerRos::processCloud and publishOutputs, src/ros/
@@ -449,7 +452,7 @@ class SweepHarness {
       corners += 6;
     }
     require(corners <= 6 * grid.numSurfels(), "more surfels drawn than the grid counts");
-    require(grid.numVoxels() <= 32u * 32u * 20u, "more voxels than the bounded volume holds");
+    require(grid.numVoxels() <= kFuzzGridSlots, "more voxels than the bounded volume holds");
   }
 
   std::optional<Tracker> tracker_;

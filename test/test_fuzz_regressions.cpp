@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -72,4 +73,29 @@ TEST(FuzzRegressions, EmptyAndTinyInputs) {
     EXPECT_EQ(ll3d_aligner::fuzz::fuzzConversions(bytes, n), 0);
     EXPECT_EQ(ll3d_aligner::fuzz::fuzzSweep(bytes, n), 0);
   }
+}
+
+TEST(FuzzRegressions, QuaternionsOfAnyScaleGiveTheSameRotation) {
+  // fuzz_sweep found a quaternion with components ~1e-158 (its squared norm underflows) coming
+  // out of toEigen as a sheared matrix (det 0.99999991); huge ones came out as the identity.
+  const Eigen::Quaterniond unit = Eigen::Quaterniond(0.3, -0.5, 0.2, 0.7).normalized();
+  const Eigen::Matrix3d R = unit.toRotationMatrix();
+  for (const double scale : {1.0, 1e-158, 1e-200, 1e-310, 1e200, 1e300}) {
+    geometry_msgs::Transform t;
+    t.rotation.w = unit.w() * scale;
+    t.rotation.x = unit.x() * scale;
+    t.rotation.y = unit.y() * scale;
+    t.rotation.z = unit.z() * scale;
+    geometry_msgs::Pose p;
+    p.orientation = t.rotation;
+    for (const Eigen::Isometry3d& T : {ll3d_aligner::toEigen(t), ll3d_aligner::toEigen(p)}) {
+      EXPECT_LT((T.linear() - R).cwiseAbs().maxCoeff(), 1e-12) << "scale " << scale;
+      EXPECT_LT((T.linear() * T.linear().transpose() - Eigen::Matrix3d::Identity()).norm(), 1e-12)
+          << "scale " << scale;
+    }
+  }
+  geometry_msgs::Transform zero;  // all zero: the identity, as before
+  EXPECT_TRUE(ll3d_aligner::toEigen(zero).linear().isIdentity());
+  zero.rotation.x = std::numeric_limits<double>::quiet_NaN();  // non-finite stays non-finite
+  EXPECT_FALSE(ll3d_aligner::toEigen(zero).matrix().allFinite());
 }

@@ -158,21 +158,34 @@ void writePointCloud2(const PointVector& points, const Eigen::Isometry3d& transf
   }
 }
 
+namespace {
+// The rotation of a message quaternion, normalized first. Eigen's normalized() divides by the
+// norm computed from the squared norm, which underflows for components below ~1e-154: such a
+// quaternion came out up to 1e-7 off unit and gave a sheared, non-rigid matrix (found by
+// fuzz_sweep, fuzz/regressions/fuzz_sweep/tiny_quaternion_not_normalized). Scaling by the largest
+// component first makes the norm exact. A zero quaternion is the identity (as before); a
+// non-finite one stays non-finite, which the callers test for.
+Eigen::Matrix3d rotationOf(double w, double x, double y, double z) {
+  Eigen::Quaterniond q(w, x, y, z);
+  const double m = q.coeffs().cwiseAbs().maxCoeff();
+  if (m == 0.0) return Eigen::Matrix3d::Identity();
+  if (std::isfinite(m)) q.coeffs() /= m;
+  return q.normalized().toRotationMatrix();
+}
+}  // namespace
+
 Eigen::Isometry3d toEigen(const geometry_msgs::Transform& msg) {
   Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
-  Eigen::Quaterniond q(msg.rotation.w, msg.rotation.x, msg.rotation.y, msg.rotation.z);
-  T.linear() = q.normalized().toRotationMatrix();
+  T.linear() = rotationOf(msg.rotation.w, msg.rotation.x, msg.rotation.y, msg.rotation.z);
   T.translation() = Eigen::Vector3d(msg.translation.x, msg.translation.y, msg.translation.z);
   return T;
 }
 
 Eigen::Isometry3d toEigen(const geometry_msgs::Pose& msg) {
-  geometry_msgs::Pose p = msg;
-  Eigen::Quaterniond q;
-  tf2::fromMsg(msg.orientation, q);
-  p.orientation = tf2::toMsg(q.normalized());
-  Eigen::Isometry3d T;
-  tf2::fromMsg(p, T);
+  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+  T.linear() =
+      rotationOf(msg.orientation.w, msg.orientation.x, msg.orientation.y, msg.orientation.z);
+  T.translation() = Eigen::Vector3d(msg.position.x, msg.position.y, msg.position.z);
   return T;
 }
 
