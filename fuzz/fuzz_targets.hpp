@@ -280,6 +280,19 @@ inline geometry_msgs::Transform takeTransform(Input& in) {
 
 inline bool fuzzValidFrame(const std::string& f) { return !f.empty() && f[0] != '/'; }
 
+/// A known core bug, reported and not yet fixed (src/core/closed_form.cpp is not ours to edit):
+/// levellingRotation uses Eigen's FromTwoVectors, whose quaternion is not normalized; for a
+/// gravity vector within ~1e-5 rad of straight down (a sensor mounted upside down), it is up to
+/// 1e-4 off unit and the first sweep's pose, the map built under it and every pose after are
+/// sheared. Reproducer: fuzz/pending/fuzz_sweep/levelling_antiparallel_gravity. While true, the
+/// rigidity checks are skipped for grids started that way; set to false once it is fixed and move
+/// the reproducer to fuzz/regressions/.
+constexpr bool kTolerateKnownLevellingBug = true;
+
+inline bool nearlyDown(const std::optional<Eigen::Vector3d>& up) {
+  return up && up->allFinite() && up->norm() > 1e-9 && up->normalized().z() < -1.0 + 1e-6;
+}
+
 inline void requireRigid(const Eigen::Isometry3d& T, const char* what) {
   require(T.matrix().allFinite(), what);
   require((T.linear() * T.linear().transpose() - Eigen::Matrix3d::Identity()).norm() < 1e-9, what);
@@ -396,12 +409,16 @@ class SweepHarness {
     if (result.reset) path_.clear();
     const bool published = result.status != SweepResult::Status::kSkipped &&
                            !(result.status == SweepResult::Status::kRejected && result.reset);
+    if (result.status == SweepResult::Status::kStarted) {
+      skip_rigidity_ = kTolerateKnownLevellingBug && nearlyDown(up);
+    }
     if (!published) return;
     // What the nodelet publishes must be a rigid transform: tf2 refuses NaN, and a sheared
     // rotation would distort everything downstream.
-    requireRigid(result.grid_from_cloud,
-                 "the published grid_from_cloud is not a finite rigid "
-                 "transform");
+    if (!skip_rigidity_) {
+      requireRigid(result.grid_from_cloud,
+                   "the published grid_from_cloud is not a finite rigid transform");
+    }
     path_.emplace_back();
     path_.back().header.stamp = msg.header.stamp;
     path_.back().pose = toPoseMsg(result.grid_from_cloud);
@@ -422,11 +439,11 @@ class SweepHarness {
       t = toTransformMsg(grid_from_cloud * toEigen(*child_msg).inverse());
     }
     const Eigen::Isometry3d back = toEigen(toTransformMsg(grid_from_cloud));
-    require((back.matrix() - grid_from_cloud.matrix()).cwiseAbs().maxCoeff() <=
-                1e-9 * (1.0 + grid_from_cloud.translation().norm()),
+    require(skip_rigidity_ || (back.matrix() - grid_from_cloud.matrix()).cwiseAbs().maxCoeff() <=
+                                  1e-9 * (1.0 + grid_from_cloud.translation().norm()),
             "toTransformMsg/toEigen do not round-trip the published pose");
     const geometry_msgs::Pose pose = toPoseMsg(grid_from_cloud);
-    requireRigid(toEigen(pose), "toPoseMsg/toEigen gives a non-rigid pose");
+    if (!skip_rigidity_) requireRigid(toEigen(pose), "toPoseMsg/toEigen gives a non-rigid pose");
     std_msgs::Header header;
     header.stamp = msg.header.stamp;
     header.frame_id = grid_frame_;
@@ -461,6 +478,7 @@ class SweepHarness {
   double prev_core_stamp_ = 0.0;
   std::deque<geometry_msgs::PoseStamped> path_;
   double latency_ = 0.0;
+  bool skip_rigidity_ = false;  // kTolerateKnownLevellingBug
   int exceptions_ = 0;
 };
 

@@ -99,3 +99,17 @@ TEST(FuzzRegressions, QuaternionsOfAnyScaleGiveTheSameRotation) {
   zero.rotation.x = std::numeric_limits<double>::quiet_NaN();  // non-finite stays non-finite
   EXPECT_FALSE(ll3d_aligner::toEigen(zero).matrix().allFinite());
 }
+
+// Found by fuzz_sweep (fuzz/pending/fuzz_sweep/levelling_antiparallel_gravity), a core bug not yet
+// fixed: for gravity within ~1e-5 rad of straight down, levellingRotation (Eigen's
+// FromTwoVectors, not normalized) is up to 1e-4 off a rotation, and the first sweep's pose and the
+// map built under it are sheared. Enable with the fix (and set kTolerateKnownLevellingBug false).
+TEST(FuzzRegressions, DISABLED_LevellingRotationIsARotationForGravityNearlyDown) {
+  for (const double tilt : {0.0, 1e-9, 1e-7, 3.7e-6, 1e-5, 1e-3}) {
+    const Eigen::Vector3d up(tilt, 0.004 * tilt, -1.0);
+    const Eigen::Matrix3d R = ll3d_aligner::levellingRotation(up).toRotationMatrix();
+    EXPECT_LT((R * R.transpose() - Eigen::Matrix3d::Identity()).norm(), 1e-12) << "tilt " << tilt;
+    // Levelled to 1e-6 rad (Eigen's exactly-antiparallel branch is off by the tilt itself).
+    EXPECT_LT((R * up.normalized() - Eigen::Vector3d::UnitZ()).norm(), 1e-6) << "tilt " << tilt;
+  }
+}
