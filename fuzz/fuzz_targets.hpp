@@ -280,14 +280,11 @@ inline geometry_msgs::Transform takeTransform(Input& in) {
 
 inline bool fuzzValidFrame(const std::string& f) { return !f.empty() && f[0] != '/'; }
 
-/// A known core bug, reported and not yet fixed (src/core/closed_form.cpp is not ours to edit):
-/// levellingRotation uses Eigen's FromTwoVectors, whose quaternion is not normalized; for a
-/// gravity vector within ~1e-5 rad of straight down (a sensor mounted upside down), it is up to
-/// 1e-4 off unit and the first sweep's pose, the map built under it and every pose after are
-/// sheared. Reproducer: fuzz/pending/fuzz_sweep/levelling_antiparallel_gravity. While true, the
-/// rigidity checks are skipped for grids started that way; set to false once it is fixed and move
-/// the reproducer to fuzz/regressions/.
-constexpr bool kTolerateKnownLevellingBug = true;
+/// Was true while levellingRotation (src/core/closed_form.cpp) was not a rotation for gravity
+/// within ~1e-5 rad of straight down (fixed; reproducer fuzz/regressions/fuzz_sweep/
+/// levelling_antiparallel_gravity). Kept as a switch for a future known bug: while true, the
+/// rigidity checks are skipped for grids started with gravity nearly down.
+constexpr bool kTolerateKnownLevellingBug = false;
 
 inline bool nearlyDown(const std::optional<Eigen::Vector3d>& up) {
   return up && up->allFinite() && up->norm() > 1e-9 && up->normalized().z() < -1.0 + 1e-6;

@@ -100,12 +100,12 @@ TEST(FuzzRegressions, QuaternionsOfAnyScaleGiveTheSameRotation) {
   EXPECT_FALSE(ll3d_aligner::toEigen(zero).matrix().allFinite());
 }
 
-// Found by fuzz_sweep (fuzz/pending/fuzz_sweep/levelling_antiparallel_gravity), a core bug not yet
-// fixed: for gravity within ~1e-5 rad of straight down, levellingRotation (Eigen's
-// FromTwoVectors, not normalized) is up to 1e-4 off a rotation, and the first sweep's pose and the
-// map built under it are sheared. Enable with the fix (and set kTolerateKnownLevellingBug false).
-TEST(FuzzRegressions, DISABLED_LevellingRotationIsARotationForGravityNearlyDown) {
-  for (const double tilt : {0.0, 1e-9, 1e-7, 3.7e-6, 1e-5, 1e-3}) {
+// Found by fuzz_sweep (fuzz/regressions/fuzz_sweep/levelling_antiparallel_gravity): for gravity
+// within ~1e-5 rad of straight down, levellingRotation (Eigen's FromTwoVectors) was up to 1e-4 off
+// a rotation, and the first sweep's pose and the map built under it were sheared. Fixed in
+// src/core/closed_form.cpp.
+TEST(FuzzRegressions, LevellingRotationIsARotationForGravityNearlyDown) {
+  for (const double tilt : {0.0, 1e-9, 1e-7, 3.7e-6, 1e-5, 1e-3, 0.5, 3.0}) {
     const Eigen::Vector3d up(tilt, 0.004 * tilt, -1.0);
     const Eigen::Matrix3d R = ll3d_aligner::levellingRotation(up).toRotationMatrix();
     EXPECT_LT((R * R.transpose() - Eigen::Matrix3d::Identity()).norm(), 1e-12) << "tilt " << tilt;

@@ -63,7 +63,17 @@ Eigen::Isometry3d solveStep(const CorrespondenceSums& sums, const Eigen::Isometr
 }
 
 Eigen::Quaterniond levellingRotation(const Eigen::Vector3d& up_in_cloud) {
-  return Eigen::Quaterniond::FromTwoVectors(up_in_cloud.normalized(), Eigen::Vector3d::UnitZ());
+  const Eigen::Vector3d u = up_in_cloud.normalized();
+  if (u.z() < 0.0) {
+    // Eigen's FromTwoVectors loses precision for nearly opposite vectors (its quaternion is then
+    // off unit by up to 1e-4; found by fuzz_sweep): turn by π about an axis ⟂ u first, which maps
+    // u to −u in the upper half, then level −u, which is well conditioned.
+    const Eigen::Vector3d other =
+        std::abs(u.x()) < 0.9 ? Eigen::Vector3d::UnitX() : Eigen::Vector3d::UnitY();
+    const Eigen::Quaterniond flip(Eigen::AngleAxisd(M_PI, u.cross(other).normalized()));
+    return (Eigen::Quaterniond::FromTwoVectors(-u, Eigen::Vector3d::UnitZ()) * flip).normalized();
+  }
+  return Eigen::Quaterniond::FromTwoVectors(u, Eigen::Vector3d::UnitZ()).normalized();
 }
 
 }  // namespace ll3d_aligner
