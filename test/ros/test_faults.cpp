@@ -14,6 +14,7 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <cmath>
 #include <map>
 #include <mutex>
 #include <vector>
@@ -266,11 +267,12 @@ TEST_F(FaultsTest, GravityStaleThenBack) {
   EXPECT_EQ(diag_.get("__message"), "aligning");
   EXPECT_EQ(delta("sweeps without gravity reference (regularizer off)"), kStale);
   EXPECT_EQ(delta("sweeps aligned"), k - 1);
-  // The latency window holds the published sweeps; stamps are "now": small, ordered figures.
+  // The latency window holds the published sweeps; stamps are "now": positive, ordered figures
+  // (no bound on their size: that would be a timed assert, and the ASan build is ~10× slower).
   const double p50 = counter("latency p50 [s]"), p99 = counter("latency p99 [s]");
   EXPECT_GT(p50, 0.0);
   EXPECT_LE(p50, p99);
-  EXPECT_LT(p99, 5.0);
+  EXPECT_TRUE(std::isfinite(p99));
   EXPECT_GE(counter("latency window [sweeps]"), k);
   EXPECT_LE(counter("latency window [sweeps]"), 500);
 }
