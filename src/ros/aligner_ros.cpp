@@ -493,7 +493,8 @@ void AlignerRos::processCloud(const sensor_msgs::PointCloud2& msg) {
   Stats& s = stats_;
   ++s.processed;
   s.have_sweep = true;
-  s.latency = (ros::Time::now() - stamp).toSec();
+  // In doubles: a ros::Duration of a stamp far from now would throw (found by fuzz_sweep).
+  s.latency = ros::Time::now().toSec() - stamp.toSec();
   s.process_seconds = (ros::WallTime::now() - t0).toSec();
   s.iterations = result.alignment.iterations;
   s.inlier_fraction = result.alignment.inlier_fraction;
@@ -593,7 +594,7 @@ bool AlignerRos::publishOutputs(const sensor_msgs::PointCloud2& msg, const Point
   }
   if (settings_.surfels_rate > 0.0 && surfels_pub_.getNumSubscribers() > 0 &&
       (last_surfels_.isZero() || stamp < last_surfels_ ||
-       (stamp - last_surfels_).toSec() >= 1.0 / settings_.surfels_rate)) {
+       stamp.toSec() - last_surfels_.toSec() >= 1.0 / settings_.surfels_rate)) {
     last_surfels_ = stamp;
     publishSurfels(stamp);
   }
