@@ -183,21 +183,71 @@ void Aligner::associateRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, 
   out->cost = cost;  // without the l² of the unassociated points
 }
 
-Matrix6d Aligner::information(const VoxelGrid& grid, const Eigen::Isometry3d& T) const {
+void Aligner::finalRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, std::size_t begin,
+                         std::size_t end, Final* out) const {
+  // C(T), |I| and H at the result in one pass of lookups (it was two: an association pass for
+  // C and |I|, then one for H).
   const Eigen::Matrix3f R = T.linear().cast<float>();
   const Eigen::Vector3f t = (T.translation() - grid.localOrigin()).cast<float>();
-  Matrix6d H = Matrix6d::Zero();
-  Eigen::Matrix<double, 6, 1> J;
-  for (const Eigen::Vector3f& p : selected_) {
-    const Eigen::Vector3f a = R * p;  // q − t
-    const Surfel* s = grid.surfelAtLocal(a + t);
+  // The upper triangle of H = Σ J Jᵀ, J = (a × n / L, n), in blocks: rr = Σ c cᵀ (c = a × n / L),
+  // rt = Σ c nᵀ, tt = Σ n nᵀ.
+  double rr[6] = {0, 0, 0, 0, 0, 0}, rt[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0},
+         tt[6] = {0, 0, 0, 0, 0, 0};
+  double cost = 0.0;
+  std::size_t associated = 0;
+  for (std::size_t i = begin; i < end; ++i) {
+    const Eigen::Vector3f a = R * selected_[i];  // q − t
+    const Eigen::Vector3f q = a + t;
+    const Surfel* s = grid.surfelAtLocal(q);
     if (s == nullptr) continue;
-    J.head<3>() = (a.cast<double>().cross(s->normal.cast<double>())) / kInformationLength;
-    J.tail<3>() = s->normal.cast<double>();
-    H.selfadjointView<Eigen::Upper>().rankUpdate(J);
+    const float dist = s->normal.dot(q) - s->offset;
+    cost += static_cast<double>(dist * dist);
+    ++associated;
+    const Eigen::Vector3d n = s->normal.cast<double>();
+    const Eigen::Vector3d c = a.cast<double>().cross(n) / kInformationLength;
+    rr[0] += c.x() * c.x(), rr[1] += c.x() * c.y(), rr[2] += c.x() * c.z();
+    rr[3] += c.y() * c.y(), rr[4] += c.y() * c.z(), rr[5] += c.z() * c.z();
+    for (int r = 0; r < 3; ++r)
+      for (int k = 0; k < 3; ++k) rt[3 * r + k] += c(r) * n(k);
+    tt[0] += n.x() * n.x(), tt[1] += n.x() * n.y(), tt[2] += n.x() * n.z();
+    tt[3] += n.y() * n.y(), tt[4] += n.y() * n.z(), tt[5] += n.z() * n.z();
   }
-  H.triangularView<Eigen::StrictlyLower>() = H.transpose();
-  return selected_.empty() ? H : H / static_cast<double>(selected_.size());
+  Matrix6d& H = out->information;
+  const int up[3][3] = {{0, 1, 2}, {1, 3, 4}, {2, 4, 5}};
+  for (int r = 0; r < 3; ++r) {
+    for (int k = 0; k < 3; ++k) {
+      H(r, k) = rr[up[r][k]];
+      H(3 + r, 3 + k) = tt[up[r][k]];
+      H(r, 3 + k) = H(3 + k, r) = rt[3 * r + k];
+    }
+  }
+  out->cost = cost;  // without the l² of the unassociated points
+  out->associated = associated;
+}
+
+Aligner::Final Aligner::finalPass(const VoxelGrid& grid, const Eigen::Isometry3d& T) const {
+  const std::size_t n = selected_.size();
+  const int threads = n >= 20000 ? std::max(1, params_.threads) : 1;  // as in associate()
+  std::vector<Final> parts(static_cast<std::size_t>(threads));
+  std::vector<std::thread> workers;
+  const std::size_t chunk = (n + threads - 1) / threads;
+  for (int k = 1; k < threads; ++k) {
+    workers.emplace_back([&, k]() {
+      const std::size_t b = std::min(n, k * chunk), e = std::min(n, (k + 1) * chunk);
+      finalRange(grid, T, b, e, &parts[static_cast<std::size_t>(k)]);
+    });
+  }
+  finalRange(grid, T, 0, std::min(n, chunk), &parts[0]);
+  for (std::thread& w : workers) w.join();
+  Final out = parts[0];
+  for (std::size_t k = 1; k < parts.size(); ++k) {
+    out.cost += parts[k].cost;
+    out.associated += parts[k].associated;
+    out.information += parts[k].information;
+  }
+  out.cost += static_cast<double>(n - out.associated) * grid.diagonalSquared();
+  if (n > 0) out.information /= static_cast<double>(n);
+  return out;
 }
 
 double Aligner::cost(const VoxelGrid& grid, const Eigen::Isometry3d& grid_from_cloud) const {
@@ -343,18 +393,18 @@ AlignResult Aligner::align(const VoxelGrid& grid, const PointVector& points,
   res.grid_from_cloud = T;
 
   auto t0 = Clock::now();
-  associate(grid, T, 0.0, N, &a);
+  const Final f = finalPass(grid, T);
   res.association_seconds += secondsSince(t0);
-  res.lookups += 2 * N;  // this pass and information()
-  res.cost = a.cost;
-  res.num_associated = a.associated;
-  res.inlier_fraction = static_cast<double>(a.associated) / static_cast<double>(N);
-  if (a.associated > 0) {
-    const double unassociated = static_cast<double>(N - a.associated) * grid.diagonalSquared();
+  res.lookups += N;
+  res.cost = f.cost;
+  res.num_associated = f.associated;
+  res.inlier_fraction = static_cast<double>(f.associated) / static_cast<double>(N);
+  if (f.associated > 0) {
+    const double unassociated = static_cast<double>(N - f.associated) * grid.diagonalSquared();
     res.residual_rms =
-        std::sqrt(std::max(0.0, a.cost - unassociated) / static_cast<double>(a.associated));
+        std::sqrt(std::max(0.0, f.cost - unassociated) / static_cast<double>(f.associated));
   }
-  res.information = information(grid, T);
+  res.information = f.information;
   res.regularized_cost = res.cost;
   if (use_reg) {
     // eq. 13: C̄ = C − λN(ζ − 1)

@@ -36,8 +36,8 @@ struct AlignerParams {
   /// Besl & McKay's accelerated ICP ([1] of the formulation, section IV-C): when two successive
   /// steps point the same way (within 10°) and shrink, the geometric tail of the sequence is
   /// extrapolated (at most 25 steps ahead) and kept if C(T) did not rise, or if the step from
-  /// there is shorter and C(T) rose by less than 1 %. Each step stays the exact Algorithm 1; this only
-  /// removes the slow linear convergence along planes.
+  /// there is shorter and C(T) rose by less than 1 %. Each step stays the exact Algorithm 1; this
+  /// only removes the slow linear convergence along planes.
   bool accelerate = true;
   std::uint32_t subsample_seed = 1;  ///< seed of the deterministic subsampling.
   /// Threads for the association passes of subsets of ≥ 20000 points (a thread per extra chunk
@@ -73,8 +73,8 @@ struct AlignResult {
   int extrapolations = 0;                   ///< accepted accelerations (AlignerParams::accelerate)
   Matrix6d information = Matrix6d::Zero();  ///< see Matrix6d above
   std::size_t lookups = 0;  ///< point → voxel lookups made (a machine-independent work count)
-  double association_seconds = 0.0;         ///< time spent in voxel lookups and sums
-  double solve_seconds = 0.0;               ///< time spent in the closed-form steps
+  double association_seconds = 0.0;  ///< time spent in voxel lookups and sums
+  double solve_seconds = 0.0;        ///< time spent in the closed-form steps
 };
 
 /// Aligns sweeps to a VoxelGrid. Holds scratch buffers only (no per-call allocation once warm);
@@ -104,7 +104,14 @@ class Aligner {
   };
   void selectPoints(const PointVector& points);
   std::size_t orderCoarseFirst();  // moves the coarse subset to the front; returns its size
-  Matrix6d information(const VoxelGrid& grid, const Eigen::Isometry3d& T) const;
+  struct Final {                   // the figures at the result
+    double cost = 0.0;             // C(T) of eq. 5
+    std::size_t associated = 0;    // |I|
+    Matrix6d information = Matrix6d::Zero();
+  };
+  Final finalPass(const VoxelGrid& grid, const Eigen::Isometry3d& T) const;
+  void finalRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, std::size_t begin,
+                  std::size_t end, Final* out) const;
   void associateRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, double gate,
                       std::size_t begin, std::size_t end, Association* out) const;
   // Associates the first n selected points (the coarse subset is at the front).
