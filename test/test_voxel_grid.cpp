@@ -201,6 +201,53 @@ TEST(VoxelGrid, SkipsNonFiniteAndOutsidePoints) {
   EXPECT_EQ(grid.insert(pts, bad), 0u);
 }
 
+// insert() (SSE2 on x86-64) and its portable scalar form do the same arithmetic operation by
+// operation: the grids they build are bit-identical, also past the count cap, with non-finite
+// and outside points, under a rotated pose and after recentering.
+TEST(VoxelGrid, SimdInsertBitIdenticalToPortable) {
+  GridParams p;
+  p.half_extent_xy = 20.0;
+  p.z_min = -5.0;
+  p.z_max = 10.0;
+  p.max_points_per_voxel = 30;
+  VoxelGrid a(p), b(p);
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> u(-25.f, 25.f), z(-6.f, 11.f), j(-0.2f, 0.2f);
+  const float nan = std::numeric_limits<float>::quiet_NaN(),
+              inf = std::numeric_limits<float>::infinity();
+  for (int sweep = 0; sweep < 6; ++sweep) {
+    PointVector pts;
+    for (int k = 0; k < 20000; ++k) {
+      // Runs of nearby points (as along a LiDAR ring), jumps, and hostile values.
+      if (k % 7 == 0 || pts.empty()) {
+        pts.emplace_back(u(rng), u(rng), z(rng));
+      } else {
+        pts.push_back(pts.back() + Eigen::Vector3f(j(rng), j(rng), j(rng)));
+      }
+      if (k % 997 == 0) pts.back().x() = nan;
+      if (k % 1009 == 0) pts.back().y() = -inf;
+      if (k % 1013 == 0) pts.back().z() = 3e38f;
+    }
+    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+    T.linear() = Eigen::AngleAxisd(0.3 * sweep, Eigen::Vector3d(0.1, 0.2, 1.0).normalized())
+                     .toRotationMatrix();
+    T.translation() = Eigen::Vector3d(1.3 * sweep, -0.7 * sweep, 0.05 * sweep);
+    a.recenter(T.translation());
+    b.recenter(T.translation());
+    EXPECT_EQ(a.insert(pts, T), b.insertPortable(pts, T));
+  }
+  const auto va = a.storedVoxels(), vb = b.storedVoxels();
+  ASSERT_EQ(va.size(), vb.size());
+  ASSERT_GT(va.size(), 1000u);
+  for (std::size_t k = 0; k < va.size(); ++k) {
+    ASSERT_EQ(va[k].key, vb[k].key);
+    ASSERT_EQ(va[k].count, vb[k].count);
+    for (int c = 0; c < 3; ++c) ASSERT_EQ(va[k].mean[c], vb[k].mean[c]) << k;
+    for (int c = 0; c < 6; ++c) ASSERT_EQ(va[k].cov[c], vb[k].cov[c]) << k;
+  }
+  EXPECT_EQ(a.numSurfels(), b.numSurfels());
+}
+
 TEST(VoxelGrid, BoxFollowsCentreAndDropsLeavingVoxels) {
   GridParams p;
   p.half_extent_xy = 10.0;

@@ -6,6 +6,9 @@
 #include <cmath>
 #include <limits>
 #include <sstream>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 namespace ll3d_aligner {
 namespace {
@@ -154,6 +157,25 @@ std::int32_t VoxelGrid::slotOfKey(const Eigen::Vector3i& key) const {
 bool VoxelGrid::contains(const Eigen::Vector3i& key) const { return slotOfKey(key) >= 0; }
 
 std::size_t VoxelGrid::insert(const PointVector& points, const Eigen::Isometry3d& grid_from_cloud) {
+#if defined(__SSE2__)
+  return insertImpl<true>(points, grid_from_cloud);
+#else
+  return insertImpl<false>(points, grid_from_cloud);
+#endif
+}
+
+std::size_t VoxelGrid::insertPortable(const PointVector& points,
+                                      const Eigen::Isometry3d& grid_from_cloud) {
+  return insertImpl<false>(points, grid_from_cloud);
+}
+
+// The per-point work of insert(), in two forms with the same arithmetic, operation by operation
+// (bit-identical results, tested): scalar, and SSE2 with a point's x, y, z in the lanes of one
+// register (the scalar form spilled the rotation to the stack for want of registers: ~160
+// instructions a point, against ~75).
+template <bool kSimd>
+std::size_t VoxelGrid::insertImpl(const PointVector& points,
+                                  const Eigen::Isometry3d& grid_from_cloud) {
   using Clock = std::chrono::steady_clock;
   stats_ = InsertStats();
   if (!grid_from_cloud.matrix().allFinite()) return 0;
@@ -161,32 +183,64 @@ std::size_t VoxelGrid::insert(const PointVector& points, const Eigen::Isometry3d
   const Eigen::Matrix3f R = grid_from_cloud.linear().cast<float>();
   const Eigen::Vector3f t = (grid_from_cloud.translation() - origin_).cast<float>();
   const float cap = static_cast<float>(params_.max_points_per_voxel);
-  const float s = static_cast<float>(s_);
+  const float s = static_cast<float>(s_), inv_s = inv_s_;
+  const float fnx = fnx_, fny = fny_, fnz = fnz_;
   std::size_t inserted = 0;
   // Consecutive points of a sweep mostly fall in the same voxel (82 % on KITTI, runs of 5.5
-  // points): each run is accumulated in a local copy of the voxel's moments and stored once, so
-  // that the update chain stays in registers instead of going through memory for every point.
-  // The arithmetic and its order are those of the per-point update (bit-identical results).
+  // points): each run is accumulated in registers and stored once.
   const std::size_t n = points.size();
   std::size_t i = 0;
-  Eigen::Vector3f q = Eigen::Vector3f::Zero();
-  std::int32_t slot = -1;
-  auto locate = [&](std::size_t k) {  // q and slot of point k (slot −1 when outside or not finite)
-    const Eigen::Vector3f& p = points[k];
-    if (!p.allFinite()) return std::int32_t(-1);
-    q = R * p + t;
-    return slotOfLocal(q);
+  int ix = 0, iy = 0, iz = 0;
+#if defined(__SSE2__)
+  const __m128 c0 = _mm_setr_ps(R(0, 0), R(1, 0), R(2, 0), 0.f);
+  const __m128 c1 = _mm_setr_ps(R(0, 1), R(1, 1), R(2, 1), 0.f);
+  const __m128 c2 = _mm_setr_ps(R(0, 2), R(1, 2), R(2, 2), 0.f);
+  const __m128 t4 = _mm_setr_ps(t.x(), t.y(), t.z(), 0.f);
+  const __m128 inv4 = _mm_set1_ps(inv_s), lim4 = _mm_setr_ps(fnx, fny, fnz, 1.f);
+  const __m128 xyz = _mm_castsi128_ps(_mm_setr_epi32(-1, -1, -1, 0));
+  __m128 q4 = _mm_setzero_ps();
+#endif
+  float qx = 0.f, qy = 0.f, qz = 0.f;
+  // q = g(p_k, T) in local coordinates, its voxel (ix, iy, iz) and slot; −1 outside the box or
+  // not finite (a non-finite coordinate makes every q coordinate non-finite, which the range test
+  // rejects; in the SSE2 form the fourth lane, 0·p, is then NaN too).
+  auto locate = [&](std::size_t k) -> std::int32_t {
+    const float* p = points[k].data();
+    if constexpr (kSimd) {
+#if defined(__SSE2__)
+      q4 = _mm_add_ps(_mm_add_ps(_mm_add_ps(_mm_mul_ps(c0, _mm_set1_ps(p[0])),
+                                            _mm_mul_ps(c1, _mm_set1_ps(p[1]))),
+                                 _mm_mul_ps(c2, _mm_set1_ps(p[2]))),
+                      t4);
+      const __m128 f = _mm_mul_ps(q4, inv4);
+      if (_mm_movemask_ps(_mm_and_ps(_mm_cmpge_ps(f, _mm_setzero_ps()), _mm_cmplt_ps(f, lim4))) !=
+          0xF) {
+        return -1;  // also rejects NaN
+      }
+      const __m128i k4 = _mm_cvttps_epi32(f);
+      ix = _mm_cvtsi128_si32(k4);
+      iy = _mm_cvtsi128_si32(_mm_srli_si128(k4, 4));
+      iz = _mm_cvtsi128_si32(_mm_srli_si128(k4, 8));
+#endif
+    } else {
+      qx = ((R(0, 0) * p[0] + R(0, 1) * p[1]) + R(0, 2) * p[2]) + t.x();
+      qy = ((R(1, 0) * p[0] + R(1, 1) * p[1]) + R(1, 2) * p[2]) + t.y();
+      qz = ((R(2, 0) * p[0] + R(2, 1) * p[1]) + R(2, 2) * p[2]) + t.z();
+      const float fx = qx * inv_s, fy = qy * inv_s, fz = qz * inv_s;
+      // Range checks on the floats before any cast (a cast of an out-of-range float is UB).
+      if (!(fx >= 0.f && fy >= 0.f && fz >= 0.f && fx < fnx && fy < fny && fz < fnz)) return -1;
+      ix = static_cast<int>(fx), iy = static_cast<int>(fy), iz = static_cast<int>(fz);
+    }
+    return slotOfRelative(ix, iy, iz);
   };
-  if (n > 0) slot = locate(0);
-  while (i < n) {  // invariant: slot and q are those of point i
+  std::int32_t slot = n > 0 ? locate(0) : -1;
+  while (i < n) {  // invariant: slot, q and (ix, iy, iz) are those of point i
     if (slot < 0) {
       ++i;
       if (i < n) slot = locate(i);
       continue;
     }
     std::int32_t& v = slot_to_voxel_[static_cast<std::size_t>(slot)];
-    const int ix = static_cast<int>(q.x() * inv_s_), iy = static_cast<int>(q.y() * inv_s_),
-              iz = static_cast<int>(q.z() * inv_s_);
     if (v < 0) {
       v = allocateVoxel();
       Voxel& nv = voxels_[static_cast<std::size_t>(v)];
@@ -199,41 +253,72 @@ std::size_t VoxelGrid::insert(const PointVector& points, const Eigen::Isometry3d
       nv.alive = true;
     }
     Voxel& vox = voxels_[static_cast<std::size_t>(v)];
-    const Eigen::Vector3f centre =
-        (Eigen::Vector3f(ix, iy, iz) + Eigen::Vector3f::Constant(0.5f)) * s;
     float count = vox.count;
-    Eigen::Vector3f mean = vox.mean;
-    float c0 = vox.cov[0], c1 = vox.cov[1], c2 = vox.cov[2], c3 = vox.cov[3], c4 = vox.cov[4],
-          c5 = vox.cov[5];
     const std::int32_t run_slot = slot;
     const std::size_t run_start = i;
-    do {
-      // Welford / exponential update relative to the voxel centre: with w = 1/n,
-      // mean += w·δ and C ← (1 − w)(C + w·δδᵀ); for n ≤ cap this is the exact sample covariance.
-      const Eigen::Vector3f x = q - centre;
-      count = std::min(count + 1.f, cap);
-      const float w = 1.f / count;
-      const Eigen::Vector3f d = x - mean;
-      mean += w * d;
-      const float a = 1.f - w, b = w;
-      c0 = a * (c0 + b * d.x() * d.x());
-      c1 = a * (c1 + b * d.x() * d.y());
-      c2 = a * (c2 + b * d.x() * d.z());
-      c3 = a * (c3 + b * d.y() * d.y());
-      c4 = a * (c4 + b * d.y() * d.z());
-      c5 = a * (c5 + b * d.z() * d.z());
-      ++inserted;
-      ++i;
-    } while (i < n && (slot = locate(i)) == run_slot);
+    // Welford / exponential update relative to the voxel centre: with w = 1/n,
+    // mean += w·δ and C ← (1 − w)(C + w·δδᵀ); for n ≤ cap this is the exact sample covariance.
+    if constexpr (kSimd) {
+#if defined(__SSE2__)
+      const __m128 centre = _mm_and_ps(
+          _mm_mul_ps(_mm_add_ps(_mm_cvtepi32_ps(_mm_setr_epi32(ix, iy, iz, 0)), _mm_set1_ps(0.5f)),
+                     _mm_set1_ps(s)),
+          xyz);
+      __m128 mean = _mm_and_ps(_mm_loadu_ps(vox.mean.data()), xyz);  // (lane 3: cov[0], masked)
+      __m128 ca = _mm_loadu_ps(vox.cov);                             // xx xy xz yy
+      __m128 cb = _mm_loadl_pi(_mm_setzero_ps(), reinterpret_cast<const __m64*>(vox.cov + 4));
+      do {
+        const __m128 x = _mm_sub_ps(q4, centre);
+        count = std::min(count + 1.f, cap);
+        const float w = 1.f / count;
+        const __m128 d = _mm_sub_ps(x, mean);
+        const __m128 bd = _mm_mul_ps(_mm_set1_ps(w), d);
+        mean = _mm_add_ps(mean, bd);
+        const __m128 a = _mm_set1_ps(1.f - w);
+        // (w·d_x·d_x, w·d_x·d_y, w·d_x·d_z, w·d_y·d_y) and (w·d_y·d_z, w·d_z·d_z, 0, 0)
+        const __m128 pa = _mm_mul_ps(_mm_shuffle_ps(bd, bd, _MM_SHUFFLE(1, 0, 0, 0)),
+                                     _mm_shuffle_ps(d, d, _MM_SHUFFLE(1, 2, 1, 0)));
+        const __m128 pb = _mm_mul_ps(_mm_shuffle_ps(bd, bd, _MM_SHUFFLE(3, 3, 2, 1)),
+                                     _mm_shuffle_ps(d, d, _MM_SHUFFLE(3, 3, 2, 2)));
+        ca = _mm_mul_ps(a, _mm_add_ps(ca, pa));
+        cb = _mm_mul_ps(a, _mm_add_ps(cb, pb));
+        ++inserted;
+        ++i;
+      } while (i < n && (slot = locate(i)) == run_slot);
+      _mm_storel_pi(reinterpret_cast<__m64*>(vox.mean.data()), mean);
+      _mm_store_ss(vox.mean.data() + 2, _mm_movehl_ps(mean, mean));
+      _mm_storeu_ps(vox.cov, ca);
+      _mm_storel_pi(reinterpret_cast<__m64*>(vox.cov + 4), cb);
+#endif
+    } else {
+      const float cx = (static_cast<float>(ix) + 0.5f) * s,
+                  cy = (static_cast<float>(iy) + 0.5f) * s,
+                  cz = (static_cast<float>(iz) + 0.5f) * s;
+      float mx = vox.mean.x(), my = vox.mean.y(), mz = vox.mean.z();
+      float c[6];
+      std::copy(std::begin(vox.cov), std::end(vox.cov), c);
+      do {
+        const float xx = qx - cx, xy = qy - cy, xz = qz - cz;
+        count = std::min(count + 1.f, cap);
+        const float w = 1.f / count;
+        const float dx = xx - mx, dy = xy - my, dz = xz - mz;
+        const float bx = w * dx, by = w * dy, bz = w * dz;
+        mx = mx + bx, my = my + by, mz = mz + bz;
+        const float a = 1.f - w;
+        c[0] = a * (c[0] + bx * dx);
+        c[1] = a * (c[1] + bx * dy);
+        c[2] = a * (c[2] + bx * dz);
+        c[3] = a * (c[3] + by * dy);
+        c[4] = a * (c[4] + by * dz);
+        c[5] = a * (c[5] + bz * dz);
+        ++inserted;
+        ++i;
+      } while (i < n && (slot = locate(i)) == run_slot);
+      vox.mean = Eigen::Vector3f(mx, my, mz);
+      std::copy(c, c + 6, std::begin(vox.cov));
+    }
     vox.count = count;
     vox.pending += static_cast<float>(i - run_start);
-    vox.mean = mean;
-    vox.cov[0] = c0;
-    vox.cov[1] = c1;
-    vox.cov[2] = c2;
-    vox.cov[3] = c3;
-    vox.cov[4] = c4;
-    vox.cov[5] = c5;
     if (!vox.dirty) {
       vox.dirty = true;
       dirty_.push_back(v);
@@ -257,6 +342,11 @@ std::size_t VoxelGrid::insert(const PointVector& points, const Eigen::Isometry3d
   stats_.refresh_seconds = std::chrono::duration<double>(Clock::now() - t1).count();
   return inserted;
 }
+
+template std::size_t VoxelGrid::insertImpl<false>(const PointVector&, const Eigen::Isometry3d&);
+#if defined(__SSE2__)
+template std::size_t VoxelGrid::insertImpl<true>(const PointVector&, const Eigen::Isometry3d&);
+#endif
 
 void VoxelGrid::refreshSurfel(std::size_t v) {
   Voxel& vox = voxels_[v];

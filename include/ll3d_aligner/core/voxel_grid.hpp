@@ -76,6 +76,10 @@ class VoxelGrid {
   /// points outside the box, then refreshes the surfels of the voxels that changed.
   /// Returns the number of points inserted.
   std::size_t insert(const PointVector& points_in_cloud, const Eigen::Isometry3d& grid_from_cloud);
+  /// insert() through its portable scalar form (the one of targets without SSE2; the same
+  /// arithmetic, bit-identical results). For tests.
+  std::size_t insertPortable(const PointVector& points_in_cloud,
+                             const Eigen::Isometry3d& grid_from_cloud);
 
   /// Drops every voxel; keeps the box where it is.
   void clear();
@@ -223,6 +227,8 @@ class VoxelGrid {
   std::int32_t slotOfKey(const Eigen::Vector3i& key) const;
   void dropSlot(std::size_t slot);
   std::int32_t allocateVoxel();  // from the free list, else a new one
+  template <bool kSimd>
+  std::size_t insertImpl(const PointVector& points, const Eigen::Isometry3d& grid_from_cloud);
   void refreshSurfel(std::size_t v);
   void setWindow(int kx0, int ky0);
 
