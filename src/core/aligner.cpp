@@ -156,29 +156,63 @@ void Aligner::associate(const VoxelGrid& grid, const Eigen::Isometry3d& T, doubl
   out->cost += static_cast<double>(n - out->associated) * grid.diagonalSquared();
 }
 
+inline const Surfel* Aligner::lookup(const VoxelGrid& grid, const Eigen::Vector3f& q,
+                                     std::size_t i) const {
+  // Point i's voxel, remembered from the previous pass of this align() call: in the later
+  // iterations a step moves the points by millimetres and nearly all stay in their voxel, whose
+  // surfel is then read from this sequential cache instead of two dependent random loads (the
+  // slot table, then the surfel array).
+  const std::int32_t slot = grid.slotAtLocal(q);
+  Surfel& cached = cache_surfel_[i];
+  if (slot != cache_slot_[i]) {
+    cache_slot_[i] = slot;
+    const Surfel* s = grid.surfelAtSlot(slot);
+    cached = s != nullptr ? *s : Surfel{Eigen::Vector3f::Constant(NAN), 0.f};
+  }
+  return std::isnan(cached.normal.x()) ? nullptr : &cached;
+}
+
 void Aligner::associateRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, double gate,
                              std::size_t begin, std::size_t end, Association* out) const {
   // Local coordinates (grid minus localOrigin) keep the float per-point work exact.
-  const Eigen::Vector3d t_local = T.translation() - grid.localOrigin();
   const Eigen::Matrix3f R = T.linear().cast<float>();
-  const Eigen::Vector3f t = t_local.cast<float>();
+  const Eigen::Vector3f t = (T.translation() - grid.localOrigin()).cast<float>();
   const float gate2 = gate > 0.0 ? static_cast<float>(gate * gate) : INFINITY;
-  out->sums = CorrespondenceSums(t_local);
+  // The sums take r relative to t (r − t = R p − dist·n, no rounding of R p + t): an exact
+  // double origin, the float t.
+  out->sums = CorrespondenceSums(t.cast<double>());
+  // Accumulators in locals, not through `out` (which the compiler must assume aliases the
+  // lookup cache written in the loop, and so kept in memory).
   double cost = 0.0;
-  std::size_t associated = 0;
+  std::size_t associated = 0, count = 0;
+  double sr[3] = {0, 0, 0}, sp[3] = {0, 0, 0}, srp[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};
   for (std::size_t i = begin; i < end; ++i) {
     const Eigen::Vector3f& p = selected_[i];
-    const Eigen::Vector3f q = R * p + t;  // g(p_i, T*)
-    const Surfel* s = grid.surfelAtLocal(q);
+    const Eigen::Vector3f a = R * p;
+    const Eigen::Vector3f q = a + t;  // g(p_i, T*)
+    const Surfel* s = lookup(grid, q, i);
     if (s == nullptr) continue;  // v_i ∉ H: cost l² (eq. 2), added by associate()
     const float dist = s->normal.dot(q) - s->offset;
     const float d2 = dist * dist;
     cost += d2;
     ++associated;
     if (d2 > gate2) continue;
-    const Eigen::Vector3f r = q - dist * s->normal;  // closest point on the surfel (eq. 3)
-    out->sums.add(r.cast<double>(), p.cast<double>());
+    const Eigen::Vector3f rl = a - dist * s->normal;  // closest point on the surfel (eq. 3), − t
+    const double r0 = rl.x(), r1 = rl.y(), r2 = rl.z();
+    const double p0 = p.x(), p1 = p.y(), p2 = p.z();
+    sr[0] += r0, sr[1] += r1, sr[2] += r2;
+    sp[0] += p0, sp[1] += p1, sp[2] += p2;
+    srp[0] += r0 * p0, srp[1] += r0 * p1, srp[2] += r0 * p2;
+    srp[3] += r1 * p0, srp[4] += r1 * p1, srp[5] += r1 * p2;
+    srp[6] += r2 * p0, srp[7] += r2 * p1, srp[8] += r2 * p2;
+    ++count;
   }
+  CorrespondenceSums& S = out->sums;
+  S.sum_r = Eigen::Vector3d(sr[0], sr[1], sr[2]);
+  S.sum_p = Eigen::Vector3d(sp[0], sp[1], sp[2]);
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) S.sum_rp(r, c) = srp[3 * r + c];
+  S.count = count;
   out->associated = associated;
   out->cost = cost;  // without the l² of the unassociated points
 }
@@ -198,7 +232,7 @@ void Aligner::finalRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, std:
   for (std::size_t i = begin; i < end; ++i) {
     const Eigen::Vector3f a = R * selected_[i];  // q − t
     const Eigen::Vector3f q = a + t;
-    const Surfel* s = grid.surfelAtLocal(q);
+    const Surfel* s = lookup(grid, q, i);
     if (s == nullptr) continue;
     const float dist = s->normal.dot(q) - s->offset;
     cost += static_cast<double>(dist * dist);
@@ -252,6 +286,8 @@ Aligner::Final Aligner::finalPass(const VoxelGrid& grid, const Eigen::Isometry3d
 
 double Aligner::cost(const VoxelGrid& grid, const Eigen::Isometry3d& grid_from_cloud) const {
   Association a;
+  cache_slot_.assign(selected_.size(), -2);  // the grid may have changed since align()
+  cache_surfel_.resize(selected_.size());
   associate(grid, grid_from_cloud, 0.0, selected_.size(), &a);
   return a.cost;
 }
@@ -267,6 +303,9 @@ AlignResult Aligner::align(const VoxelGrid& grid, const PointVector& points,
   res.num_points = N;
   if (N == 0) return res;
   const std::size_t n_coarse = orderCoarseFirst();
+  // The lookup cache holds no slot yet (−2: not even "outside", −1).
+  cache_slot_.assign(N, -2);
+  cache_surfel_.resize(N);
 
   PitchRollRegularizer reg;
   const bool use_reg =

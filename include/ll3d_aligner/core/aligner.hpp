@@ -118,8 +118,14 @@ class Aligner {
   void associate(const VoxelGrid& grid, const Eigen::Isometry3d& T, double gate, std::size_t n,
                  Association* out) const;
 
+  const Surfel* lookup(const VoxelGrid& grid, const Eigen::Vector3f& q, std::size_t i) const;
   AlignerParams params_;
   PointVector selected_, scratch_;
+  // Per selected point: the slot of its voxel at the last lookup and that voxel's surfel (NaN
+  // normal: none), valid during one align() (the grid is const there). Written by lookup(); the
+  // association threads write disjoint ranges.
+  mutable std::vector<std::int32_t> cache_slot_;
+  mutable std::vector<Surfel> cache_surfel_;
 };
 
 /// Convenience: one-shot alignment with a temporary Aligner.

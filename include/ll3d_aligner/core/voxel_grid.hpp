@@ -99,7 +99,14 @@ class VoxelGrid {
   /// The surfel of the voxel containing `q_local` (local coordinates), or nullptr when that voxel
   /// is outside the box or has no valid surfel (v(p) ∉ H, eq. 2).
   const Surfel* surfelAtLocal(const Eigen::Vector3f& q_local) const {
-    const std::int32_t slot = slotOfLocal(q_local);
+    return surfelAtSlot(slotOfLocal(q_local));
+  }
+  /// surfelAtLocal() in its two steps: the slot of a point's voxel (−1 outside the box; a slot
+  /// names a voxel until the grid changes), then the surfel there. A caller that looks the same
+  /// points up again under a slightly different pose can skip the second step while the slot
+  /// stays the same (Aligner).
+  std::int32_t slotAtLocal(const Eigen::Vector3f& q_local) const { return slotOfLocal(q_local); }
+  const Surfel* surfelAtSlot(std::int32_t slot) const {
     if (slot < 0) return nullptr;
     const std::int32_t v = slot_to_voxel_[static_cast<std::size_t>(slot)];
     if (v < 0) return nullptr;
