@@ -204,6 +204,66 @@ TEST(VoxelGrid, SkipsNonFiniteAndOutsidePoints) {
 // insert() (SSE2 on x86-64) and its portable scalar form do the same arithmetic operation by
 // operation: the grids they build are bit-identical, also past the count cap, with non-finite
 // and outside points, under a rotated pose and after recentering.
+// The trigonometry-free smallest eigenpair against Eigen's iterative solver on random
+// covariances of every shape: planes (thin in one direction), strips, lines, blobs, repeated
+// eigenvalues, a rank-one and a zero matrix.
+TEST(VoxelGrid, SmallestEigenpairMatchesEigen) {
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  std::uniform_real_distribution<double> e(-6.0, 0.0);
+  int planar = 0;
+  for (int k = 0; k < 20000; ++k) {
+    // C = V diag(λ) Vᵀ with a random rotation V and spectra 10^[-6, 0] × scale.
+    const Eigen::Matrix3d V =
+        Eigen::Quaterniond(
+            Eigen::Vector4d(u(rng) - 0.5, u(rng) - 0.5, u(rng) - 0.5, u(rng) - 0.5).normalized())
+            .toRotationMatrix();
+    Eigen::Vector3d lam(std::pow(10.0, e(rng)), std::pow(10.0, e(rng)), std::pow(10.0, e(rng)));
+    if (k % 10 == 1) lam(1) = lam(0);  // repeated
+    if (k % 10 == 2) lam(2) = lam(1);
+    if (k % 10 == 3) lam(0) = lam(1) = 0.0;  // rank one
+    if (k % 10 == 4) lam(0) = 0.0;           // exactly planar
+    lam *= std::pow(10.0, 4.0 * u(rng) - 3.0);
+    const Eigen::Matrix3d Cd = V * lam.asDiagonal() * V.transpose();
+    const float cov[6] = {float(Cd(0, 0)), float(Cd(0, 1)), float(Cd(0, 2)),
+                          float(Cd(1, 1)), float(Cd(1, 2)), float(Cd(2, 2))};
+    Eigen::Matrix3d C;  // the float matrix both solvers see
+    C << cov[0], cov[1], cov[2], cov[1], cov[3], cov[4], cov[2], cov[4], cov[5];
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(C);  // iterative (QR)
+    double l0 = 0, l1 = 0;
+    Eigen::Vector3d n;
+    ASSERT_TRUE(smallestEigenpair(cov, &l0, &l1, &n)) << k;
+    const double big = es.eigenvalues()(2);
+    // Where the planarity test passes (λ0 < 0.1·λ1) λ0 is a simple root, found to ~1e-9 of the
+    // largest eigenvalue. Clustered eigenvalues are (nearly) multiple roots of the characteristic
+    // polynomial, found to ~√ε (double) or ∛ε (triple) of it, as by any closed form.
+    const bool eigen_planar = es.eigenvalues()(0) < 0.1 * es.eigenvalues()(1);
+    // (λ1 may be a double root with λ2: a plane that fills its voxel evenly, the common case.)
+    EXPECT_NEAR(l0, es.eigenvalues()(0), (eigen_planar ? 1e-8 : 1e-5) * big) << k;
+    EXPECT_NEAR(l1, es.eigenvalues()(1), (eigen_planar ? 1e-7 : 1e-5) * big) << k;
+    // The same planarity decision, up to the boundary.
+    if (std::abs(es.eigenvalues()(0) - 0.1 * es.eigenvalues()(1)) > 1e-6 * big) {
+      EXPECT_EQ(l0 < 0.1 * l1, eigen_planar) << k;
+    }
+    EXPECT_NEAR(n.norm(), 1.0, 1e-12) << k;
+    // The normal is defined when λ0 is well separated (the planarity test needs λ0 < 0.1·λ1).
+    if (es.eigenvalues()(0) < 0.1 * es.eigenvalues()(1)) {
+      ++planar;
+      const double gap = (es.eigenvalues()(1) - es.eigenvalues()(0)) / big;
+      EXPECT_GT(std::abs(n.dot(es.eigenvectors().col(0))), 1.0 - 1e-9 / (gap * gap)) << k;
+      // It is a null vector: ‖(C − λ0 I) n‖ ≈ 0.
+      EXPECT_LT((C * n - l0 * n).norm(), 1e-8 * big) << k;
+    }
+  }
+  EXPECT_GT(planar, 5000);
+  const float zero[6] = {0, 0, 0, 0, 0, 0};
+  double l0, l1;
+  Eigen::Vector3d n;
+  EXPECT_FALSE(smallestEigenpair(zero, &l0, &l1, &n));
+  const float bad[6] = {1, 0, 0, std::numeric_limits<float>::quiet_NaN(), 0, 1};
+  EXPECT_FALSE(smallestEigenpair(bad, &l0, &l1, &n));
+}
+
 TEST(VoxelGrid, SimdInsertBitIdenticalToPortable) {
   GridParams p;
   p.half_extent_xy = 20.0;

@@ -156,6 +156,67 @@ std::int32_t VoxelGrid::slotOfKey(const Eigen::Vector3i& key) const {
 
 bool VoxelGrid::contains(const Eigen::Vector3i& key) const { return slotOfKey(key) >= 0; }
 
+bool smallestEigenpair(const float cov[6], double* lambda0, double* lambda1,
+                       Eigen::Vector3d* normal) {
+  double c[6];
+  double scale = 0.0;
+  for (int k = 0; k < 6; ++k) {
+    c[k] = cov[k];
+    scale = std::max(scale, std::abs(c[k]));
+  }
+  if (!(scale > 0.0) || !std::isfinite(scale)) return false;
+  for (double& x : c) x /= scale;  // entries in [−1, 1]: the tolerances below are absolute
+  const double a00 = c[0], a01 = c[1], a02 = c[2], a11 = c[3], a12 = c[4], a22 = c[5];
+  // det(λI − A) = λ³ − k2 λ² + k1 λ − k0.
+  const double k2 = a00 + a11 + a22;
+  const double k1 = a00 * a11 + a00 * a22 + a11 * a22 - a01 * a01 - a02 * a02 - a12 * a12;
+  const double k0 =
+      a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a12 * a02) + a02 * (a01 * a12 - a11 * a02);
+  double l = 0.0;
+  bool settled = false;
+  for (int it = 0; it < 40; ++it) {
+    const double f = ((l - k2) * l + k1) * l - k0;
+    const double df = (3.0 * l - 2.0 * k2) * l + k1;
+    if (!(df > 0.0)) break;
+    const double step = f / df;
+    l -= step;
+    if (std::abs(step) <= 1e-13) {  // λ0 to ~1e-13 of the largest entry
+      settled = true;
+      break;
+    }
+  }
+  Eigen::Vector3d n;
+  double l1 = 0.0;
+  if (settled) {
+    // λ1 + λ2 = k2 − λ0, λ1·λ2 = k1 − λ0(λ1 + λ2); λ1 without cancellation.
+    const double sum = k2 - l, prod = std::max(0.0, k1 - l * sum);
+    const double root = std::sqrt(std::max(0.0, sum * sum - 4.0 * prod));
+    l1 = sum + root > 0.0 ? 2.0 * prod / (sum + root) : 0.0;
+    // The null vector of A − λ0 I: the longest cross product of two of its rows.
+    const Eigen::Vector3d r0(a00 - l, a01, a02), r1(a01, a11 - l, a12), r2(a02, a12, a22 - l);
+    const Eigen::Vector3d x01 = r0.cross(r1), x02 = r0.cross(r2), x12 = r1.cross(r2);
+    const double n01 = x01.squaredNorm(), n02 = x02.squaredNorm(), n12 = x12.squaredNorm();
+    n = n01 >= n02 && n01 >= n12 ? x01 : (n02 >= n12 ? x02 : x12);
+    const double len = n.norm();
+    // Rows nearly parallel: λ0 is (nearly) repeated, the direction ill-defined; let Eigen decide.
+    settled = len > 1e-9 && std::isfinite(len);
+    if (settled) n /= len;
+  }
+  if (!settled) {
+    Eigen::Matrix3d A;
+    A << a00, a01, a02, a01, a11, a12, a02, a12, a22;
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es;
+    es.computeDirect(A);
+    l = es.eigenvalues()(0);
+    l1 = es.eigenvalues()(1);
+    n = es.eigenvectors().col(0).normalized();
+  }
+  *lambda0 = l * scale;
+  *lambda1 = l1 * scale;
+  *normal = n;
+  return n.allFinite();
+}
+
 std::size_t VoxelGrid::insert(const PointVector& points, const Eigen::Isometry3d& grid_from_cloud) {
 #if defined(__SSE2__)
   return insertImpl<true>(points, grid_from_cloud);
@@ -356,15 +417,12 @@ void VoxelGrid::refreshSurfel(std::size_t v) {
   vox.has_surfel = false;
   surfels_[v].normal.x() = std::numeric_limits<float>::quiet_NaN();
   if (vox.count >= static_cast<float>(params_.min_points)) {
-    const float* c = vox.cov;
-    Eigen::Matrix3d C;
-    C << c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5];
-    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es;
-    es.computeDirect(C);
-    const Eigen::Vector3d ev = es.eigenvalues();  // increasing
-    if (ev(1) > 0.0 && ev(0) < params_.max_planarity_ratio * ev(1)) {
+    double l0 = 0.0, l1 = 0.0;
+    Eigen::Vector3d normal;
+    if (smallestEigenpair(vox.cov, &l0, &l1, &normal) && l1 > 0.0 &&
+        l0 < params_.max_planarity_ratio * l1) {
       // The least-squares plane: through the mean, normal = smallest eigenvector (Theorem 1).
-      const Eigen::Vector3f n = es.eigenvectors().col(0).cast<float>().normalized();
+      const Eigen::Vector3f n = normal.cast<float>().normalized();
       const Eigen::Vector3f centre = ((vox.key - Eigen::Vector3i(kx0_, ky0_, kz0_)).cast<float>() +
                                       Eigen::Vector3f::Constant(0.5f)) *
                                      static_cast<float>(s_);

@@ -37,6 +37,16 @@ struct GridParams {
 /// Returns an empty string when `p` is valid, else a message naming the bad field and its range.
 std::string validate(const GridParams& p);
 
+/// The plane of a voxel's covariance C (symmetric positive semi-definite; xx xy xz yy yz zz):
+/// its smallest eigenvalue λ0, the middle one λ1 and the unit eigenvector of λ0 (Theorem 1: the
+/// least-squares plane's normal). Without trigonometry: λ0 by Newton's method on the
+/// characteristic polynomial from 0 (monotone there: the polynomial is concave and increasing
+/// left of its smallest root), λ1 from the remaining quadratic, the normal from the rows of
+/// C − λ0·I. Returns false when C is zero or not finite; falls back to Eigen's closed form when
+/// the iteration does not settle (a repeated smallest eigenvalue, never a plane).
+bool smallestEigenpair(const float cov[6], double* lambda0, double* lambda1,
+                       Eigen::Vector3d* normal);
+
 /// A surfel in the grid's local coordinates (relative to VoxelGrid::localOrigin()):
 /// the plane {x : normal·x = offset}. Inside the grid a NaN normal marks "no valid surfel".
 struct Surfel {
