@@ -3,9 +3,9 @@
 #   benchmarks/soak.sh [WS (.ws)] [BAG (.cache/drive_seed1_300.bag)] [LOOPS (34)]
 # The cached 300-sweep sample drive (0.93 GB; 10k HDL-64 sweeps would be ~31 GB of bag) is
 # played LOOPS times by `ll3d_align_bag --loop LOOPS`: pass k's stamps are shifted forward by
-# k * (bag duration + 2 s) and no odometry hint crosses the seam, so every pass begins with a
-# forward gap > max_stamp_gap: the grid is reset (one reset per pass after the first) and
-# rebuilt over the same 300 m. The tool prints its VmRSS every 1000 sweeps (--rss-every);
+# k * (bag duration + 2 s) and no odometry hint crosses the seam; the tool resets the grid at
+# each seam (one reset per pass after the first: a jump back to the start is no gap a prediction
+# bridges) and it is rebuilt over the same 300 m. The tool prints its VmRSS every 1000 sweeps (--rss-every);
 # /usr/bin/time -v gives the peak (VmHWM). Flat = RSS at 10k within 10 % of RSS at 1k.
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -1,5 +1,5 @@
 // The per-sweep pipeline: a drive is tracked; bad sweeps are gated out without touching the map;
-// stamps going backwards reset the grid.
+// stamps going backwards reset the grid; a forward stamp gap is bridged on the same grid.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -30,6 +30,23 @@ Eigen::Vector3d upInCloud(const Eigen::Isometry3d& world_from_cloud) {
   return world_from_cloud.linear().transpose() * Eigen::Vector3d::UnitZ();
 }
 
+// A vehicle at constant velocity on the same street: `speed` along its heading, yawing at
+// `yaw_rate` (an arc), slightly tilted; world_from_cloud at time t [s] (cvPose(0) = drivePose(0)).
+Eigen::Isometry3d cvPose(double t, double speed, double yaw_rate) {
+  const double yaw = yaw_rate * t;
+  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+  T.translation() = Eigen::Vector3d(-20.0 + speed / yaw_rate * std::sin(yaw),
+                                    speed / yaw_rate * (1.0 - std::cos(yaw)), 1.8);
+  T.linear() = (Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()) *
+                Eigen::AngleAxisd(0.5 * kDeg, Eigen::Vector3d::UnitX()))
+                   .toRotationMatrix();
+  return T;
+}
+
+double rotationError(const Eigen::Isometry3d& a, const Eigen::Isometry3d& b) {
+  return Eigen::AngleAxisd(a.linear() * b.linear().transpose()).angle();
+}
+
 bool sameGrid(const VoxelGrid& a, const VoxelGrid& b) {
   const auto va = a.allVoxels(), vb = b.allVoxels();
   if (va.size() != vb.size()) return false;
@@ -57,6 +74,18 @@ class Drive : public ::testing::Test {
     Eigen::Isometry3d G = Eigen::Isometry3d::Identity();
     G.linear() = levellingRotation(upInCloud(truth_[0])).toRotationMatrix();
     return G * truth_[0].inverse();
+  }
+  PointVector sweepAt(const Eigen::Isometry3d& world_from_cloud, std::uint32_t seed) const {
+    return sim::sweepPoints(sim::simulateSweep(scene_, world_from_cloud, lidar_, seed));
+  }
+  // What the grid `before` becomes when the sweep is inserted at `grid_from_cloud` (as the tracker
+  // inserts an accepted sweep).
+  static VoxelGrid withSweep(const VoxelGrid& before, const PointVector& points,
+                             const Eigen::Isometry3d& grid_from_cloud) {
+    VoxelGrid g = before;
+    g.recenter(grid_from_cloud.translation());
+    g.insert(points, grid_from_cloud);
+    return g;
   }
   sim::Scene scene_;
   sim::LidarModel lidar_;
@@ -181,22 +210,262 @@ TEST_F(Drive, DuplicateStampIsSkippedAndTheMapIsUnchanged) {
       0.03);
 }
 
-TEST_F(Drive, LongForwardGapResetsUnlessOdometryBridgesIt) {
-  // Without a motion hint: a 5 s gap (a dropped sensor) starts a new grid at this sweep.
-  Tracker cv{GridParams(), AlignerParams(), TrackerParams()};
-  for (int k = 0; k < 3; ++k) cv.process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
-  const SweepResult r = cv.process(sweeps_[8], 5.2, upInCloud(truth_[8]));
-  EXPECT_TRUE(r.reset);
-  EXPECT_EQ(r.status, SweepResult::Status::kStarted);
-  EXPECT_NE(r.message.find("forward"), std::string::npos) << r.message;
-  EXPECT_EQ(cv.resets(), 1u);
-  // With odometry over the gap the grid is kept and the sweep is aligned.
+// A 5 s gap without a motion hint (a dropped sensor, sweeps dropped under overload) at constant
+// velocity (2.5 m/s on an arc of 1°/s: 12.5 m and 5° further): no reset. The prediction
+// extrapolates the whole gap, the sweep is aligned coarse-to-fine on the old grid, which keeps its
+// voxels and gains exactly this sweep's; tracking goes on on that grid.
+TEST_F(Drive, LongForwardGapAtConstantVelocityIsBridgedOnTheSameGrid) {
+  const double speed = 2.5, yaw_rate = 1.0 * kDeg;
+  Tracker tracker{GridParams(), AlignerParams(), TrackerParams()};
+  const Eigen::Isometry3d G = gridFromWorld();
+  for (int k = 0; k < 4; ++k) {
+    const Eigen::Isometry3d W = cvPose(0.1 * k, speed, yaw_rate);
+    const SweepResult r = tracker.process(sweepAt(W, 10 + k), 0.1 * k, upInCloud(W));
+    ASSERT_EQ(r.status, k == 0 ? SweepResult::Status::kStarted : SweepResult::Status::kAligned)
+        << k << ": " << r.message;
+  }
+  const VoxelGrid before = tracker.grid();
+  const double t = 0.3 + 5.0;
+  const Eigen::Isometry3d W = cvPose(t, speed, yaw_rate);
+  const Eigen::Isometry3d expected = G * W;
+  const PointVector points = sweepAt(W, 20);
+  const SweepResult r = tracker.process(points, t, upInCloud(W));
+  ASSERT_EQ(r.status, SweepResult::Status::kAligned) << r.message;
+  std::printf("5 s gap: %s (prediction %.3f m / %.3f deg off, |I|/N %.3f)\n", r.message.c_str(),
+              (r.prediction.translation() - expected.translation()).norm(),
+              rotationError(r.prediction, expected) / kDeg, r.alignment.inlier_fraction);
+  EXPECT_TRUE(r.time_gap);
+  EXPECT_FALSE(r.reset);
+  EXPECT_EQ(tracker.resets(), 0u);
+  EXPECT_EQ(r.message.rfind("stamp jumped forward by 5 s > max_stamp_gap 1 s without odometry: "
+                            "velocity unknown, aligned coarse-to-fine from the constant-velocity "
+                            "prediction (gates widened x5)",
+                            0),
+            0u)
+      << r.message;
+  // The prediction extrapolated the whole gap (capped at 3 sweep intervals it would be 11.75 m
+  // short): only the arc's bend and the velocity's noise separate it from the truth.
+  // (The velocity's noise is extrapolated 50 times: decimetres.)
+  EXPECT_LT((r.prediction.translation() - expected.translation()).norm(), 2.0);
+  EXPECT_LT(rotationError(r.prediction, expected), 2.0 * kDeg);
+  // Aligned on the old grid frame G (a reset would have put the sweep at a new grid's origin).
+  EXPECT_LT((r.grid_from_cloud.translation() - expected.translation()).norm(), 0.03);
+  EXPECT_LT(rotationError(r.grid_from_cloud, expected), 0.1 * kDeg);
+  EXPECT_GT(r.inserted, 50000u);
+  // The grid is the old one plus this sweep, exactly; of the old voxels only those the box left
+  // behind (it follows the vehicle) are gone.
+  EXPECT_TRUE(sameGrid(withSweep(before, points, r.grid_from_cloud), tracker.grid()));
+  std::size_t kept = 0;
+  for (const VoxelMoments& m : before.allVoxels()) {
+    const auto now = tracker.grid().moments(m.key);
+    if (now) {
+      ++kept;
+      EXPECT_GE(now->count, m.count);
+    } else {
+      EXPECT_FALSE(tracker.grid().contains(m.key));  // dropped only when outside the box
+    }
+  }
+  std::printf("5 s gap: %zu of the %zu voxels kept\n", kept, before.numVoxels());
+  EXPECT_GT(kept, before.numVoxels() * 8 / 10);
+  // Tracking goes on on that grid (coarse-to-fine again until a velocity is re-estimated).
+  for (int j = 1; j <= 3; ++j) {
+    const Eigen::Isometry3d Wj = cvPose(t + 0.1 * j, speed, yaw_rate);
+    const SweepResult n = tracker.process(sweepAt(Wj, 20 + j), t + 0.1 * j, upInCloud(Wj));
+    ASSERT_EQ(n.status, SweepResult::Status::kAligned) << j << ": " << n.message;
+    EXPECT_FALSE(n.time_gap);
+    EXPECT_LT((n.grid_from_cloud.translation() - (G * Wj).translation()).norm(), 0.03) << j;
+    EXPECT_LT(rotationError(n.grid_from_cloud, G * Wj), 0.1 * kDeg) << j;
+  }
+  EXPECT_EQ(tracker.resets(), 0u);
+  EXPECT_EQ(tracker.sweepsRejected(), 0u);
+}
+
+// Drive: 10 m/s, 0.23°/sweep of yaw (drivePose). 2.5 s after sweep 3 the constant-velocity
+// prediction is 25 m further; the vehicle is `extra` metres beyond that and yawed `extra_yaw`
+// more. The widened gates for 2.5 s: 2 m x 2.5 = 5 m, 0.17 rad x 2.5 = 0.425 rad.
+class Gap : public Drive {
+ protected:
+  SweepResult afterGap(double extra, double extra_yaw, Eigen::Isometry3d* W, PointVector* points) {
+    for (int k = 0; k < 4; ++k) tracker_.process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
+    before_ = tracker_.grid();
+    *W = drivePose(3);
+    W->translation().x() += 25.0 + extra;
+    W->linear() =
+        Eigen::AngleAxisd(0.004 * 25 + extra_yaw, Eigen::Vector3d::UnitZ()).toRotationMatrix() *
+        W->linear();
+    *points = sweepAt(*W, 30);
+    const SweepResult r = tracker_.process(*points, 0.3 + 2.5, upInCloud(*W));
+    std::printf("2.5 s gap, %+.1f m, %+.1f deg beyond the prediction: %s\n", extra,
+                extra_yaw / kDeg, r.message.c_str());
+    EXPECT_TRUE(r.time_gap);
+    EXPECT_FALSE(r.reset);
+    return r;
+  }
+  Tracker tracker_{GridParams(), AlignerParams(), TrackerParams()};
+  VoxelGrid before_;
+};
+
+// Within the widened gates (and the coarse-to-fine basin): beyond the sweep-to-sweep gate, the
+// sweep is aligned correctly on the old grid.
+TEST_F(Gap, SpeedChangeWithinTheWidenedGateIsAligned) {
+  // 28 m instead of 25 m: 3 m from the prediction (> max_jump_translation, < 5 m).
+  Eigen::Isometry3d W;
+  PointVector points;
+  const SweepResult r = afterGap(3.0, 0.0, &W, &points);
+  const Eigen::Isometry3d expected = gridFromWorld() * W;
+  EXPECT_GT((r.prediction.translation() - expected.translation()).norm(), 2.5);
+  ASSERT_EQ(r.status, SweepResult::Status::kAligned) << r.message;
+  EXPECT_LT((r.grid_from_cloud.translation() - expected.translation()).norm(), 0.03);
+  EXPECT_LT(rotationError(r.grid_from_cloud, expected), 0.1 * kDeg);
+  EXPECT_TRUE(sameGrid(withSweep(before_, points, r.grid_from_cloud), tracker_.grid()));
+}
+
+TEST_F(Gap, HeadingChangeWithinTheWidenedGateIsAligned) {
+  // Turned 10° less than predicted: 0.175 rad from the prediction (> max_jump_rotation, < 0.425).
+  Eigen::Isometry3d W;
+  PointVector points;
+  const SweepResult r = afterGap(0.0, -10.0 * kDeg, &W, &points);
+  const Eigen::Isometry3d expected = gridFromWorld() * W;
+  EXPECT_GT(rotationError(r.prediction, expected), 0.17);
+  ASSERT_EQ(r.status, SweepResult::Status::kAligned) << r.message;
+  EXPECT_LT((r.grid_from_cloud.translation() - expected.translation()).norm(), 0.03);
+  EXPECT_LT(rotationError(r.grid_from_cloud, expected), 0.1 * kDeg);
+  EXPECT_TRUE(sameGrid(withSweep(before_, points, r.grid_from_cloud), tracker_.grid()));
+}
+
+// 30.5 m instead of 25 m: the alignment finds the sweep, but 5.5 m from the prediction is beyond
+// the widened gate: rejected, the map untouched, the prediction published.
+TEST_F(Gap, JumpBeyondTheWidenedGateIsRejected) {
+  Eigen::Isometry3d W;
+  PointVector points;
+  const SweepResult r = afterGap(5.5, 0.0, &W, &points);
+  ASSERT_EQ(r.status, SweepResult::Status::kRejected) << r.message;
+  EXPECT_LT(
+      (r.alignment.grid_from_cloud.translation() - (gridFromWorld() * W).translation()).norm(),
+      0.05);
+  EXPECT_NE(r.message.find("; rejected: jump of "), std::string::npos) << r.message;
+  EXPECT_NE(r.message.find(" m from the prediction > max_jump_translation x 2.5 = 5 m"),
+            std::string::npos)
+      << r.message;
+  EXPECT_TRUE(r.grid_from_cloud.isApprox(r.prediction, 1e-12));
+  EXPECT_EQ(r.inserted, 0u);
+  EXPECT_TRUE(sameGrid(before_, tracker_.grid()));
+}
+
+// Turned 20° more than predicted: outside what coarse-to-fine recovers from; the failed alignment
+// is rejected by the absolute gates (|I|/N), the map untouched.
+TEST_F(Gap, TurnThePredictionCannotBridgeIsRejectedWithoutTouchingTheMap) {
+  Eigen::Isometry3d W;
+  PointVector points;
+  const SweepResult r = afterGap(0.0, 20.0 * kDeg, &W, &points);
+  ASSERT_EQ(r.status, SweepResult::Status::kRejected) << r.message;
+  EXPECT_NE(r.message.find("; rejected: |I|/N "), std::string::npos) << r.message;
+  EXPECT_EQ(r.inserted, 0u);
+  EXPECT_TRUE(sameGrid(before_, tracker_.grid()));
+  EXPECT_EQ(tracker_.resets(), 0u);
+}
+
+// A gap the prediction cannot bridge: at 10 m/s, then 2.5 s later still at the last pose (the
+// vehicle stopped). The prediction is 25 m ahead, beyond the widened gate (5 m): rejected, the map
+// untouched, the prediction published (dead-reckoned). Stopped, the next sweeps are rejected too
+// (still no velocity, the dead-reckoning runs on): after max_consecutive_failures the grid is
+// rebuilt, as after any run of failures. The map is never corrupted meanwhile.
+TEST_F(Drive, GapTheVehicleStoppedInIsRejectedWithoutTouchingTheMap) {
+  TrackerParams params;
+  Tracker tracker{GridParams(), AlignerParams(), params};
+  for (int k = 0; k < 4; ++k) tracker.process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
+  const VoxelGrid before = tracker.grid();
+  const Eigen::Isometry3d last = tracker.lastPose();
+  double t = 0.3 + 2.5;
+  const SweepResult r = tracker.process(sweepAt(truth_[3], 40), t, upInCloud(truth_[3]));
+  std::printf("stopped over a 2.5 s gap: %s\n", r.message.c_str());
+  EXPECT_TRUE(r.time_gap);
+  EXPECT_FALSE(r.reset);
+  ASSERT_EQ(r.status, SweepResult::Status::kRejected) << r.message;
+  EXPECT_EQ(r.message.rfind("stamp jumped forward by 2.5 s", 0), 0u) << r.message;
+  EXPECT_NE(r.message.find("; rejected: "), std::string::npos) << r.message;
+  EXPECT_NEAR((r.prediction.translation() - last.translation()).norm(), 25.0, 0.5);
+  EXPECT_TRUE(r.grid_from_cloud.isApprox(r.prediction, 1e-12));
+  EXPECT_EQ(r.inserted, 0u);
+  EXPECT_TRUE(sameGrid(before, tracker.grid()));
+  for (int j = 1; j < params.max_consecutive_failures; ++j) {
+    t += 0.1;
+    const SweepResult n = tracker.process(sweepAt(truth_[3], 40 + j), t, upInCloud(truth_[3]));
+    EXPECT_FALSE(n.time_gap);
+    ASSERT_EQ(n.status, SweepResult::Status::kRejected) << j << ": " << n.message;
+    if (j < params.max_consecutive_failures - 1) {
+      EXPECT_FALSE(n.reset) << j;
+      EXPECT_TRUE(sameGrid(before, tracker.grid())) << j;
+    } else {
+      EXPECT_TRUE(n.reset);
+      EXPECT_NE(n.message.find("too many consecutive failures"), std::string::npos) << n.message;
+    }
+  }
+  EXPECT_EQ(tracker.resets(), 1u);
+  EXPECT_EQ(tracker.sweepsAligned(), 3u);
+}
+
+// The prediction over a gap is bounded: over at most kGapHorizon·max_stamp_gap (10 s), to at most
+// the grid's half_extent_xy; the gate widens by at most kGapHorizon.
+TEST_F(Drive, PredictionOverAGapIsBounded) {
+  {
+    // 2.5 m/s, 30 s later: extrapolated over 10 s, 25 m.
+    Tracker tracker{GridParams(), AlignerParams(), TrackerParams()};
+    for (int k = 0; k < 4; ++k) {
+      const Eigen::Isometry3d W = cvPose(0.1 * k, 2.5, 1.0 * kDeg);
+      tracker.process(sweepAt(W, 50 + k), 0.1 * k, upInCloud(W));
+    }
+    const VoxelGrid before = tracker.grid();
+    const Eigen::Isometry3d last = tracker.lastPose();
+    const SweepResult r = tracker.process(sweeps_[0], 30.3, upInCloud(truth_[0]));
+    EXPECT_TRUE(r.time_gap);
+    EXPECT_NEAR((r.prediction.translation() - last.translation()).norm(), 25.0, 0.5);
+    EXPECT_NE(r.message.find("(gates widened x10)"), std::string::npos) << r.message;
+    // The sweep is where the vehicle started, 25 m from the prediction (gate 20 m): rejected.
+    EXPECT_EQ(r.status, SweepResult::Status::kRejected) << r.message;
+    EXPECT_TRUE(sameGrid(before, tracker.grid()));
+  }
+  {
+    // 10 m/s, an hour later (a clock jump): 10 s would be 100 m; the grid reaches 50 m.
+    Tracker tracker{GridParams(), AlignerParams(), TrackerParams()};
+    for (int k = 0; k < 4; ++k) tracker.process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
+    const Eigen::Isometry3d last = tracker.lastPose();
+    const SweepResult r = tracker.process(sweeps_[4], 3600.0, upInCloud(truth_[4]));
+    EXPECT_TRUE(r.time_gap);
+    EXPECT_NEAR((r.prediction.translation() - last.translation()).norm(),
+                GridParams().half_extent_xy, 1e-6);
+    EXPECT_EQ(r.status, SweepResult::Status::kRejected) << r.message;
+  }
+}
+
+// max_stamp_gap = 0: no gap handling. The same 2.5 s gap at 10 m/s is no time gap: the
+// prediction is capped at 3 sweep intervals (3 m), the sweep 22 m from it is rejected.
+TEST_F(Drive, ZeroMaxStampGapCapsThePredictionAtThreeIntervals) {
+  TrackerParams params;
+  params.max_stamp_gap = 0.0;
+  Tracker tracker{GridParams(), AlignerParams(), params};
+  for (int k = 0; k < 4; ++k) tracker.process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
+  const VoxelGrid before = tracker.grid();
+  const Eigen::Isometry3d last = tracker.lastPose();
+  const Eigen::Isometry3d W = drivePose(3 + 25);
+  const SweepResult r = tracker.process(sweepAt(W, 60), 0.3 + 2.5, upInCloud(W));
+  EXPECT_FALSE(r.time_gap);
+  EXPECT_FALSE(r.reset);
+  EXPECT_NEAR((r.prediction.translation() - last.translation()).norm(), 3.0, 0.05);
+  EXPECT_EQ(r.status, SweepResult::Status::kRejected) << r.message;
+  EXPECT_TRUE(sameGrid(before, tracker.grid()));
+}
+
+// With odometry over a gap there is no time gap: the hint is the prediction; aligned as usual.
+TEST_F(Drive, LongForwardGapWithOdometryIsAlignedFromTheHint) {
   Tracker odo{GridParams(), AlignerParams(), TrackerParams()};
   for (int k = 0; k < 3; ++k) odo.process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
   const Eigen::Isometry3d hint = truth_[2].inverse() * truth_[8];
   const SweepResult h = odo.process(sweeps_[8], 5.2, upInCloud(truth_[8]), hint);
   EXPECT_FALSE(h.reset);
+  EXPECT_FALSE(h.time_gap);
   EXPECT_EQ(h.status, SweepResult::Status::kAligned) << h.message;
+  EXPECT_TRUE(h.message.empty()) << h.message;
   EXPECT_LT((h.grid_from_cloud.translation() - (gridFromWorld() * truth_[8]).translation()).norm(),
             0.03);
 }

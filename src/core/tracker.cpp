@@ -1,6 +1,7 @@
 #include "ll3d_aligner/core/tracker.hpp"
 
 #include <Eigen/Eigenvalues>
+#include <algorithm>
 #include <cmath>
 #include <sstream>
 
@@ -58,13 +59,26 @@ void Tracker::reset() {
   ++resets_;
 }
 
-Eigen::Isometry3d Tracker::predict(double stamp,
-                                   const std::optional<Eigen::Isometry3d>& hint) const {
+Eigen::Isometry3d Tracker::predict(double stamp, const std::optional<Eigen::Isometry3d>& hint,
+                                   bool gap) const {
   if (hint && hint->matrix().allFinite()) return last_pose_ * *hint;
   const double dt = stamp - last_stamp_;
   if (last_increment_dt_ <= 0.0 || !(dt > 0.0)) return last_pose_;
-  // Constant velocity, scaled to this sweep's interval (capped: a long gap is no reason to fly).
-  const double f = std::min(dt / last_increment_dt_, 3.0);
+  if (!gap) {
+    // Constant velocity, scaled to this sweep's interval (capped: without the gap handling a long
+    // gap is no reason to fly).
+    const double f = std::min(dt / last_increment_dt_, 3.0);
+    return last_pose_ * scaleIncrement(last_increment_, f);
+  }
+  // Over a forward gap (TrackerParams::max_stamp_gap): the whole gap up to the horizon, no farther
+  // than the grid reaches and at most half a turn (scaleIncrement's angle would wrap beyond π).
+  double f = std::min(dt, kGapHorizon * params_.max_stamp_gap) / last_increment_dt_;
+  const double distance = last_increment_.translation().norm();
+  const double angle = Eigen::AngleAxisd(last_increment_.linear()).angle();
+  if (f * distance > grid_params_.half_extent_xy) f = grid_params_.half_extent_xy / distance;
+  if (f * angle > M_PI) f = M_PI / angle;
+  // (Infinite only for a still increment over a denormal interval: 0·∞ would be NaN.)
+  if (!std::isfinite(f)) return last_pose_;
   return last_pose_ * scaleIncrement(last_increment_, f);
 }
 
@@ -82,20 +96,33 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     out.message = "duplicate stamp: the sweep was not processed";
     return out;
   }
+  const bool hint_ok = hint && hint->matrix().allFinite();
+  // Widening of the gates relative to the recent sweeps (1, or g over a forward gap:
+  // TrackerParams::max_stamp_gap).
+  double gate_factor = 1.0;
+  std::string gap_message;
   if (started_ && stamp < last_stamp_) {
     std::ostringstream m;
     m << "stamp went backwards by " << (last_stamp_ - stamp) << " s: grid reset";
     reset();
     out.reset = true;
     out.message = m.str();
-  } else if (started_ && params_.max_stamp_gap > 0.0 && !hint &&
+  } else if (started_ && params_.max_stamp_gap > 0.0 && !hint_ok &&
              stamp - last_stamp_ > params_.max_stamp_gap) {
+    // No reset: the velocity is unknown for this sweep (and until a sweep within max_stamp_gap
+    // is accepted), so it is aligned coarse-to-fine from the prediction over the gap.
+    const double gap = stamp - last_stamp_;
+    out.time_gap = true;
+    have_velocity_ = false;
+    gate_factor = std::min(gap, kGapHorizon * params_.max_stamp_gap) / params_.max_stamp_gap;
     std::ostringstream m;
-    m << "stamp jumped forward by " << (stamp - last_stamp_) << " s > max_stamp_gap "
-      << params_.max_stamp_gap << " s without odometry: grid reset";
-    reset();
-    out.reset = true;
-    out.message = m.str();
+    m << "stamp jumped forward by " << gap << " s > max_stamp_gap " << params_.max_stamp_gap
+      << " s without odometry: velocity unknown, aligned"
+      << (params_.coarse_levels > 0 ? " coarse-to-fine" : "") << " from the "
+      << (last_increment_dt_ > 0.0 ? "constant-velocity prediction" : "last pose (no velocity yet)")
+      << " (gates widened x" << gate_factor << ")";
+    gap_message = m.str();
+    out.message = gap_message;
   }
   const bool up_ok = up && up->allFinite() && up->norm() > 1e-9;
   if (!started_) {
@@ -116,10 +143,10 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     out.grid_from_cloud = out.prediction = T;
     return out;
   }
-  out.prediction = predict(stamp, hint);
+  out.prediction = predict(stamp, hint, out.time_gap);
   const std::optional<Eigen::Vector3d> gravity = up_ok ? up : std::optional<Eigen::Vector3d>();
   Eigen::Isometry3d init = out.prediction;
-  if (!have_velocity_ && !hint && params_.coarse_levels > 0) {
+  if (!have_velocity_ && !hint_ok && params_.coarse_levels > 0) {
     AlignerParams coarse_params = aligner_params_;
     coarse_params.gate_distance = 0.0;  // the gate is a fine-scale refinement
     Aligner coarse_aligner(coarse_params);
@@ -160,6 +187,10 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   const Eigen::Isometry3d jump = out.prediction.inverse() * estimate;
   const double jump_t = jump.translation().norm();
   const double jump_r = Eigen::AngleAxisd(jump.linear()).angle();
+  const double max_jump_t = params_.max_jump_translation * gate_factor;
+  const double max_jump_r = std::min(M_PI, params_.max_jump_rotation * gate_factor);
+  // Over a gap the sweep sees farther past the mapped part than the recent ones did.
+  const double min_relative = params_.min_relative_inlier_fraction / gate_factor;
   std::ostringstream why;
   if (a.num_points == 0) {
     why << "no finite point";
@@ -167,25 +198,29 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     why << "|I|/N " << a.inlier_fraction << " < min_inlier_fraction "
         << params_.min_inlier_fraction;
   } else if (mean_inlier_fraction_ > 0.0 &&
-             a.inlier_fraction < params_.min_relative_inlier_fraction * mean_inlier_fraction_) {
-    why << "|I|/N " << a.inlier_fraction << " < " << params_.min_relative_inlier_fraction
-        << " of the recent " << mean_inlier_fraction_;
+             a.inlier_fraction < min_relative * mean_inlier_fraction_) {
+    why << "|I|/N " << a.inlier_fraction << " < " << min_relative << " of the recent "
+        << mean_inlier_fraction_;
+    if (out.time_gap) why << " (min_relative_inlier_fraction / " << gate_factor << ")";
   } else if (a.residual_rms > params_.max_residual_rms) {
     why << "residual RMS " << a.residual_rms << " m > max_residual_rms "
         << params_.max_residual_rms;
   } else if (params_.require_convergence && !a.converged && !degenerate) {
     // (Along degenerate directions ICP slides without converging; those are not used.)
     why << "not converged in " << a.iterations << " iterations";
-  } else if (jump_t > params_.max_jump_translation) {
+  } else if (jump_t > max_jump_t) {
     why << "jump of " << jump_t << " m from the prediction > max_jump_translation";
-  } else if (jump_r > params_.max_jump_rotation) {
+    if (out.time_gap) why << " x " << gate_factor << " = " << max_jump_t << " m";
+  } else if (jump_r > max_jump_r) {
     why << "jump of " << jump_r << " rad from the prediction > max_jump_rotation";
+    if (out.time_gap) why << " x " << gate_factor << " = " << max_jump_r << " rad";
   }
   const double dt = stamp - last_stamp_;
-  if (!why.str().empty()) {
+  const bool rejected = !why.str().empty();
+  if (rejected) {
     // Quality gate: the map is not touched; dead-reckon on the prediction.
     out.status = SweepResult::Status::kRejected;
-    out.message = why.str();
+    out.message = out.time_gap ? gap_message + "; rejected: " + why.str() : why.str();
     out.grid_from_cloud = out.prediction;
     ++rejected_;
     if (++consecutive_failures_ >= params_.max_consecutive_failures) {
@@ -198,8 +233,10 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     out.status = SweepResult::Status::kAligned;
     out.grid_from_cloud = estimate;
     consecutive_failures_ = 0;
-    // A velocity needs a previous stamp (none after resuming on a loaded map: last_stamp_ NaN).
-    if (dt > 0.0) have_velocity_ = true;
+    // A velocity needs a previous stamp (none after resuming on a loaded map: last_stamp_ NaN),
+    // and one within max_stamp_gap: over a gap it is only a mean (the vehicle may have stopped or
+    // turned meanwhile), good enough for the next prediction but aligned coarse-to-fine.
+    if (dt > 0.0 && !out.time_gap) have_velocity_ = true;
     ++aligned_;
     // Running mean over ~10 sweeps.
     mean_inlier_fraction_ = mean_inlier_fraction_ > 0.0
@@ -208,7 +245,8 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     grid_.recenter(estimate.translation());
     out.inserted = grid_.insert(points, estimate);
   }
-  if (dt > 0.0) {
+  // (A rejected sweep over a gap keeps the velocity: its prediction may have been bounded.)
+  if (dt > 0.0 && !(rejected && out.time_gap)) {
     last_increment_ = last_pose_.inverse() * out.grid_from_cloud;
     last_increment_dt_ = dt;
   }

@@ -515,10 +515,8 @@ void AlignerRos::processCloud(const sensor_msgs::PointCloud2& msg) {
   const bool skipped = result.status == SweepResult::Status::kSkipped;
   if (!skipped && !up) ++s.no_gravity;
   if (skipped && result.message.rfind("duplicate stamp", 0) == 0) ++s.duplicates;
-  if (result.reset && (result.message.rfind("stamp went backwards", 0) == 0 ||
-                       result.message.rfind("stamp jumped forward", 0) == 0)) {
-    ++s.time_jump_resets;
-  }
+  if (result.reset && result.message.rfind("stamp went backwards", 0) == 0) ++s.time_jump_resets;
+  if (result.time_gap) ++s.time_gaps;
   if (frame_changed) ++s.frame_change_resets;
   if (!skipped) {
     if (!result.degenerate_directions.empty()) ++s.degenerate_sweeps;
@@ -851,6 +849,7 @@ void AlignerRos::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
   stat.add("degenerate directions", s.degenerate_directions);
   stat.add("duplicate stamps skipped", s.duplicates);
   stat.add("resets (time jump)", s.time_jump_resets);
+  stat.add("time gaps bridged", s.time_gaps);
   stat.add("resets (cloud frame changed)", s.frame_change_resets);
   if (s.latency_count > 0) {
     const std::vector<double> window(

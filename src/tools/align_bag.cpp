@@ -35,8 +35,8 @@ void usage() {
       "                      [--loop N (1)] [--rss-every K (0)]\n"
       "  TRAJ.tum: 'stamp tx ty tz qx qy qz qw' of grid_from_cloud per sweep.\n"
       "  --loop N: plays the bag N times (a soak); pass k's stamps are shifted forward by\n"
-      "    k * (bag duration + 2 s), so each pass starts after a gap > max_stamp_gap without an\n"
-      "    odometry hint (none across the seam): the grid resets at each pass.\n"
+      "    k * (bag duration + 2 s) and no odometry hint crosses the seam; the grid is reset at\n"
+      "    each seam (the jump back to the bag's start is no motion a prediction could bridge).\n"
       "  --rss-every K: prints 'rss SWEEPS KiB' (VmRSS of this process) every K sweeps.\n");
 }
 
@@ -191,6 +191,12 @@ int main(int argc, char** argv) {
       // --loop: this pass's stamps are shifted; tf is looked up at the bag's own stamps.
       const ros::Duration shift(static_cast<double>(pass) * (duration + 2.0));
       prev_odom.reset();  // no odometry hint across the seam between two passes
+      if (pass > 0 && tracker.started()) {
+        // The vehicle jumps back to the bag's start: a forward gap without a hint is bridged by
+        // the constant-velocity prediction (TrackerParams::max_stamp_gap), which cannot see this.
+        tracker.reset();
+        if (!quiet) std::fprintf(stderr, "\nll3d_align_bag: pass %ld: grid reset\n", pass + 1);
+      }
       for (const rosbag::MessageInstance& m : clouds) {
         const auto cloud = m.instantiate<sensor_msgs::PointCloud2>();
         ++done;

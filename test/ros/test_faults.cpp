@@ -176,6 +176,8 @@ class FaultsTest : public ::testing::Test {
                                               "sweeps with degenerate directions",
                                               "duplicate stamps skipped",
                                               "resets (time jump)",
+                                              "time gaps bridged",
+                                              "resets",
                                               "resets (cloud frame changed)",
                                               "sweeps aligned",
                                               "sweeps rejected",
@@ -307,35 +309,50 @@ TEST_F(FaultsTest, TimeJumpBackwardsResets) {
   EXPECT_EQ(delta("sweeps rejected"), 0);
 }
 
-// A forward gap > max_stamp_gap (1 s) without odometry resets the grid.
-TEST_F(FaultsTest, TimeJumpForwardResets) {
+// A forward gap > max_stamp_gap (1 s) without odometry keeps the grid: the sweep is aligned
+// coarse-to-fine on it from the constant-velocity prediction over the gap (25 m ahead), with the
+// jump gate widened for the gap. The tf stays in the old grid frame G; no reset.
+TEST_F(FaultsTest, TimeJumpForwardIsBridgedOnTheSameGrid) {
   const int kSweeps = 5;
   const Eigen::Isometry3d G = gridFromWorld(drivePose(0, true), true);
   for (int k = 0; k < kSweeps; ++k) {
     const Eigen::Isometry3d W = drivePose(k, true);
     sweepAndCheck(W, nextStamp(), 600 + k, true, G * W, "sweep " + std::to_string(k));
   }
-  // 2.5 s later, 25 m further.
+  waitProcessed(kSweeps);
+  const double voxels = counter("grid voxels");
+  // 2.5 s later, 25 m further (the same velocity).
   g_next_stamp += ros::Duration(2.4);
   const Eigen::Isometry3d W = drivePose(kSweeps + 24, true);
-  const Eigen::Isometry3d G2 = gridFromWorld(W, true);
-  sweepAndCheck(W, nextStamp(), 610, true, G2 * W, "the sweep after the gap", 1e-6, 1e-4);
+  sweepAndCheck(W, nextStamp(), 610, true, G * W, "the sweep after the gap");
   waitProcessed(kSweeps + 1);
-  EXPECT_EQ(delta("resets (time jump)"), 1);
-  EXPECT_NE(diag_.get("last sweep").find("stamp jumped forward"), std::string::npos)
+  EXPECT_EQ(delta("time gaps bridged"), 1);
+  EXPECT_EQ(delta("resets (time jump)"), 0);
+  EXPECT_EQ(delta("resets"), 0);
+  EXPECT_EQ(
+      diag_.get("last sweep")
+          .rfind("aligned: stamp jumped forward by 2.5 s > max_stamp_gap 1 s without odometry: "
+                 "velocity unknown, aligned coarse-to-fine from the constant-velocity prediction",
+                 0),
+      0u)
       << diag_.get("last sweep");
+  // The old map plus this sweep (a new grid would hold one sweep: fewer voxels than five).
+  EXPECT_GT(counter("grid voxels"), voxels);
   for (int j = 1; j <= 3; ++j) {
     const Eigen::Isometry3d Wj = drivePose(kSweeps + 24 + j, true);
-    sweepAndCheck(Wj, nextStamp(), 620 + j, true, G2 * Wj, "after the gap " + std::to_string(j));
+    sweepAndCheck(Wj, nextStamp(), 620 + j, true, G * Wj, "after the gap " + std::to_string(j));
   }
   // A gap below max_stamp_gap (0.3 s: three sweep intervals, the constant-velocity prediction's
-  // cap) is no reset: the prediction bridges it.
+  // cap) is no time gap: the prediction bridges it.
   g_next_stamp += ros::Duration(0.2);
   const Eigen::Isometry3d Wg = drivePose(kSweeps + 24 + 3 + 3, true);
-  sweepAndCheck(Wg, nextStamp(), 630, true, G2 * Wg, "after a 0.3 s gap");
+  sweepAndCheck(Wg, nextStamp(), 630, true, G * Wg, "after a 0.3 s gap");
   waitProcessed(kSweeps + 5);
-  EXPECT_EQ(delta("resets (time jump)"), 1);
+  EXPECT_EQ(delta("time gaps bridged"), 1);
+  EXPECT_EQ(delta("resets (time jump)"), 0);
+  EXPECT_EQ(delta("resets"), 0);
   EXPECT_EQ(delta("sweeps rejected"), 0);
+  EXPECT_EQ(delta("sweeps aligned"), kSweeps - 1 + 1 + 3 + 1);
 }
 
 // A duplicate stamp is skipped: no tf for it, the grid unchanged, counted; tracking goes on.

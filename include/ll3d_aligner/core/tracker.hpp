@@ -40,11 +40,35 @@ struct TrackerParams {
   double degeneracy_threshold = 0.005;
   /// After this many consecutive rejected sweeps the grid is rebuilt from the next sweep.
   int max_consecutive_failures = 10;
-  /// A sweep stamped more than this after the last one, without a motion hint, resets the grid:
-  /// constant velocity over a gap (a dropped sensor, a paused bag) predicts nothing useful [s].
-  /// 0 disables the check (the prediction is then capped at 3 sweep intervals).
+  /// Forward stamp gap [s]. A sweep stamped more than this after the previous one without a
+  /// motion hint (a sensor dropout, sweeps the nodelet dropped under overload, a paused bag) keeps
+  /// the grid; its velocity is treated as unknown (SweepResult::time_gap):
+  /// - prediction: the last constant velocity extrapolated over the whole gap Δt (not capped at 3
+  ///   sweep intervals as within max_stamp_gap), but over at most kGapHorizon·max_stamp_gap, to at
+  ///   most the grid's half_extent_xy and at most half a turn: beyond those the extrapolation
+  ///   leaves the map (nothing the alignment could check) or wraps the rotation, and a clock jump
+  ///   of hours would fly kilometres;
+  /// - alignment: coarse-to-fine (coarse_levels) from that prediction;
+  /// - the gates relative to the recent sweeps are widened by
+  ///   g = min(Δt, kGapHorizon·max_stamp_gap) / max_stamp_gap ≥ 1: the jump gate to
+  ///   max_jump_translation·g and min(π, max_jump_rotation·g), since a velocity error δv grows the
+  ///   prediction's error as δv·Δt (the defaults allow 2 m/s and 0.17 rad/s of it; a vehicle that
+  ///   stopped from 10 m/s early in a 2.5 s gap is 25 m off: rejected); the relative inlier gate
+  ///   to min_relative_inlier_fraction / g, since a sweep Δt·v away from the last one sees more
+  ///   of what the map does not hold yet (|I|/N 0.37 against a recent 0.80 after 25 m on the
+  ///   rostest's street). The absolute gates (min_inlier_fraction, max_residual_rms,
+  ///   require_convergence) are unchanged; a rejected sweep is dead-reckoned (its velocity kept)
+  ///   and counts towards max_consecutive_failures as any other;
+  /// - the sweeps after it are aligned coarse-to-fine too, predicted from the mean velocity over
+  ///   the gap, until one within max_stamp_gap of its predecessor is accepted (a new velocity).
+  /// A stamp going backwards always resets the grid; a repeated stamp is skipped.
+  /// 0 disables the gap handling (every prediction is then capped at 3 sweep intervals).
   double max_stamp_gap = 1.0;
 };
+
+/// Longest stretch of a forward gap (in multiples of max_stamp_gap) that the prediction
+/// extrapolates and the gates widen for (TrackerParams::max_stamp_gap).
+constexpr double kGapHorizon = 10.0;
 
 std::string validate(const TrackerParams& p);
 
@@ -57,6 +81,9 @@ struct SweepResult {
   AlignResult alignment;     ///< valid for kAligned and kRejected
   std::size_t inserted = 0;  ///< points inserted into the grid
   bool reset = false;        ///< the grid was reset before this sweep
+  /// The stamp jumped forward by more than max_stamp_gap without a motion hint: the grid was kept,
+  /// the sweep predicted over the gap and aligned coarse-to-fine with widened gates.
+  bool time_gap = false;
   /// Directions (ξ = (ω·L, τ), see AlignResult::information) kept at the prediction.
   std::vector<Eigen::Matrix<double, 6, 1>> degenerate_directions;
   std::string message;  ///< why it was rejected / skipped / reset
@@ -109,7 +136,9 @@ class Tracker {
   std::uint64_t resets() const { return resets_; }
 
  private:
-  Eigen::Isometry3d predict(double stamp, const std::optional<Eigen::Isometry3d>& hint) const;
+  /// `gap`: over a forward gap > max_stamp_gap without a hint (see TrackerParams::max_stamp_gap).
+  Eigen::Isometry3d predict(double stamp, const std::optional<Eigen::Isometry3d>& hint,
+                            bool gap) const;
 
   GridParams grid_params_;
   AlignerParams aligner_params_;

@@ -153,10 +153,11 @@ class AlignerRos {
     bool map_warning = false;        // the last map operation failed
     // Faults (issue 6): sweeps given to the tracker without a gravity reference, sweeps with
     // directions kept at the prediction (and those of the last sweep, readable), duplicate
-    // stamps skipped, resets on a time jump (backwards, or forward > max_stamp_gap) and on a
-    // change of the cloud frame.
+    // stamps skipped, resets on a time jump (a stamp going backwards) and on a change of the
+    // cloud frame, forward gaps > max_stamp_gap without odometry carried over without a reset
+    // (SweepResult::time_gap: the sweep aligned coarse-to-fine, or rejected by the gate).
     std::uint64_t no_gravity = 0, degenerate_sweeps = 0, duplicates = 0;
-    std::uint64_t time_jump_resets = 0, frame_change_resets = 0;
+    std::uint64_t time_jump_resets = 0, frame_change_resets = 0, time_gaps = 0;
     std::string degenerate_directions = "none";
     // Latency stamp -> tf published [s] of the last kLatencyWindow published sweeps (ring).
     static constexpr std::size_t kLatencyWindow = 500;
