@@ -46,6 +46,24 @@ Eigen::Isometry3d applyIncrement(const Eigen::Isometry3d& T, const Vector6d& xi)
   return T * D;
 }
 
+// Points per float block of the association sums (see associateRange).
+constexpr std::size_t kBlock = 32;
+
+// (R p, 1) and (g(p, T), 0) in local coordinates, as associateRange() and finalRange() both
+// compute them (so that C(T) of the final pass is Aligner::cost() to the bit).
+struct Transformer {
+  using A4 = Eigen::Array4f;
+  Transformer(const Eigen::Matrix3f& R, const Eigen::Vector3f& t)
+      : c0(R(0, 0), R(1, 0), R(2, 0), 0.f),
+        c1(R(0, 1), R(1, 1), R(2, 1), 0.f),
+        c2(R(0, 2), R(1, 2), R(2, 2), 0.f),
+        t4(t.x(), t.y(), t.z(), -1.f) {}
+  A4 rotated(const Eigen::Vector3f& p) const {
+    return ((c0 * p.x() + c1 * p.y()) + c2 * p.z()) + A4(0.f, 0.f, 0.f, 1.f);
+  }
+  A4 c0, c1, c2, t4;
+};
+
 Eigen::Isometry3d translated(const Eigen::Vector3d& shift, const Eigen::Isometry3d& T) {
   Eigen::Isometry3d out = T;
   out.translation() += shift;
@@ -137,7 +155,8 @@ void Aligner::associate(const VoxelGrid& grid, const Eigen::Isometry3d& T, doubl
     // Contiguous chunks, merged in chunk order: deterministic for a given thread count.
     std::vector<Association> parts(static_cast<std::size_t>(threads));
     std::vector<std::thread> workers;
-    const std::size_t chunk = (n + threads - 1) / threads;
+    // Chunks of whole float blocks: the same blocks as one thread's.
+    const std::size_t chunk = ((n + threads - 1) / threads + kBlock - 1) / kBlock * kBlock;
     for (int k = 1; k < threads; ++k) {
       workers.emplace_back([&, k]() {
         const std::size_t b = std::min(n, k * chunk), e = std::min(n, (k + 1) * chunk);
@@ -181,15 +200,33 @@ void Aligner::associateRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, 
   // The sums take r relative to t (r − t = R p − dist·n, no rounding of R p + t): an exact
   // double origin, the float t.
   out->sums = CorrespondenceSums(t.cast<double>());
-  // Accumulators in locals, not through `out` (which the compiler must assume aliases the
-  // lookup cache written in the loop, and so kept in memory).
+  // The sums of Algorithm 1 (Σ r, Σ p, Σ r pᵀ, |I|) as the outer product of ρ = (r − t, 1) with
+  // (p, 1), in four 4-lane float columns: column j += ρ·p_j (j < 3), column 3 += ρ; lanes 0-2 of
+  // columns 0-2 are Σ r pᵀ, their lane 3 Σ p, column 3 Σ r and |I|. Each point's products are
+  // rounded to float (relative 6e-8) and summed in float over blocks of kBlock points, then in
+  // double: 3 multiplications and 4 additions of 4 lanes a point instead of 24 double
+  // operations (the double sums were 40 % of the association time).
+  using A4 = Eigen::Array4f;
+  const Transformer tr(R, t);
+  const A4 xyz(1.f, 1.f, 1.f, 0.f);
+  A4 col[4] = {A4::Zero(), A4::Zero(), A4::Zero(), A4::Zero()};
+  Eigen::Array4d total[4] = {Eigen::Array4d::Zero(), Eigen::Array4d::Zero(), Eigen::Array4d::Zero(),
+                             Eigen::Array4d::Zero()};
+  auto flush = [&]() {
+    for (int j = 0; j < 4; ++j) {
+      total[j] += col[j].cast<double>();
+      col[j].setZero();
+    }
+  };
   double cost = 0.0;
-  std::size_t associated = 0, count = 0;
-  double sr[3] = {0, 0, 0}, sp[3] = {0, 0, 0}, srp[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};
+  std::size_t associated = 0;
   for (std::size_t i = begin; i < end; ++i) {
+    if (i % kBlock == 0) flush();  // blocks of the index: the same for any chunking (threads)
     const Eigen::Vector3f& p = selected_[i];
-    const Eigen::Vector3f a = R * p;
-    const Eigen::Vector3f q = a + t;  // g(p_i, T*)
+    const float p0 = p.x(), p1 = p.y(), p2 = p.z();
+    const A4 rho0 = tr.rotated(p);  // (R p, 1)
+    const A4 q4 = rho0 + tr.t4;     // (g(p_i, T*), 0)
+    const Eigen::Vector3f q(q4[0], q4[1], q4[2]);
     const Surfel* s = lookup(grid, q, i);
     if (s == nullptr) continue;  // v_i ∉ H: cost l² (eq. 2), added by associate()
     const float dist = s->normal.dot(q) - s->offset;
@@ -197,22 +234,22 @@ void Aligner::associateRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, 
     cost += d2;
     ++associated;
     if (d2 > gate2) continue;
-    const Eigen::Vector3f rl = a - dist * s->normal;  // closest point on the surfel (eq. 3), − t
-    const double r0 = rl.x(), r1 = rl.y(), r2 = rl.z();
-    const double p0 = p.x(), p1 = p.y(), p2 = p.z();
-    sr[0] += r0, sr[1] += r1, sr[2] += r2;
-    sp[0] += p0, sp[1] += p1, sp[2] += p2;
-    srp[0] += r0 * p0, srp[1] += r0 * p1, srp[2] += r0 * p2;
-    srp[3] += r1 * p0, srp[4] += r1 * p1, srp[5] += r1 * p2;
-    srp[6] += r2 * p0, srp[7] += r2 * p1, srp[8] += r2 * p2;
-    ++count;
+    // Closest point on the surfel (eq. 3), − t; lane 3 stays 1.
+    const A4 n4 = Eigen::Map<const A4>(s->normal.data()) * xyz;  // (n, 0)
+    const A4 rho = rho0 - dist * n4;
+    col[0] += rho * p0;
+    col[1] += rho * p1;
+    col[2] += rho * p2;
+    col[3] += rho;
   }
+  flush();
   CorrespondenceSums& S = out->sums;
-  S.sum_r = Eigen::Vector3d(sr[0], sr[1], sr[2]);
-  S.sum_p = Eigen::Vector3d(sp[0], sp[1], sp[2]);
-  for (int r = 0; r < 3; ++r)
-    for (int c = 0; c < 3; ++c) S.sum_rp(r, c) = srp[3 * r + c];
-  S.count = count;
+  for (int j = 0; j < 3; ++j) {
+    S.sum_rp.col(j) = total[j].head<3>().matrix();
+    S.sum_p(j) = total[j](3);
+  }
+  S.sum_r = total[3].head<3>().matrix();
+  S.count = static_cast<std::size_t>(total[3](3));
   out->associated = associated;
   out->cost = cost;  // without the l² of the unassociated points
 }
@@ -225,13 +262,15 @@ void Aligner::finalRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, std:
   const Eigen::Vector3f t = (T.translation() - grid.localOrigin()).cast<float>();
   // The upper triangle of H = Σ J Jᵀ, J = (a × n / L, n), in blocks: rr = Σ c cᵀ (c = a × n / L),
   // rt = Σ c nᵀ, tt = Σ n nᵀ.
+  const Transformer tr(R, t);
   double rr[6] = {0, 0, 0, 0, 0, 0}, rt[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0},
          tt[6] = {0, 0, 0, 0, 0, 0};
   double cost = 0.0;
   std::size_t associated = 0;
   for (std::size_t i = begin; i < end; ++i) {
-    const Eigen::Vector3f a = R * selected_[i];  // q − t
-    const Eigen::Vector3f q = a + t;
+    const Eigen::Array4f a4 = tr.rotated(selected_[i]), q4 = a4 + tr.t4;
+    const Eigen::Vector3f a(a4[0], a4[1], a4[2]);  // q − t
+    const Eigen::Vector3f q(q4[0], q4[1], q4[2]);
     const Surfel* s = lookup(grid, q, i);
     if (s == nullptr) continue;
     const float dist = s->normal.dot(q) - s->offset;

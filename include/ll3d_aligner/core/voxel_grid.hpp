@@ -53,6 +53,7 @@ struct Surfel {
   Eigen::Vector3f normal;
   float offset;
 };
+static_assert(sizeof(Surfel) == 4 * sizeof(float), "Aligner reads a Surfel as 4 floats");
 
 /// Moments of one voxel, in the grid frame (for tests, inspection and serialization).
 struct VoxelMoments {
