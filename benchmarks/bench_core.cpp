@@ -2,11 +2,13 @@
 // synthetic HDL-64-like drive. Prints figures; asserts nothing.
 // Usage: ll3d_bench_core [--repeats N] [--sweeps N] [--<param> value ...] (any core parameter
 // of config/aligner.yaml)
+#include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <iostream>
 #include <random>
 #include <string>
 #include <vector>
@@ -132,6 +134,7 @@ void runDrive(int n, const Config& cfg, bool open_stretch, bool hint) {
   double max_z = 0.0, max_tilt = 0.0, final_t = 0.0;
   int rejected = 0;
   Eigen::Isometry3d world_from_grid = Eigen::Isometry3d::Identity();
+  Eigen::Isometry3d prev_est = Eigen::Isometry3d::Identity();
   for (int k = 0; k < n; ++k) {
     const PointVector pts = sim::sweepPoints(sim::simulateSweep(
         d.scene, d.world_from_sensor[k], dp.lidar, 1000 + static_cast<unsigned>(k)));
@@ -158,6 +161,25 @@ void runDrive(int n, const Config& cfg, bool open_stretch, bool hint) {
     }
     const Eigen::Isometry3d est = world_from_grid * r.grid_from_cloud;
     const Eigen::Isometry3d& gt = d.world_from_sensor[k];
+    if (std::getenv("LL3D_TRACE") != nullptr && k > 0) {
+      // Per sweep: the step's length against the truth's, the prediction's, the degenerate
+      // directions kept at the prediction, the iterations.
+      const double step = (r.grid_from_cloud.translation() - prev_est.translation()).norm();
+      const double step_gt = (gt.translation() - d.world_from_sensor[k - 1].translation()).norm();
+      const double step_pred = (r.prediction.translation() - prev_est.translation()).norm();
+      std::printf(
+          "  trace %3d: step %.3f m, truth %.3f m, prediction %.3f m; %zu degenerate; %d it; "
+          "|I|/N %.2f; error %.3f m\n",
+          k, step, step_gt, step_pred, r.degenerate_directions.size(), r.alignment.iterations,
+          r.alignment.inlier_fraction, (est.translation() - gt.translation()).norm());
+      // H/N's eigenvalues (increasing) and its two weakest directions, ξ = (ω·L, τ).
+      const Eigen::SelfAdjointEigenSolver<Matrix6d> es(r.alignment.information);
+      const Eigen::IOFormat f(3, Eigen::DontAlignCols, " ", " ");
+      std::cout << "    H/N eigenvalues " << es.eigenvalues().transpose().format(f) << "; weakest "
+                << es.eigenvectors().col(0).transpose().format(f) << "; next "
+                << es.eigenvectors().col(1).transpose().format(f) << "\n";
+    }
+    prev_est = r.grid_from_cloud;
     max_z = std::max(max_z, std::abs(est.translation().z() - gt.translation().z()));
     const Eigen::Vector3d up_est = est.linear().transpose() * Eigen::Vector3d::UnitZ();
     const Eigen::Vector3d up_gt = gt.linear().transpose() * Eigen::Vector3d::UnitZ();
@@ -236,13 +258,15 @@ void runMicro(const std::vector<PointVector>& kitti, const Config& cfg) {
   // Insert: the last KITTI sweep into copies of a grid built from the others (the copy is not
   // timed), so that every round does the same work on a warm map.
   VoxelGrid base(cfg.grid);
-  for (std::size_t k = 0; k + 1 < kitti.size(); ++k) base.insert(kitti[k], Eigen::Isometry3d::Identity());
+  for (std::size_t k = 0; k + 1 < kitti.size(); ++k)
+    base.insert(kitti[k], Eigen::Isometry3d::Identity());
   std::vector<double> ins, refr;
   std::size_t refreshed = 0;
   for (int round = 0; round < 15; ++round) {
     VoxelGrid g = base;
     g.insert(kitti.back(), Eigen::Isometry3d::Identity());
-    ins.push_back(1e9 * g.lastInsertStats().insert_seconds / static_cast<double>(kitti.back().size()));
+    ins.push_back(1e9 * g.lastInsertStats().insert_seconds /
+                  static_cast<double>(kitti.back().size()));
     refr.push_back(1e3 * g.lastInsertStats().refresh_seconds);
     refreshed = g.lastInsertStats().refreshed;
   }
