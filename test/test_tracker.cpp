@@ -456,6 +456,191 @@ TEST_F(Drive, ZeroMaxStampGapCapsThePredictionAtThreeIntervals) {
   EXPECT_TRUE(sameGrid(before, tracker.grid()));
 }
 
+// A gap below max_stamp_gap but longer than 3 sweep intervals (sweeps dropped under overload):
+// 0.6 s at 10 m/s, 6 m. The constant velocity is extrapolated over the whole gap (capped at 3
+// intervals it would land 3 m short and be rejected), the sweep aligned coarse-to-fine on the same
+// grid with the usual gates; no reset, no time gap (the velocity stays known), and the next sweeps
+// are aligned fine from the mean velocity over the gap.
+TEST_F(Drive, GapOfSixSweepIntervalsIsPredictedOverTheWholeGap) {
+  Tracker tracker{GridParams(), AlignerParams(), TrackerParams()};
+  const Eigen::Isometry3d G = gridFromWorld();
+  for (int k = 0; k < 4; ++k) {
+    const SweepResult r = tracker.process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
+    ASSERT_EQ(r.status, k == 0 ? SweepResult::Status::kStarted : SweepResult::Status::kAligned)
+        << k << ": " << r.message;
+  }
+  const VoxelGrid before = tracker.grid();
+  const Eigen::Isometry3d last = tracker.lastPose();
+  const Eigen::Isometry3d expected = G * truth_[9];
+  const SweepResult r = tracker.process(sweeps_[9], 0.9, upInCloud(truth_[9]));
+  std::printf("0.6 s gap: %s (prediction %.3f m / %.3f deg off, |I|/N %.3f)\n", r.message.c_str(),
+              (r.prediction.translation() - expected.translation()).norm(),
+              rotationError(r.prediction, expected) / kDeg, r.alignment.inlier_fraction);
+  ASSERT_EQ(r.status, SweepResult::Status::kAligned) << r.message;
+  EXPECT_FALSE(r.time_gap);
+  EXPECT_FALSE(r.reset);
+  EXPECT_EQ(tracker.resets(), 0u);
+  EXPECT_EQ(r.message.rfind("stamp gap 0.6 s > 3 sweep intervals (3 x 0.1 s) without odometry: "
+                            "constant-velocity prediction over the whole gap: aligned from it "
+                            "fine and coarse-to-fine, kept the ",
+                            0),
+            0u)
+      << r.message;
+  // Over the whole gap: 6 m on, within decimetres of the truth (the cap would stop at 3 m).
+  EXPECT_NEAR((r.prediction.translation() - last.translation()).norm(), 6.0, 0.1);
+  EXPECT_LT((r.prediction.translation() - expected.translation()).norm(), 0.2);
+  EXPECT_LT(rotationError(r.prediction, expected), 0.2 * kDeg);
+  // Aligned on the old grid frame G; the grid is the old one plus this sweep, exactly.
+  EXPECT_LT((r.grid_from_cloud.translation() - expected.translation()).norm(), 0.03);
+  EXPECT_LT(rotationError(r.grid_from_cloud, expected), 0.1 * kDeg);
+  EXPECT_GT(r.inserted, 50000u);
+  EXPECT_TRUE(sameGrid(withSweep(before, sweeps_[9], r.grid_from_cloud), tracker.grid()));
+  for (int k = 10; k < 12; ++k) {
+    const SweepResult n = tracker.process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
+    ASSERT_EQ(n.status, SweepResult::Status::kAligned) << k << ": " << n.message;
+    EXPECT_TRUE(n.message.empty()) << k << ": " << n.message;
+    EXPECT_LT((n.grid_from_cloud.translation() - (G * truth_[k]).translation()).norm(), 0.03) << k;
+    EXPECT_LT(rotationError(n.grid_from_cloud, G * truth_[k]), 0.1 * kDeg) << k;
+  }
+  EXPECT_EQ(tracker.resets(), 0u);
+  EXPECT_EQ(tracker.sweepsRejected(), 0u);
+}
+
+// Why such a sweep is aligned coarse-to-fine too: a 0.9 s gap in which the vehicle braked
+// (3.7 m/s²: 1.5 m short of the constant-velocity prediction). Coarse-to-fine finds it; the fine
+// alignment alone, from the same prediction, stays where the street's ring aliasing holds it, over
+// a metre off (with an |I|/N and residual that the gates would not tell from a right pose); its
+// cost is higher, so the coarse-to-fine result is kept.
+TEST_F(Drive, SpeedChangeOverAGapBelowMaxStampGapIsFoundCoarseToFine) {
+  Tracker tracker{GridParams(), AlignerParams(), TrackerParams()};
+  for (int k = 0; k < 4; ++k) tracker.process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
+  const VoxelGrid before = tracker.grid();
+  // drivePose at 1.2 sweeps' time after sweep 3 would be the constant velocity; 1.5 m short.
+  Eigen::Isometry3d W = drivePose(12);
+  W.translation() -= 1.5 * (W.linear() * Eigen::Vector3d::UnitX());
+  const PointVector points = sweepAt(W, 70);
+  const Eigen::Isometry3d expected = gridFromWorld() * W;
+  const SweepResult r = tracker.process(points, 1.2, upInCloud(W));
+  std::printf("0.9 s gap, braked: %s (prediction %.3f m off)\n", r.message.c_str(),
+              (r.prediction.translation() - expected.translation()).norm());
+  EXPECT_FALSE(r.time_gap);
+  EXPECT_GT((r.prediction.translation() - expected.translation()).norm(), 1.3);
+  ASSERT_EQ(r.status, SweepResult::Status::kAligned) << r.message;
+  EXPECT_NE(r.message.find("kept the coarse-to-fine result (lower cost)"), std::string::npos)
+      << r.message;
+  EXPECT_LT((r.grid_from_cloud.translation() - expected.translation()).norm(), 0.03);
+  EXPECT_LT(rotationError(r.grid_from_cloud, expected), 0.1 * kDeg);
+  EXPECT_TRUE(sameGrid(withSweep(before, points, r.grid_from_cloud), tracker.grid()));
+  const AlignResult fine =
+      Aligner(AlignerParams()).align(before, points, r.prediction, upInCloud(W));
+  std::printf(
+      "  the fine alignment alone: %.3f m off, |I|/N %.3f, RMS %.3f m, converged %d, cost %.1f "
+      "(kept: %.1f)\n",
+      (fine.grid_from_cloud.translation() - expected.translation()).norm(), fine.inlier_fraction,
+      fine.residual_rms, fine.converged, fine.regularized_cost, r.alignment.regularized_cost);
+  EXPECT_GT((fine.grid_from_cloud.translation() - expected.translation()).norm(), 0.5);
+  EXPECT_GT(fine.regularized_cost, r.alignment.regularized_cost);
+}
+
+// Why the fine alignment is kept as a candidate: on the rostests' street (test_faults'
+// TimeJumpForwardIsBridgedOnTheSameGrid, replayed), after a 2.5 s gap bridged and 3 sweeps, a
+// 0.6 s gap at constant velocity: the prediction is 5 cm off, but coarse-to-fine diverges from it
+// (the x8 grid turns the sweep by tens of degrees even from the truth). The fine result, of lower
+// cost, is kept.
+TEST(RostestStreet, GapOfSixSweepIntervalsKeepsTheFineResultWhereCoarseToFineDiverges) {
+  const sim::Scene scene = sim::makeStructuredScene(1);
+  sim::LidarModel lidar;  // as ros_test_helpers.hpp's Drive
+  lidar.azimuth_step_deg = 0.35;
+  lidar.range_noise = 0.01;
+  auto W = [](int k) {  // test_faults' drivePose(k, true)
+    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+    T.translation() = Eigen::Vector3d(1.0 * k, 0.0, 1.8);
+    T.linear() = (Eigen::AngleAxisd(0.5 * kDeg * k, Eigen::Vector3d::UnitZ()) *
+                  Eigen::AngleAxisd(-1.5 * kDeg, Eigen::Vector3d::UnitY()) *
+                  Eigen::AngleAxisd(1.0 * kDeg, Eigen::Vector3d::UnitX()))
+                     .toRotationMatrix();
+    return T;
+  };
+  auto sweep = [&](int k, std::uint32_t seed) {
+    return sim::sweepPoints(sim::simulateSweep(scene, W(k), lidar, seed));
+  };
+  Tracker tracker{GridParams(), AlignerParams(), TrackerParams()};
+  Eigen::Isometry3d G = Eigen::Isometry3d::Identity();
+  G.linear() = levellingRotation(upInCloud(W(0))).toRotationMatrix();
+  G = G * W(0).inverse();
+  double t = 100.0;
+  struct Step {
+    int k;
+    double dt;
+    std::uint32_t seed;
+  };
+  const Step drive[] = {{0, 0.0, 600},  {1, 0.1, 601},  {2, 0.1, 602},
+                        {3, 0.1, 603},  {4, 0.1, 604},  {29, 2.5, 610},
+                        {30, 0.1, 621}, {31, 0.1, 622}, {32, 0.1, 623}};
+  for (const auto& [k, dt, seed] : drive) {
+    t += dt;
+    const SweepResult r = tracker.process(sweep(k, seed), t, upInCloud(W(k)));
+    ASSERT_NE(r.status, SweepResult::Status::kRejected) << k << ": " << r.message;
+    EXPECT_LT((r.grid_from_cloud.translation() - (G * W(k)).translation()).norm(), 0.03) << k;
+  }
+  const VoxelGrid before = tracker.grid();
+  const PointVector points = sweep(38, 630);
+  const Eigen::Isometry3d expected = G * W(38);
+  const SweepResult r = tracker.process(points, t + 0.6, upInCloud(W(38)));
+  std::printf("rostest street, 0.6 s gap: %s (prediction %.3f m off)\n", r.message.c_str(),
+              (r.prediction.translation() - expected.translation()).norm());
+  ASSERT_EQ(r.status, SweepResult::Status::kAligned) << r.message;
+  EXPECT_NE(r.message.find("kept the fine result (lower cost)"), std::string::npos) << r.message;
+  EXPECT_LT((r.prediction.translation() - expected.translation()).norm(), 0.1);
+  EXPECT_LT((r.grid_from_cloud.translation() - expected.translation()).norm(), 0.03);
+  EXPECT_LT(rotationError(r.grid_from_cloud, expected), 0.1 * kDeg);
+  EXPECT_EQ(tracker.resets(), 0u);
+  // The coarse-to-fine candidate alone, from the same prediction, diverged.
+  AlignerParams coarse_params;
+  coarse_params.gate_distance = 0.0;
+  Eigen::Isometry3d init = r.prediction;
+  for (int f = 8; f >= 2; f /= 2) {
+    init = Aligner(coarse_params)
+               .align(before.coarsened(f), points, init, upInCloud(W(38)))
+               .grid_from_cloud;
+  }
+  const AlignResult c2f = Aligner(AlignerParams()).align(before, points, init, upInCloud(W(38)));
+  std::printf("  coarse-to-fine alone: %.3f m off, |I|/N %.3f, cost %.1f (kept: %.1f)\n",
+              (c2f.grid_from_cloud.translation() - expected.translation()).norm(),
+              c2f.inlier_fraction, c2f.regularized_cost, r.alignment.regularized_cost);
+  EXPECT_GT((c2f.grid_from_cloud.translation() - expected.translation()).norm(), 1.0);
+}
+
+// A bad sweep after such a gap (the teleported one) is rejected: not inserted, dead-reckoned with
+// the velocity kept, no reset; the next sweep, 0.1 s later where the vehicle really is, is aligned.
+TEST_F(Drive, RejectedSweepAfterAGapBelowMaxStampGapKeepsTheMapAndTheVelocity) {
+  Tracker tracker{GridParams(), AlignerParams(), TrackerParams()};
+  for (int k = 0; k < 4; ++k) tracker.process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
+  const VoxelGrid before = tracker.grid();
+  const Eigen::Isometry3d last = tracker.lastPose();
+  Eigen::Isometry3d far = truth_[9];
+  far.translation() += Eigen::Vector3d(0.0, 20.0, 0.0);
+  far.linear() =
+      Eigen::AngleAxisd(30 * kDeg, Eigen::Vector3d::UnitZ()).toRotationMatrix() * far.linear();
+  const SweepResult bad = tracker.process(sweepAt(far, 71), 0.9, upInCloud(far));
+  std::printf("bad sweep after a 0.6 s gap: %s\n", bad.message.c_str());
+  ASSERT_EQ(bad.status, SweepResult::Status::kRejected) << bad.message;
+  EXPECT_FALSE(bad.time_gap);
+  EXPECT_FALSE(bad.reset);
+  EXPECT_EQ(bad.message.rfind("stamp gap 0.6 s > 3 sweep intervals", 0), 0u) << bad.message;
+  EXPECT_NE(bad.message.find("; rejected: "), std::string::npos) << bad.message;
+  EXPECT_TRUE(bad.grid_from_cloud.isApprox(bad.prediction, 1e-12));
+  EXPECT_NEAR((bad.prediction.translation() - last.translation()).norm(), 6.0, 0.1);
+  EXPECT_EQ(bad.inserted, 0u);
+  EXPECT_TRUE(sameGrid(before, tracker.grid()));
+  const SweepResult next = tracker.process(sweeps_[10], 1.0, upInCloud(truth_[10]));
+  ASSERT_EQ(next.status, SweepResult::Status::kAligned) << next.message;
+  EXPECT_LT(
+      (next.grid_from_cloud.translation() - (gridFromWorld() * truth_[10]).translation()).norm(),
+      0.03);
+  EXPECT_EQ(tracker.resets(), 0u);
+}
+
 // With odometry over a gap there is no time gap: the hint is the prediction; aligned as usual.
 TEST_F(Drive, LongForwardGapWithOdometryIsAlignedFromTheHint) {
   Tracker odo{GridParams(), AlignerParams(), TrackerParams()};

@@ -3,6 +3,7 @@
 #include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <cmath>
+#include <iomanip>
 #include <sstream>
 
 namespace ll3d_aligner {
@@ -60,18 +61,19 @@ void Tracker::reset() {
 }
 
 Eigen::Isometry3d Tracker::predict(double stamp, const std::optional<Eigen::Isometry3d>& hint,
-                                   bool gap) const {
+                                   bool whole_gap) const {
   if (hint && hint->matrix().allFinite()) return last_pose_ * *hint;
   const double dt = stamp - last_stamp_;
   if (last_increment_dt_ <= 0.0 || !(dt > 0.0)) return last_pose_;
-  if (!gap) {
-    // Constant velocity, scaled to this sweep's interval (capped: without the gap handling a long
-    // gap is no reason to fly).
+  if (!whole_gap) {
+    // Constant velocity, scaled to this sweep's interval (capped: the cap binds only without the
+    // gap handling, max_stamp_gap 0, where a long gap is no reason to fly).
     const double f = std::min(dt / last_increment_dt_, 3.0);
     return last_pose_ * scaleIncrement(last_increment_, f);
   }
-  // Over a forward gap (TrackerParams::max_stamp_gap): the whole gap up to the horizon, no farther
-  // than the grid reaches and at most half a turn (scaleIncrement's angle would wrap beyond π).
+  // Over a gap longer than 3 sweep intervals (TrackerParams::max_stamp_gap): the whole gap up to
+  // the horizon, no farther than the grid reaches and at most half a turn (scaleIncrement's angle
+  // would wrap beyond π).
   double f = std::min(dt, kGapHorizon * params_.max_stamp_gap) / last_increment_dt_;
   const double distance = last_increment_.translation().norm();
   const double angle = Eigen::AngleAxisd(last_increment_.linear()).angle();
@@ -100,6 +102,8 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   // Widening of the gates relative to the recent sweeps (1, or g over a forward gap:
   // TrackerParams::max_stamp_gap).
   double gate_factor = 1.0;
+  // A gap longer than 3 sweep intervals, within max_stamp_gap, without a hint.
+  bool long_interval = false;
   std::string gap_message;
   if (started_ && stamp < last_stamp_) {
     std::ostringstream m;
@@ -123,6 +127,17 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
       << " (gates widened x" << gate_factor << ")";
     gap_message = m.str();
     out.message = gap_message;
+  } else if (started_ && params_.max_stamp_gap > 0.0 && !hint_ok && last_increment_dt_ > 0.0 &&
+             stamp - last_stamp_ > 3.0 * last_increment_dt_) {
+    // The velocity is still known (it changes little within max_stamp_gap), but a capped
+    // prediction would land short; the gates stay (g = gap / max_stamp_gap <= 1). The message is
+    // completed once it is aligned.
+    long_interval = true;
+    std::ostringstream m;
+    m << std::setprecision(3) << "stamp gap " << (stamp - last_stamp_)
+      << " s > 3 sweep intervals (3 x " << last_increment_dt_
+      << " s) without odometry: constant-velocity prediction over the whole gap";
+    gap_message = m.str();
   }
   const bool up_ok = up && up->allFinite() && up->norm() > 1e-9;
   if (!started_) {
@@ -143,10 +158,13 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     out.grid_from_cloud = out.prediction = T;
     return out;
   }
-  out.prediction = predict(stamp, hint, out.time_gap);
+  const bool whole_gap = out.time_gap || long_interval;
+  out.prediction = predict(stamp, hint, whole_gap);
   const std::optional<Eigen::Vector3d> gravity = up_ok ? up : std::optional<Eigen::Vector3d>();
   Eigen::Isometry3d init = out.prediction;
-  if (!have_velocity_ && !hint_ok && params_.coarse_levels > 0) {
+  const bool coarse_to_fine =
+      (!have_velocity_ || long_interval) && !hint_ok && params_.coarse_levels > 0;
+  if (coarse_to_fine) {
     AlignerParams coarse_params = aligner_params_;
     coarse_params.gate_distance = 0.0;  // the gate is a fine-scale refinement
     Aligner coarse_aligner(coarse_params);
@@ -155,6 +173,21 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     }
   }
   out.alignment = aligner_.align(grid_, points, init, gravity);
+  if (long_interval) {
+    std::string how = ": aligned from it";
+    if (coarse_to_fine) {
+      // Both from the prediction: the fine alignment alone (right when the velocity held, but
+      // caught by the street's aliasing from a metre off) and coarse-to-fine (which finds such a
+      // pose, but can also diverge from a right one); the lower cost (what both minimise) wins.
+      AlignResult direct = aligner_.align(grid_, points, out.prediction, gravity);
+      const bool fine_kept = direct.regularized_cost <= out.alignment.regularized_cost;
+      if (fine_kept) out.alignment = std::move(direct);
+      how += std::string(" fine and coarse-to-fine, kept ") +
+             (fine_kept ? "the fine result" : "the coarse-to-fine result") + " (lower cost)";
+    }
+    gap_message += how;
+    out.message = gap_message;
+  }
   const AlignResult& a = out.alignment;
   Eigen::Isometry3d estimate = a.grid_from_cloud;
   if (params_.degeneracy_threshold > 0.0 && a.num_associated > 0) {
@@ -220,7 +253,7 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   if (rejected) {
     // Quality gate: the map is not touched; dead-reckon on the prediction.
     out.status = SweepResult::Status::kRejected;
-    out.message = out.time_gap ? gap_message + "; rejected: " + why.str() : why.str();
+    out.message = whole_gap ? gap_message + "; rejected: " + why.str() : why.str();
     out.grid_from_cloud = out.prediction;
     ++rejected_;
     if (++consecutive_failures_ >= params_.max_consecutive_failures) {
@@ -246,7 +279,7 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     out.inserted = grid_.insert(points, estimate);
   }
   // (A rejected sweep over a gap keeps the velocity: its prediction may have been bounded.)
-  if (dt > 0.0 && !(rejected && out.time_gap)) {
+  if (dt > 0.0 && !(rejected && whole_gap)) {
     last_increment_ = last_pose_.inverse() * out.grid_from_cloud;
     last_increment_dt_ = dt;
   }

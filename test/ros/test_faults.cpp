@@ -342,12 +342,21 @@ TEST_F(FaultsTest, TimeJumpForwardIsBridgedOnTheSameGrid) {
     const Eigen::Isometry3d Wj = drivePose(kSweeps + 24 + j, true);
     sweepAndCheck(Wj, nextStamp(), 620 + j, true, G * Wj, "after the gap " + std::to_string(j));
   }
-  // A gap below max_stamp_gap (0.3 s: three sweep intervals, the constant-velocity prediction's
-  // cap) is no time gap: the prediction bridges it.
-  g_next_stamp += ros::Duration(0.2);
-  const Eigen::Isometry3d Wg = drivePose(kSweeps + 24 + 3 + 3, true);
-  sweepAndCheck(Wg, nextStamp(), 630, true, G * Wg, "after a 0.3 s gap");
+  // A gap below max_stamp_gap but longer than 3 sweep intervals (0.6 s, 6 m: capped at 3
+  // intervals the prediction would land 3 m short) is no time gap: predicted over the whole gap,
+  // aligned from there fine and coarse-to-fine (here coarse-to-fine diverges: the fine result,
+  // of lower cost, is kept; test_tracker's RostestStreet replays this), the gates as usual.
+  g_next_stamp += ros::Duration(0.5);
+  const Eigen::Isometry3d Wg = drivePose(kSweeps + 24 + 3 + 6, true);
+  sweepAndCheck(Wg, nextStamp(), 630, true, G * Wg, "after a 0.6 s gap");
   waitProcessed(kSweeps + 5);
+  EXPECT_EQ(diag_.get("last sweep")
+                .rfind("aligned: stamp gap 0.6 s > 3 sweep intervals (3 x 0.1 s) without "
+                       "odometry: constant-velocity prediction over the whole gap: aligned from "
+                       "it fine and coarse-to-fine, kept the ",
+                       0),
+            0u)
+      << diag_.get("last sweep");
   EXPECT_EQ(delta("time gaps bridged"), 1);
   EXPECT_EQ(delta("resets (time jump)"), 0);
   EXPECT_EQ(delta("resets"), 0);

@@ -44,10 +44,10 @@ struct TrackerParams {
   /// motion hint (a sensor dropout, sweeps the nodelet dropped under overload, a paused bag) keeps
   /// the grid; its velocity is treated as unknown (SweepResult::time_gap):
   /// - prediction: the last constant velocity extrapolated over the whole gap Δt (not capped at 3
-  ///   sweep intervals as within max_stamp_gap), but over at most kGapHorizon·max_stamp_gap, to at
-  ///   most the grid's half_extent_xy and at most half a turn: beyond those the extrapolation
-  ///   leaves the map (nothing the alignment could check) or wraps the rotation, and a clock jump
-  ///   of hours would fly kilometres;
+  ///   sweep intervals), but over at most kGapHorizon·max_stamp_gap, to at most the grid's
+  ///   half_extent_xy and at most half a turn: beyond those the extrapolation leaves the map
+  ///   (nothing the alignment could check) or wraps the rotation, and a clock jump of hours would
+  ///   fly kilometres;
   /// - alignment: coarse-to-fine (coarse_levels) from that prediction;
   /// - the gates relative to the recent sweeps are widened by
   ///   g = min(Δt, kGapHorizon·max_stamp_gap) / max_stamp_gap ≥ 1: the jump gate to
@@ -61,8 +61,37 @@ struct TrackerParams {
   ///   and counts towards max_consecutive_failures as any other;
   /// - the sweeps after it are aligned coarse-to-fine too, predicted from the mean velocity over
   ///   the gap, until one within max_stamp_gap of its predecessor is accepted (a new velocity).
+  /// A shorter gap that is still longer than 3 of the last sweep intervals (Δt > 3·δt, δt the
+  /// last accepted interval: sweeps dropped under overload, a 0.6 s gap at 10 Hz) without a motion
+  /// hint. In one line: any forward gap > 3 sweep intervals without a hint is predicted over the
+  /// whole gap and aligned coarse-to-fine from it; below max_stamp_gap the fine alignment from the
+  /// prediction competes (the lower cost wins), the velocity stays known and the gates are not
+  /// widened. In detail, for Δt in (3·δt, max_stamp_gap]:
+  /// - prediction: the constant velocity over the whole gap, bounded as above (no cap at 3
+  ///   intervals: at 10 m/s a 0.6 s gap capped lands 3 m short; over the whole gap test_tracker's
+  ///   street predicts 0.07 m off at 0.6 s, 0.19 m at 1 s);
+  /// - alignment: twice from the prediction, fine alone and coarse-to-fine (coarse_levels), the
+  ///   result of lower AlignResult::regularized_cost (what both minimise) kept (fine alone when
+  ///   coarse_levels is 0). Measured (test_tracker): from 1–1.9 m off along the street (braking
+  ///   at 3.7 m/s² for 0.9 s is 1.5 m) the fine alignment alone stays 0.7–1.9 m off, often
+  ///   "converged" at |I|/N 0.69–0.75 against a recent 0.84 and an RMS of 0.04 m, i.e. passing
+  ///   every gate, where coarse-to-fine finds the pose (3–7 mm) from up to 1.5 m; but on the
+  ///   rostests' street coarse-to-fine diverged (10 m off, |I|/N 0.01) from a prediction 5 cm
+  ///   off, which the fine alignment gets right. In every case measured where one of the two was
+  ///   right, it had the lower cost. Cost: one fine alignment more than coarse-to-fine (~2 ms
+  ///   next to ~9 ms there), on such sweeps only;
+  /// - gates: not widened. The same g = Δt / max_stamp_gap is ≤ 1 here, so the gates are
+  ///   continuous at max_stamp_gap and never narrower for a longer gap (a factor relative to the
+  ///   3-interval horizon would be ×3.3 just below max_stamp_gap and ×1 just above it); the
+  ///   gate's 2 m is ½aΔt² of 4 m/s² over 1 s, and the right poses kept |I|/N ≥ 0.92 of the
+  ///   recent mean up to 1 s, so a wider gate would only pass more of the aliases above;
+  /// - velocity: known (SweepResult::time_gap stays false): an accepted sweep gives the mean
+  ///   velocity over the gap and the next sweep is aligned as usual from it; a rejected one is
+  ///   dead-reckoned with its velocity kept, as any rejected sweep. SweepResult::message names the
+  ///   gap and which result was kept.
   /// A stamp going backwards always resets the grid; a repeated stamp is skipped.
-  /// 0 disables the gap handling (every prediction is then capped at 3 sweep intervals).
+  /// 0 disables the gap handling of both kinds (every prediction is then capped at 3 sweep
+  /// intervals).
   double max_stamp_gap = 1.0;
 };
 
@@ -136,9 +165,10 @@ class Tracker {
   std::uint64_t resets() const { return resets_; }
 
  private:
-  /// `gap`: over a forward gap > max_stamp_gap without a hint (see TrackerParams::max_stamp_gap).
+  /// `whole_gap`: over a forward gap > 3 sweep intervals (or > max_stamp_gap) without a hint,
+  /// extrapolated over the whole gap (see TrackerParams::max_stamp_gap); otherwise capped at 3.
   Eigen::Isometry3d predict(double stamp, const std::optional<Eigen::Isometry3d>& hint,
-                            bool gap) const;
+                            bool whole_gap) const;
 
   GridParams grid_params_;
   AlignerParams aligner_params_;
