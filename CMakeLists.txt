@@ -124,9 +124,9 @@ if(CATKIN_ENABLE_TESTING)
     LL3D_ALIGN_BAG="$<TARGET_FILE:ll3d_align_bag>"
     LL3D_KITTI_TO_BAG="$<TARGET_FILE:ll3d_kitti_to_bag>"
     LL3D_REPORT="${CMAKE_CURRENT_SOURCE_DIR}/scripts/ll3d_accuracy_report"
-    LL3D_CONFIG="${CMAKE_CURRENT_SOURCE_DIR}/config/aligner.yaml"
-    LL3D_SHARED_DATA_DIR="${CMAKE_CURRENT_SOURCE_DIR}/../shared/data")
-  ll3d_add_gtest(test_tools)
+    LL3D_CONFIG="${CMAKE_CURRENT_SOURCE_DIR}/config/aligner.yaml")
+  # The shared data's directory comes from io::sharedDataDir() (ll3d_aligner_sim; LL3D_DATA_DIR).
+  ll3d_add_gtest(test_tools ll3d_aligner_sim)
   target_compile_definitions(test_tools PRIVATE ${LL3D_TOOL_DEFS})
   add_dependencies(test_tools ll3d_simulate_drive ll3d_align_bag ll3d_kitti_to_bag)
   target_compile_definitions(test_kitti PRIVATE ${LL3D_TOOL_DEFS})

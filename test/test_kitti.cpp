@@ -1,5 +1,7 @@
-// Real HDL-64E sweeps (KITTI 00, ../shared/data/kitti_00_scans): consecutive steps of the aligner
-// agree with an independent registration (PCL's GICP) run here.
+// Real HDL-64E sweeps (KITTI 00, io::sharedDataDir()/kitti_00_scans: ../shared/data, or
+// $LL3D_DATA_DIR when set): consecutive steps of the aligner agree with an independent
+// registration (PCL's GICP) run here. Without the data the tests are skipped, saying where they
+// looked.
 #include <gtest/gtest.h>
 
 #include <pcl/filters/voxel_grid.h>
@@ -72,7 +74,16 @@ std::vector<PointVector> loadSweeps() {
   return sweeps;
 }
 
-TEST(Kitti, ConsecutiveStepsAgreeWithGicp) {
+// Skips the test when the scans are not there (the path looked at and LL3D_DATA_DIR named).
+class Kitti : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    const std::string missing = io::missingSharedData("kitti_00_scans");
+    if (!missing.empty()) GTEST_SKIP() << missing;
+  }
+};
+
+TEST_F(Kitti, ConsecutiveStepsAgreeWithGicp) {
   const std::vector<PointVector> sweeps = loadSweeps();
   for (const PointVector& s : sweeps) ASSERT_GT(s.size(), 100000u);
   VoxelGrid grid;
@@ -106,7 +117,7 @@ TEST(Kitti, ConsecutiveStepsAgreeWithGicp) {
 
 // The offline tool on the real scans (converted to a bag by ll3d_kitti_to_bag): a 6-pose
 // trajectory whose steps agree with GICP like the core's do.
-TEST(Kitti, OfflineToolTrajectoryAgreesWithGicp) {
+TEST_F(Kitti, OfflineToolTrajectoryAgreesWithGicp) {
   const std::vector<PointVector> sweeps = loadSweeps();
   char tmpl[] = "/tmp/ll3d_kitti_XXXXXX";
   const std::string dir = mkdtemp(tmpl);

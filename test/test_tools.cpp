@@ -8,6 +8,8 @@
 #include <limits>
 #include <string>
 
+#include "ll3d_aligner/io/kitti_bin.hpp"
+
 namespace {
 
 const std::string kTmp = [] {
@@ -73,11 +75,16 @@ TEST(Tools, ClearErrorsForBadInput) {
   EXPECT_EQ(run(std::string(LL3D_ALIGN_BAG) + " /nonexistent.bag --out " + kTmp + "/x.tum", &out),
             1);
   EXPECT_NE(out.find("cannot open bag"), std::string::npos) << out;
+  EXPECT_EQ(run(std::string(LL3D_KITTI_TO_BAG) + " /nonexistent " + kTmp + "/y.bag", &out), 1);
+  EXPECT_EQ(run(std::string(LL3D_ALIGN_BAG), &out), 2);  // usage
+  // The rest on a bag of the real KITTI scans (io::sharedDataDir(), LL3D_DATA_DIR).
+  const std::string missing = ll3d_aligner::io::missingSharedData("kitti_00_scans");
+  if (!missing.empty()) GTEST_SKIP() << missing;
   const std::string bag = kTmp + "/kitti.bag";
-  ASSERT_EQ(
-      run(std::string(LL3D_KITTI_TO_BAG) + " " + LL3D_SHARED_DATA_DIR + "/kitti_00_scans " + bag,
-          &out),
-      0)
+  ASSERT_EQ(run(std::string(LL3D_KITTI_TO_BAG) + " " + ll3d_aligner::io::sharedDataDir() +
+                    "/kitti_00_scans " + bag,
+                &out),
+            0)
       << out;
   EXPECT_EQ(run(std::string(LL3D_ALIGN_BAG) + " " + bag + " --topic /nope --out " + kTmp + "/x.tum",
                 &out),
@@ -94,6 +101,4 @@ TEST(Tools, ClearErrorsForBadInput) {
           &out),
       1);
   EXPECT_NE(out.find("unknown parameter"), std::string::npos) << out;
-  EXPECT_EQ(run(std::string(LL3D_KITTI_TO_BAG) + " /nonexistent " + kTmp + "/y.bag", &out), 1);
-  EXPECT_EQ(run(std::string(LL3D_ALIGN_BAG), &out), 2);  // usage
 }

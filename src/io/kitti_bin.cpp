@@ -1,6 +1,7 @@
 #include "ll3d_aligner/io/kitti_bin.hpp"
 
 #include <cstdlib>
+#include <filesystem>
 #include <fstream>
 #include <vector>
 
@@ -40,6 +41,18 @@ std::string sharedDataDir() {
 #else
   return "../shared/data";
 #endif
+}
+
+std::string missingSharedData(const std::string& subdir) {
+  const std::string path = sharedDataDir() + "/" + subdir;
+  std::error_code ec;
+  if (std::filesystem::is_directory(path, ec)) return "";
+  const char* env = std::getenv("LL3D_DATA_DIR");
+  const bool from_env = env != nullptr && *env != '\0';
+  return "no shared data: '" + path + "' is not a directory (" +
+         (from_env ? std::string("LL3D_DATA_DIR=") + env
+                   : std::string("the build-time default; LL3D_DATA_DIR is not set")) +
+         "); set LL3D_DATA_DIR to the directory holding " + subdir + "/";
 }
 
 }  // namespace io

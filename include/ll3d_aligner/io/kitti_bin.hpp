@@ -14,8 +14,13 @@ namespace io {
 std::string readKittiBin(const std::string& path, PointVector* points,
                          std::vector<float>* intensity = nullptr);
 
-/// ../shared/data as configured at build time, or $LL3D_DATA_DIR when set.
+/// The directory holding the shared data sets (kitti_00_scans/, ...): $LL3D_DATA_DIR when set
+/// and non-empty, else ../shared/data next to the source tree as configured at build time.
 std::string sharedDataDir();
+
+/// "" when sharedDataDir()/`subdir` is a directory; else a message naming the path looked at,
+/// where it came from and LL3D_DATA_DIR (for a test to skip with, GTEST_SKIP() << message).
+std::string missingSharedData(const std::string& subdir);
 
 }  // namespace io
 }  // namespace ll3d_aligner
