@@ -12,7 +12,8 @@ nodelet manager sampled every 0.5 s from /proc/PID/status. Reported:
     minus the arrival time of the first /clock >= S (rosbag play --hz 1000 runs the clock up to
     a message's time, then publishes the message: the metaspin's publication, +- 1 ms);
   - the nodelet's own "latency p50/p99 [s]" (ROS time = sim time: rate x wall);
-  - peak and final RSS of the manager, RSS after the first 10 % of the play.
+  - peak and final RSS of the manager, RSS after the first 10 % of the play;
+  - the nodelet's counters: sweeps aligned / rejected, resets (all; time jump), time gaps bridged.
 Usage: benchmarks/overload.py --ws WS [--bag B] [--rates 1 5 20] [--md OUT.md]
 """
 import argparse
@@ -241,6 +242,8 @@ def run_rate(rate, bag, ws, env, monitor, workdir, n_bag):
             "aligned": diag.get("sweeps aligned"),
             "rejected": diag.get("sweeps rejected"),
             "resets": diag.get("resets"),
+            "resets_time_jump": diag.get("resets (time jump)"),
+            "time_gaps_bridged": diag.get("time gaps bridged"),
             "tf_out": len(tfs),
             "lat_wall_p50_ms": 1e3 * quantile(lat, 0.5),
             "lat_wall_p99_ms": 1e3 * quantile(lat, 0.99),
@@ -317,8 +320,9 @@ def main():
             json.dump(results, f, indent=1)
     print("| -r | play wall [s] | bag / received / processed / dropped (busy) / tf out | "
           "latency wall p50 / p99 / max [ms] | nodelet latency p50 / p99 [sim s] | "
-          "RSS start / peak / end [MiB] | load 1 min before / after |")
-    print("|---|---|---|---|---|---|---|")
+          "RSS start / peak / end [MiB] | aligned / rejected / resets / time gaps bridged | "
+          "load 1 min before / after |")
+    print("|---|---|---|---|---|---|---|---|")
     for x in results:
         if x["clock_msgs"] < 10:
             # Seen at -r 20: rosbag play, far behind its schedule, published (almost) no /clock;
@@ -331,7 +335,8 @@ def main():
               f"{x['lat_wall_p50_ms']:.0f} / {x['lat_wall_p99_ms']:.0f} / "
               f"{x['lat_wall_max_ms']:.0f} | {x['diag_latency_p50_s']} / "
               f"{x['diag_latency_p99_s']} | {x['rss_before_mib']:.1f} / {x['rss_peak_mib']:.1f}"
-              f" / {x['rss_end_mib']:.1f} | {x['load_before'][0]:.2f} / "
+              f" / {x['rss_end_mib']:.1f} | {x['aligned']} / {x['rejected']} / {x['resets']} / "
+              f"{x['time_gaps_bridged']} | {x['load_before'][0]:.2f} / "
               f"{x['load_after'][0]:.2f} |")
 
 
