@@ -36,7 +36,7 @@ require_convergence: true      # quality gate: reject sweeps stopped by max_iter
 coarse_levels: 3               # coarse-to-fine start on grids coarsened by 2^L..2 when no velocity [levels] (0..4; 0 = off)
 degeneracy_threshold: 0.005    # directions with information eigenvalue (H/N) below this follow the prediction [-] (0..1; 0 = off)
 max_consecutive_failures: 10   # rejected sweeps in a row before the grid is rebuilt [count] (>= 1)
-max_stamp_gap: 1.0             # a longer forward stamp gap without odometry keeps the grid: velocity unknown, coarse-to-fine from the prediction over the gap, jump and relative-inlier gates widened x gap/max_stamp_gap (<= x10) [s] (>= 0; 0 = off: prediction capped at 3 intervals)
+max_stamp_gap: 1.0             # a longer forward stamp gap without odometry keeps the grid: velocity unknown, coarse-to-fine from the prediction over the gap, jump and relative-inlier gates widened x gap/max_stamp_gap (<= x10); a gap of > 3 sweep intervals below it is also predicted over the whole gap (fine and coarse-to-fine, lower cost kept) [s] (>= 0; 0 = off: prediction capped at 3 intervals)
 
 # ---- ROS (RosSettings) ----
 grid_frame: grid               # frame of the grid; tf parent this node publishes [frame id]
