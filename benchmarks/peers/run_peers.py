@@ -34,7 +34,10 @@ HERE = os.path.join(ROOT, "benchmarks", "peers")
 CACHE = os.path.join(ROOT, ".cache")
 OUT = os.path.join(CACHE, "bench")
 VENV = os.path.join(CACHE, "peers-venv")
-KITTI_DIR = os.path.normpath(os.path.join(ROOT, "..", "shared", "data", "kitti_00_scans"))
+# The shared data directory, as the tests find it: $LL3D_DATA_DIR, else ../shared/data.
+KITTI_DIR = os.path.join(
+    os.environ.get("LL3D_DATA_DIR") or os.path.normpath(os.path.join(ROOT, "..", "shared", "data")),
+    "kitti_00_scans")
 # The peers' versions measured here; pinned so that a rerun measures the same code.
 PIP_PACKAGES = ["kiss-icp==1.3.0", "small_gicp==1.0.1"]
 # One run per algorithm forms the consensus on the real sweeps (the 2-thread runs repeat them).
