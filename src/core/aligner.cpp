@@ -64,6 +64,25 @@ struct Transformer {
   A4 c0, c1, c2, t4;
 };
 
+// Runs range(begin, end, &part) over [0, n) in `threads` contiguous chunks (whole multiples of
+// `align` points, the last one shorter), one thread per chunk after the first, which runs here;
+// the parts in chunk order (deterministic for a given thread count).
+template <class Part, class Range>
+std::vector<Part> inChunks(std::size_t n, int threads, std::size_t align, const Range& range) {
+  std::vector<Part> parts(static_cast<std::size_t>(threads));
+  const std::size_t chunk = ((n + threads - 1) / threads + align - 1) / align * align;
+  std::vector<std::thread> workers;
+  for (int k = 1; k < threads; ++k) {
+    workers.emplace_back([&, k]() {
+      range(std::min(n, k * chunk), std::min(n, (k + 1) * chunk),
+            &parts[static_cast<std::size_t>(k)]);
+    });
+  }
+  range(0, std::min(n, chunk), &parts[0]);
+  for (std::thread& w : workers) w.join();
+  return parts;
+}
+
 Eigen::Isometry3d translated(const Eigen::Vector3d& shift, const Eigen::Isometry3d& T) {
   Eigen::Isometry3d out = T;
   out.translation() += shift;
@@ -144,27 +163,23 @@ std::size_t Aligner::orderCoarseFirst() {
   return coarse;
 }
 
-void Aligner::associate(const VoxelGrid& grid, const Eigen::Isometry3d& T, double gate,
-                        std::size_t n, Association* out) const {
+int Aligner::threadsFor(std::size_t n) const {
   // A thread is started per pass (~70 µs here): worth it only for large subsets (measured:
   // 10k points, 2 threads 3.6 → 5.3 ms a sweep; 124k points 110 → 88 ms).
-  const int threads = n >= 20000 ? std::max(1, params_.threads) : 1;
+  return n >= 20000 ? std::max(1, params_.threads) : 1;
+}
+
+void Aligner::associate(const VoxelGrid& grid, const Eigen::Isometry3d& T, double gate,
+                        std::size_t n, Association* out) const {
+  const int threads = threadsFor(n);
   if (threads == 1) {
-    associateRange(grid, T, gate, 0, n, out);
+    associateRange(grid, T, gate, 0, n, out);  // no allocation: this runs every ICP step
   } else {
-    // Contiguous chunks, merged in chunk order: deterministic for a given thread count.
-    std::vector<Association> parts(static_cast<std::size_t>(threads));
-    std::vector<std::thread> workers;
     // Chunks of whole float blocks: the same blocks as one thread's.
-    const std::size_t chunk = ((n + threads - 1) / threads + kBlock - 1) / kBlock * kBlock;
-    for (int k = 1; k < threads; ++k) {
-      workers.emplace_back([&, k]() {
-        const std::size_t b = std::min(n, k * chunk), e = std::min(n, (k + 1) * chunk);
-        associateRange(grid, T, gate, b, e, &parts[static_cast<std::size_t>(k)]);
-      });
-    }
-    associateRange(grid, T, gate, 0, std::min(n, chunk), &parts[0]);
-    for (std::thread& w : workers) w.join();
+    const std::vector<Association> parts = inChunks<Association>(
+        n, threads, kBlock, [&](std::size_t b, std::size_t e, Association* a) {
+          associateRange(grid, T, gate, b, e, a);
+        });
     *out = parts[0];
     for (std::size_t k = 1; k < parts.size(); ++k) {
       out->sums.merge(parts[k].sums);
@@ -300,18 +315,9 @@ void Aligner::finalRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, std:
 
 Aligner::Final Aligner::finalPass(const VoxelGrid& grid, const Eigen::Isometry3d& T) const {
   const std::size_t n = selected_.size();
-  const int threads = n >= 20000 ? std::max(1, params_.threads) : 1;  // as in associate()
-  std::vector<Final> parts(static_cast<std::size_t>(threads));
-  std::vector<std::thread> workers;
-  const std::size_t chunk = (n + threads - 1) / threads;
-  for (int k = 1; k < threads; ++k) {
-    workers.emplace_back([&, k]() {
-      const std::size_t b = std::min(n, k * chunk), e = std::min(n, (k + 1) * chunk);
-      finalRange(grid, T, b, e, &parts[static_cast<std::size_t>(k)]);
-    });
-  }
-  finalRange(grid, T, 0, std::min(n, chunk), &parts[0]);
-  for (std::thread& w : workers) w.join();
+  const std::vector<Final> parts = inChunks<Final>(
+      n, threadsFor(n), 1,
+      [&](std::size_t b, std::size_t e, Final* f) { finalRange(grid, T, b, e, f); });
   Final out = parts[0];
   for (std::size_t k = 1; k < parts.size(); ++k) {
     out.cost += parts[k].cost;

@@ -110,6 +110,7 @@ class Aligner {
     Matrix6d information = Matrix6d::Zero();
   };
   Final finalPass(const VoxelGrid& grid, const Eigen::Isometry3d& T) const;
+  int threadsFor(std::size_t n) const;  // threads for a pass over n points
   void finalRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, std::size_t begin,
                   std::size_t end, Final* out) const;
   void associateRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, double gate,
