@@ -47,6 +47,15 @@ double rotationError(const Eigen::Isometry3d& a, const Eigen::Isometry3d& b) {
   return Eigen::AngleAxisd(a.linear() * b.linear().transpose()).angle();
 }
 
+// The tolerance of the gap tests: < 3 cm and < 0.1° from the truth.
+::testing::AssertionResult within3cmAnd0p1Deg(const Eigen::Isometry3d& got,
+                                              const Eigen::Isometry3d& want) {
+  const double dt = (got.translation() - want.translation()).norm();
+  const double dr = rotationError(got, want);
+  if (dt < 0.03 && dr < 0.1 * kDeg) return ::testing::AssertionSuccess();
+  return ::testing::AssertionFailure() << dt << " m and " << dr / kDeg << " deg off";
+}
+
 bool sameGrid(const VoxelGrid& a, const VoxelGrid& b) {
   const auto va = a.allVoxels(), vb = b.allVoxels();
   if (va.size() != vb.size()) return false;
@@ -249,8 +258,7 @@ TEST_F(Drive, LongForwardGapAtConstantVelocityIsBridgedOnTheSameGrid) {
   EXPECT_LT((r.prediction.translation() - expected.translation()).norm(), 2.0);
   EXPECT_LT(rotationError(r.prediction, expected), 2.0 * kDeg);
   // Aligned on the old grid frame G (a reset would have put the sweep at a new grid's origin).
-  EXPECT_LT((r.grid_from_cloud.translation() - expected.translation()).norm(), 0.03);
-  EXPECT_LT(rotationError(r.grid_from_cloud, expected), 0.1 * kDeg);
+  EXPECT_TRUE(within3cmAnd0p1Deg(r.grid_from_cloud, expected));
   EXPECT_GT(r.inserted, 50000u);
   // The grid is the old one plus this sweep, exactly; of the old voxels only those the box left
   // behind (it follows the vehicle) are gone.
@@ -315,8 +323,7 @@ TEST_F(Gap, SpeedChangeWithinTheWidenedGateIsAligned) {
   const Eigen::Isometry3d expected = gridFromWorld() * W;
   EXPECT_GT((r.prediction.translation() - expected.translation()).norm(), 2.5);
   ASSERT_EQ(r.status, SweepResult::Status::kAligned) << r.message;
-  EXPECT_LT((r.grid_from_cloud.translation() - expected.translation()).norm(), 0.03);
-  EXPECT_LT(rotationError(r.grid_from_cloud, expected), 0.1 * kDeg);
+  EXPECT_TRUE(within3cmAnd0p1Deg(r.grid_from_cloud, expected));
   EXPECT_TRUE(sameGrid(withSweep(before_, points, r.grid_from_cloud), tracker_.grid()));
 }
 
@@ -328,8 +335,7 @@ TEST_F(Gap, HeadingChangeWithinTheWidenedGateIsAligned) {
   const Eigen::Isometry3d expected = gridFromWorld() * W;
   EXPECT_GT(rotationError(r.prediction, expected), 0.17);
   ASSERT_EQ(r.status, SweepResult::Status::kAligned) << r.message;
-  EXPECT_LT((r.grid_from_cloud.translation() - expected.translation()).norm(), 0.03);
-  EXPECT_LT(rotationError(r.grid_from_cloud, expected), 0.1 * kDeg);
+  EXPECT_TRUE(within3cmAnd0p1Deg(r.grid_from_cloud, expected));
   EXPECT_TRUE(sameGrid(withSweep(before_, points, r.grid_from_cloud), tracker_.grid()));
 }
 
@@ -491,8 +497,7 @@ TEST_F(Drive, GapOfSixSweepIntervalsIsPredictedOverTheWholeGap) {
   EXPECT_LT((r.prediction.translation() - expected.translation()).norm(), 0.2);
   EXPECT_LT(rotationError(r.prediction, expected), 0.2 * kDeg);
   // Aligned on the old grid frame G; the grid is the old one plus this sweep, exactly.
-  EXPECT_LT((r.grid_from_cloud.translation() - expected.translation()).norm(), 0.03);
-  EXPECT_LT(rotationError(r.grid_from_cloud, expected), 0.1 * kDeg);
+  EXPECT_TRUE(within3cmAnd0p1Deg(r.grid_from_cloud, expected));
   EXPECT_GT(r.inserted, 50000u);
   EXPECT_TRUE(sameGrid(withSweep(before, sweeps_[9], r.grid_from_cloud), tracker.grid()));
   for (int k = 10; k < 12; ++k) {
@@ -528,8 +533,7 @@ TEST_F(Drive, SpeedChangeOverAGapBelowMaxStampGapIsFoundCoarseToFine) {
   ASSERT_EQ(r.status, SweepResult::Status::kAligned) << r.message;
   EXPECT_NE(r.message.find("kept the coarse-to-fine result (lower cost)"), std::string::npos)
       << r.message;
-  EXPECT_LT((r.grid_from_cloud.translation() - expected.translation()).norm(), 0.03);
-  EXPECT_LT(rotationError(r.grid_from_cloud, expected), 0.1 * kDeg);
+  EXPECT_TRUE(within3cmAnd0p1Deg(r.grid_from_cloud, expected));
   EXPECT_TRUE(sameGrid(withSweep(before, points, r.grid_from_cloud), tracker.grid()));
   const AlignResult fine =
       Aligner(AlignerParams()).align(before, points, r.prediction, upInCloud(W));
@@ -592,8 +596,7 @@ TEST(RostestStreet, GapOfSixSweepIntervalsKeepsTheFineResultWhereCoarseToFineDiv
   ASSERT_EQ(r.status, SweepResult::Status::kAligned) << r.message;
   EXPECT_NE(r.message.find("kept the fine result (lower cost)"), std::string::npos) << r.message;
   EXPECT_LT((r.prediction.translation() - expected.translation()).norm(), 0.1);
-  EXPECT_LT((r.grid_from_cloud.translation() - expected.translation()).norm(), 0.03);
-  EXPECT_LT(rotationError(r.grid_from_cloud, expected), 0.1 * kDeg);
+  EXPECT_TRUE(within3cmAnd0p1Deg(r.grid_from_cloud, expected));
   EXPECT_EQ(tracker.resets(), 0u);
   // The coarse-to-fine candidate alone, from the same prediction, diverged.
   AlignerParams coarse_params;
