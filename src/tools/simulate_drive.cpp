@@ -1,9 +1,11 @@
-// ll3d_simulate_drive: writes the built-in sample drive as a ROS 1 bag (/metaspin, /tf from
-// local_utm to the sensor) and its ground truth as a TUM file. Deterministic for a seed.
+// ll3d_simulate_drive: writes a built-in sample drive as a ROS 1 bag (/metaspin, /tf from
+// local_utm to the sensor) and its ground truth as a TUM file (optionally the truth label of every
+// return). Deterministic for a seed; the effects of sim::DriveParams are options.
 #include <rosbag/bag.h>
 #include <tf2_msgs/TFMessage.h>
 
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
@@ -21,8 +23,22 @@ namespace {
 void usage() {
   std::fprintf(
       stderr,
-      "usage: ll3d_simulate_drive --bag OUT.bag --truth OUT.tum [--sweeps N (300)] "
-      "[--seed S (1)] [--frame velodyne] [--gravity-frame local_utm] [--no-open-stretch]\n");
+      "usage: ll3d_simulate_drive --bag OUT.bag --truth OUT.tum [--drive NAME (default)]\n"
+      "         [--sweeps N] [--seed S (1)] [--frame velodyne] [--gravity-frame local_utm]\n"
+      "         [--no-open-stretch] [--movers N] [--vegetation none|low|medium|high]\n"
+      "         [--beam-calibration-error] [--open-field L] [--motion-distortion]\n"
+      "         [--speed V] [--start-speed V] [--drop-every K] [--gaps] [--prior-noise]\n"
+      "         [--labels OUT.labels]\n"
+      "  --drive NAME: one of the named drives (%s); the options after it change it.\n"
+      "  Stamps and the truth are the start of each spin; with --motion-distortion each column\n"
+      "  fires at stamp + its 'time' field, its points in the sensor frame of that instant.\n"
+      "  OUT.labels: per published sweep, float64 stamp, uint32 n, then n uint8 labels (0 static,\n"
+      "  1 ground, 2 mover, 3 vegetation) in the order of the cloud's points (little-endian).\n",
+      [] {
+        static std::string names;
+        for (const std::string& n : sim::driveNames()) names += (names.empty() ? "" : ", ") + n;
+        return names.c_str();
+      }());
 }
 
 geometry_msgs::TransformStamped tfMsg(const Eigen::Isometry3d& T, double stamp,
@@ -46,8 +62,13 @@ Eigen::Isometry3d interpolate(const Eigen::Isometry3d& a, const Eigen::Isometry3
 }  // namespace
 
 int main(int argc, char** argv) {
-  std::string bag_path, truth_path, frame = "velodyne", gravity_frame = "local_utm";
+  std::string bag_path, truth_path, labels_path, frame = "velodyne", gravity_frame = "local_utm";
   sim::DriveParams dp;
+  auto number = [](const std::string& v, double* out) {
+    char* end = nullptr;
+    *out = std::strtod(v.c_str(), &end);
+    return end != v.c_str() && *end == '\0' && std::isfinite(*out);
+  };
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto next = [&]() -> std::string {
@@ -71,10 +92,57 @@ int main(int argc, char** argv) {
       gravity_frame = next();
     else if (a == "--no-open-stretch")
       dp.open_stretch = false;
-    else {
+    else if (a == "--drive") {
+      const std::string name = next();
+      if (!sim::namedDrive(name, &dp)) {
+        std::fprintf(stderr, "ll3d_simulate_drive: unknown drive '%s'\n", name.c_str());
+        usage();
+        return 2;
+      }
+    } else if (a == "--vegetation") {
+      const std::string v = next();
+      if (v == "none")
+        dp.vegetation = sim::VegetationLevel::kNone;
+      else if (v == "low")
+        dp.vegetation = sim::VegetationLevel::kLow;
+      else if (v == "medium")
+        dp.vegetation = sim::VegetationLevel::kMedium;
+      else if (v == "high")
+        dp.vegetation = sim::VegetationLevel::kHigh;
+      else {
+        usage();
+        return 2;
+      }
+    } else if (a == "--beam-calibration-error")
+      dp.beam_calibration_error = true;
+    else if (a == "--motion-distortion")
+      dp.motion_distortion = true;
+    else if (a == "--gaps")
+      dp.gaps = true;
+    else if (a == "--prior-noise")
+      dp.prior_noise = true;
+    else if (a == "--labels")
+      labels_path = next();
+    else if (a == "--movers" || a == "--open-field" || a == "--speed" || a == "--start-speed" ||
+             a == "--drop-every") {
+      double v = 0.0;
+      if (!number(next(), &v) || v < 0.0 || v > 1e6) {
+        std::fprintf(stderr, "ll3d_simulate_drive: %s needs a number >= 0\n", a.c_str());
+        return 2;
+      }
+      if (a == "--movers") dp.movers = static_cast<int>(v);
+      if (a == "--open-field") dp.open_field = v;
+      if (a == "--speed") dp.speed = v;
+      if (a == "--start-speed") dp.start_speed = v;
+      if (a == "--drop-every") dp.drop_every = static_cast<int>(v);
+    } else {
       usage();
       return 2;
     }
+  }
+  if (dp.speed <= 0.0) {
+    std::fprintf(stderr, "ll3d_simulate_drive: --speed must be > 0\n");
+    return 2;
   }
   if (bag_path.empty() || truth_path.empty() || dp.sweeps < 2) {
     usage();
@@ -98,6 +166,15 @@ int main(int argc, char** argv) {
   truth << "# stamp tx ty tz qx qy qz qw   (" << gravity_frame << "_from_" << frame
         << ", ground truth of the sample drive, seed " << dp.seed << ")\n";
   truth.precision(9);
+  std::ofstream labels;
+  if (!labels_path.empty()) {
+    labels.open(labels_path, std::ios::binary);
+    if (!labels) {
+      std::fprintf(stderr, "ll3d_simulate_drive: cannot write '%s'\n", labels_path.c_str());
+      return 1;
+    }
+  }
+  std::size_t counts[4] = {0, 0, 0, 0}, written = 0;
   // Sweeps are cast two at a time (2 cores) and written in order.
   const int n = dp.sweeps;
   std::vector<std::vector<sim::SimPoint>> batch(2);
@@ -105,42 +182,68 @@ int main(int argc, char** argv) {
     std::vector<std::thread> workers;
     for (int j = 0; j < 2 && k + j < n; ++j) {
       workers.emplace_back([&, j]() {
-        batch[j] = sim::simulateSweep(d.scene, d.world_from_sensor[k + j], dp.lidar,
-                                      dp.seed * 100003u + static_cast<std::uint32_t>(k + j));
+        if (d.published[static_cast<std::size_t>(k + j)]) {
+          batch[j] = sim::simulateDriveSweep(d, k + j);
+        } else {
+          batch[j].clear();
+        }
       });
     }
     for (auto& w : workers) w.join();
     for (int j = 0; j < 2 && k + j < n; ++j) {
       const int i = k + j;
       const double stamp = d.stamps[i];
-      sensor_msgs::PointCloud2 cloud;
-      tools::simCloud(batch[j], &cloud);
-      cloud.header.stamp = ros::Time(stamp);
-      cloud.header.frame_id = frame;
-      cloud.header.seq = static_cast<std::uint32_t>(i);
-      // The INS-like reference at the sweep's stamp and half-way to the next (20 Hz).
+      // The INS-like reference at the sweep's stamp and half-way to the next (20 Hz), also for
+      // sweeps missing from the bag.
       tf2_msgs::TFMessage tf;
       tf.transforms.push_back(tfMsg(d.reported[i], stamp, gravity_frame, frame));
       bag.write("/tf", ros::Time(stamp), tf);
-      bag.write("/metaspin", ros::Time(stamp), cloud);
+      if (d.published[static_cast<std::size_t>(i)]) {
+        ++written;
+        sensor_msgs::PointCloud2 cloud;
+        tools::simCloud(batch[j], &cloud);
+        cloud.header.stamp = ros::Time(stamp);
+        cloud.header.frame_id = frame;
+        cloud.header.seq = static_cast<std::uint32_t>(i);
+        bag.write("/metaspin", ros::Time(stamp), cloud);
+        if (labels.is_open()) {
+          const std::uint32_t np = static_cast<std::uint32_t>(batch[j].size());
+          std::vector<std::uint8_t> l(np);
+          for (std::uint32_t q = 0; q < np; ++q)
+            l[q] = static_cast<std::uint8_t>(batch[j][q].label);
+          labels.write(reinterpret_cast<const char*>(&stamp), sizeof(stamp));
+          labels.write(reinterpret_cast<const char*>(&np), sizeof(np));
+          labels.write(reinterpret_cast<const char*>(l.data()), static_cast<std::streamsize>(np));
+        }
+        for (const sim::SimPoint& sp : batch[j]) ++counts[static_cast<int>(sp.label) & 3];
+        const Eigen::Isometry3d& T = d.world_from_sensor[i];
+        const Eigen::Quaterniond q(T.linear());
+        truth << stamp << ' ' << T.translation().x() << ' ' << T.translation().y() << ' '
+              << T.translation().z() << ' ' << q.x() << ' ' << q.y() << ' ' << q.z() << ' ' << q.w()
+              << '\n';
+      }
       if (i + 1 < n) {
         tf2_msgs::TFMessage mid;
         mid.transforms.push_back(tfMsg(interpolate(d.reported[i], d.reported[i + 1], 0.5),
                                        0.5 * (stamp + d.stamps[i + 1]), gravity_frame, frame));
         bag.write("/tf", ros::Time(0.5 * (stamp + d.stamps[i + 1])), mid);
       }
-      const Eigen::Isometry3d& T = d.world_from_sensor[i];
-      const Eigen::Quaterniond q(T.linear());
-      truth << stamp << ' ' << T.translation().x() << ' ' << T.translation().y() << ' '
-            << T.translation().z() << ' ' << q.x() << ' ' << q.y() << ' ' << q.z() << ' ' << q.w()
-            << '\n';
     }
     if ((k + 2) % 20 == 0 || k + 2 >= n)
       std::fprintf(stderr, "ll3d_simulate_drive: %d/%d sweeps\n", std::min(k + 2, n), n);
   }
   bag.close();
   const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  std::fprintf(stderr, "\nll3d_simulate_drive: %d sweeps, %.0f m, in %.1f s -> %s, %s\n", n,
-               d.length, s, bag_path.c_str(), truth_path.c_str());
+  const double all = std::max<double>(1.0, counts[0] + counts[1] + counts[2] + counts[3]);
+  std::fprintf(stderr,
+               "\nll3d_simulate_drive: %zu of %d sweeps written, %.0f m, in %.1f s -> %s, %s\n"
+               "  returns: static %.1f %%, ground %.1f %%, movers %.1f %%, vegetation %.1f %%\n",
+               written, n, d.length, s, bag_path.c_str(), truth_path.c_str(),
+               100.0 * counts[0] / all, 100.0 * counts[1] / all, 100.0 * counts[2] / all,
+               100.0 * counts[3] / all);
+  if (labels.is_open() && !labels) {
+    std::fprintf(stderr, "ll3d_simulate_drive: writing '%s' failed\n", labels_path.c_str());
+    return 1;
+  }
   return 0;
 }
