@@ -32,6 +32,7 @@ add_library(ll3d_aligner_core STATIC
   src/core/closed_form.cpp
   src/core/voxel_grid.cpp
   src/core/aligner.cpp
+  src/core/motion_model.cpp
   src/core/tracker.cpp
   src/core/params.cpp
   src/core/map_io.cpp)

@@ -170,7 +170,7 @@ void runDrive(int n, const Config& cfg, bool open_stretch, bool hint) {
       std::printf(
           "  trace %3d: step %.3f m, truth %.3f m, prediction %.3f m; %zu degenerate; %d it; "
           "|I|/N %.2f; error %.3f m\n",
-          k, step, step_gt, step_pred, r.degenerate_directions.size(), r.alignment.iterations,
+          k, step, step_gt, step_pred, r.weak_directions.size(), r.alignment.iterations,
           r.alignment.inlier_fraction, (est.translation() - gt.translation()).norm());
       // H/N's eigenvalues (increasing) and its two weakest directions, ξ = (ω·L, τ).
       const Eigen::SelfAdjointEigenSolver<Matrix6d> es(r.alignment.information);

@@ -27,16 +27,26 @@ subsample_seed: 1              # seed of the deterministic alignment subset [-] 
 threads: 1                     # threads for the association passes [count] (1..16)
 
 # ---- per-sweep pipeline (TrackerParams) ----
-min_inlier_fraction: 0.3       # quality gate: |I|/N below this is not inserted [-] (0..1)
-min_relative_inlier_fraction: 0.7  # quality gate: |I|/N below this fraction of the running mean of accepted sweeps [-] (0..1)
-max_residual_rms: 0.15         # quality gate: RMS point-to-surfel distance of the associated points [m] (> 0)
-max_jump_translation: 2.0      # quality gate: max distance from the prediction [m] (> 0)
-max_jump_rotation: 0.17        # quality gate: max rotation from the prediction [rad] (0..pi)
-require_convergence: true      # quality gate: reject sweeps stopped by max_iterations [bool]
-coarse_levels: 3               # coarse-to-fine start on grids coarsened by 2^L..2 when no velocity [levels] (0..4; 0 = off)
-degeneracy_threshold: 0.005    # directions with information eigenvalue (H/N) below this follow the prediction [-] (0..1; 0 = off)
-max_consecutive_failures: 10   # rejected sweeps in a row before the grid is rebuilt [count] (>= 1)
-max_stamp_gap: 1.0             # a longer forward stamp gap without odometry keeps the grid: velocity unknown, coarse-to-fine from the prediction over the gap, jump and relative-inlier gates widened x gap/max_stamp_gap (<= x10); a gap of > 3 sweep intervals below it is also predicted over the whole gap (fine and coarse-to-fine, lower cost kept) [s] (>= 0; 0 = off: prediction capped at 3 intervals)
+acceleration_noise: 2.0          # motion model: sigma of the acceleration along the cloud's x axis [m/s^2] (0.001..100)
+lateral_acceleration_noise: 0.5  # ... along y and z [m/s^2] (0.001..100)
+angular_acceleration_noise: 0.5  # ... angular [rad/s^2] (0.0001..100)
+lateral_velocity_sigma: 0.5      # vehicle kinematics: velocity along the cloud's y and z is 0 within this [m/s] (0..100; 0 = off)
+max_speed: 30.0                  # fastest speed tried when the motion is unknown (start, reset) [m/s] (0..100)
+alignment_effective_points: 100.0  # alignment as a measurement: effectively independent points [count] (1..1e7)
+alignment_bias: 0.0015           # ... bias along a direction of unit curvature (H/N eigenvalue) [m] (0..1)
+alignment_min_sigma: 0.01        # ... floor of the residual sigma [m] (0.0001..1)
+odom_velocity_sigma: 0.3         # odometry hint: sigma of its velocity [m/s] (0.0001..100)
+odom_angular_velocity_sigma: 0.02  # odometry hint: sigma of its angular velocity [rad/s] (0.00001..10)
+fine_search_sigma: 0.15          # above this predicted position sigma the sweep is aligned coarse-to-fine [m] (0..100)
+coarse_levels: 3                 # coarse-to-fine levels at most (grids coarsened by 2..2^L) [levels] (0..4; 0 = off)
+innovation_gate: 30.0            # reject alignments whose squared Mahalanobis distance from the prediction exceeds this [chi^2, 6 dof] (1..1e6)
+min_inlier_fraction: 0.3         # quality gate: |I|/N below this is not inserted [-] (0..1)
+min_relative_inlier_fraction: 0.7  # quality gate: |I|/N below this fraction of the recent sweeps' [-] (0..1)
+max_residual_rms: 0.15           # quality gate: RMS point-to-surfel distance of the associated points [m] (> 0)
+max_gravity_angle: 0.5236        # refuse a gravity direction further than this from the grid's up [rad] (0..pi)
+max_consecutive_failures: 10     # rejected sweeps in a row before the grid is rebuilt at the dead-reckoned pose [count] (1..100000)
+max_stamp_gap: 1.0               # a longer forward stamp gap is believed when the next sweep follows it [s] (0..3600; 0 = always)
+restart_sweeps: 3                # this many sweeps in a row stamped before the last one restart the grid [count] (1..1000)
 
 # ---- ROS (RosSettings) ----
 grid_frame: grid               # frame of the grid; tf parent this node publishes [frame id]

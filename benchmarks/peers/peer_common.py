@@ -1,6 +1,7 @@
 """What the Python peers (run_kiss_icp.py, run_small_gicp.py) share: reading the sweeps that
-dump_bag.py wrote, and writing the outputs that run_peers.py reads. Plain numpy, no ROS, so that
-it runs in the peers' venv.
+dump_bag.py wrote (SWEEPS_DIR/NNNNNN.npy, stamps.npy, and time/NNNNNN.npy with the per-point
+times when the bag had them), and writing the outputs that run_peers.py reads. Plain numpy, no
+ROS, so that it runs in the peers' venv.
 
 Outputs of a peer run, all in OUT_PREFIX*:
   OUT_PREFIX.tum        'stamp tx ty tz qx qy qz qw' per sweep, world_from_cloud, first sweep at
@@ -26,6 +27,24 @@ def sweep_files(sweeps_dir, max_sweeps=None):
     if max_sweeps is not None and max_sweeps >= 0:
         files = files[:max_sweeps]
     return files, stamps
+
+
+def time_files(sweeps_dir, files):
+    """The per-point time files (s after the sweep's stamp) of `files`, in the same order."""
+    out = [os.path.join(sweeps_dir, "time", os.path.basename(f)) for f in files]
+    missing = [f for f in out if not os.path.exists(f)]
+    if missing:
+        raise SystemExit(f"{sweeps_dir}: no per-point times ({missing[0]}): the bag's sweeps have no "
+                         "'time' field, or dump_bag.py predates them")
+    return out
+
+
+def load_times(path, n):
+    """Per-point times of a sweep of n points, float64 (what KISS-ICP's own readers pass)."""
+    t = np.ascontiguousarray(np.load(path), dtype=np.float64).ravel()
+    if len(t) != n:
+        raise SystemExit(f"{path}: {len(t)} times for {n} points")
+    return t
 
 
 def load_sweep(path):

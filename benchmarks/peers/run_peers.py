@@ -3,18 +3,43 @@
 would pick instead (KISS-ICP, small_gicp, PCL's point-to-plane ICP / GICP / NDT), each run as its
 users run it, one after the other, on the very same sweeps, in one invocation on this machine.
 
-Inputs: the simulated sample drive (300 sweeps with ground truth; generated once and cached as
-`./run demo` does) and the real KITTI sweeps in ../shared/data/kitti_00_scans (no ground truth:
-each system's steps are compared with the consensus of the peers). The bags are dumped once to
-.npy (dump_bag.py) for the peers; ll3d_aligner reads the bags with its own tool, ll3d_align_bag.
+Inputs: the simulated drives named by --drives (default `default,hard,hard-raw`; ground truth for
+each), and the real KITTI sweeps in ../shared/data/kitti_00_scans (no ground truth: each system's
+steps are compared with the consensus of the peers). A drive is generated once by
+`ll3d_simulate_drive --drive NAME` and cached as .cache/drive_NAME.bag / drive_NAME_truth.tum,
+except `default`, which is cached as `./run demo` caches it (.cache/drive_seed1_300.bag and
+drive_seed1_300_truth.tum; --sweeps changes its length, and only its). The named drives (see
+`ll3d_simulate_drive --help`): default (300 sweeps: a town with a hill, turns and an open
+stretch), hard (400 sweeps: that route with traffic, high vegetation, beam calibration error and
+a 150 m open field), hard-raw (hard with raw, motion-distorted sweeps), hard-short, raw,
+standstill, cold-start-10, cold-start-20, drops, gnss, traffic, vegetation, calibration, field.
+The bags are dumped once to .npy (dump_bag.py) for the peers; ll3d_aligner reads the bags with
+its own tool, ll3d_align_bag.
 
-Per system: median and p95 ms per sweep (timed inside each system's own loop around its per-sweep
-call, i.e. registration + map update, without file reading), sweeps/s at the median, sweeps/s end
-to end (reading included), peak RSS of its process, threads; accuracy on the drive from
-scripts/ll3d_accuracy_report; ratios against KISS-ICP from the same run. Outputs: tables on the
-terminal, .cache/bench/peers.md, .cache/bench/peers.png, .cache/bench/peers.json.
+Systems: ll3d_aligner with 1 and 2 threads on every drive and on KITTI, and on every simulated
+drive also without gravity (points only) and with the INS motion hint (--odom-frame local_utm);
+KISS-ICP and small_gicp with 1 and 2 threads and the three PCL peers everywhere. Raw drives (the
+name is `raw` or ends in `-raw`): each point fired at stamp + its `time` field during the spin;
+KISS-ICP then runs with its deskew on, fed those per-point times, and its poses are stamped at the
+instant it deskews to (see run_kiss_icp.py); small_gicp and PCL have no deskew and take the raw
+sweeps as they are.
+
+Per system and drive: median and p95 ms per sweep (timed inside each system's own loop around its
+per-sweep call, i.e. registration + map update, without file reading), sweeps/s at the median,
+sweeps/s end to end (reading included), peak RSS of its process, threads; accuracy on each
+simulated drive from scripts/ll3d_accuracy_report; ratios against KISS-ICP on the same drive from
+the same run. Outputs: a speed and an accuracy table per simulated drive and the KITTI table on
+the terminal and in .cache/bench/peers.md, .cache/bench/peers.png (a row of panels per drive),
+.cache/bench/peers.json (all figures).
+
+--max-sweeps N (a smoke test) gives every system the first N sweeps of each simulated drive (not
+of KITTI): the peers read only the first N dumped sweeps, ll3d_aligner a bag of the first N sweeps
+and the tf up to them (dump_bag.py --trim, written for the run and removed after it, ~3 MB a
+sweep), so that every system is timed and scored on the same sweeps; the accuracy is against the
+truth up to the Nth sweep.
 
 Usage: /usr/bin/python3 benchmarks/peers/run_peers.py --ws WS [options]   (`./run bench [options]`)
+e.g.   ./run bench --drives default,hard-raw --max-sweeps 30 --only ours_t1,kiss_t1
 """
 import argparse
 import json
@@ -108,14 +133,55 @@ def tail(path, n=15):
 # inputs
 
 
-def ensure_drive(bin_dir, sweeps):
-    """The sample drive, cached exactly as `./run demo` caches it."""
-    bag = os.path.join(CACHE, f"drive_seed1_{sweeps}.bag")
-    truth = os.path.join(CACHE, f"drive_seed1_{sweeps}_truth.tum")
+DEFAULT_DRIVES = "default,hard,hard-raw"
+# What each named drive is (ll3d_aligner/sim/drive.hpp), for the table titles.
+DRIVE_TEXT = {
+    "default": "town, hill, turns, open stretch",
+    "hard": "traffic, high vegetation, beam calibration error, 150 m open field",
+    "hard-raw": "hard, raw motion-distorted sweeps",
+    "hard-short": "the first 200 sweeps of hard",
+    "raw": "default, raw motion-distorted sweeps",
+    "standstill": "default from standstill",
+    "cold-start-10": "default started at 10 m/s",
+    "cold-start-20": "default started at 20 m/s",
+    "drops": "default, every 2nd sweep dropped and random gaps",
+    "gnss": "default with a poor GNSS-like prior",
+    "traffic": "default with moving traffic",
+    "vegetation": "default with high vegetation",
+    "calibration": "default with beam calibration error",
+    "field": "default with a 150 m open field",
+}
+
+
+def is_raw(name):
+    """Raw drives: motion-distorted sweeps, each point at stamp + its `time` field."""
+    return name == "raw" or name.endswith("-raw")
+
+
+def drive_names(bin_dir):
+    """The names ll3d_simulate_drive knows (from its usage text), or None when it does not say."""
+    r = subprocess.run([os.path.join(bin_dir, "ll3d_simulate_drive"), "--help"], capture_output=True,
+                       text=True)
+    m = re.search(r"named drives \(([^)]*)\)", r.stdout + r.stderr)
+    return [n.strip() for n in m.group(1).split(",")] if m else None
+
+
+def drive_files(name, sweeps):
+    """The cached bag and truth of a drive: `default` as `./run demo` caches it."""
+    stem = f"drive_seed1_{sweeps}" if name == "default" else f"drive_{name}"
+    return os.path.join(CACHE, stem + ".bag"), os.path.join(CACHE, stem + "_truth.tum")
+
+
+def ensure_drive(bin_dir, name, sweeps):
+    """A simulated drive, generated once and cached (bag, truth)."""
+    bag, truth = drive_files(name, sweeps)
     if not all(os.path.exists(p) and os.path.getsize(p) > 0 for p in (bag, truth)):
-        log(f"generating the sample drive ({sweeps} sweeps, ~1 min, cached in {CACHE})")
+        extra = ["--sweeps", str(sweeps)] if name == "default" else ["--drive", name]
+        log(f"generating the simulated drive {name} ({' '.join(extra)}: 1-2 min and ~1 GB, "
+            f"cached in {CACHE})")
         subprocess.run([os.path.join(bin_dir, "ll3d_simulate_drive"), "--bag", bag + ".tmp",
-                        "--truth", truth, "--sweeps", str(sweeps)], check=True)
+                        "--truth", truth + ".tmp"] + extra, check=True)
+        os.replace(truth + ".tmp", truth)
         os.replace(bag + ".tmp", bag)
     return bag, truth
 
@@ -130,10 +196,31 @@ def ensure_kitti_bag(bin_dir):
     return bag, len(bins)
 
 
-def dump(bag, out_dir):
-    subprocess.run(["/usr/bin/python3", os.path.join(HERE, "dump_bag.py"), bag, out_dir], check=True,
-                   stdout=subprocess.DEVNULL)
-    return out_dir
+def dump(bag, out_dir, max_sweeps=-1):
+    """The sweeps of a bag as .npy (dump_bag.py, cached); returns the directory and its info.json."""
+    subprocess.run(["/usr/bin/python3", os.path.join(HERE, "dump_bag.py"), bag, out_dir,
+                    "--max-sweeps", str(max_sweeps)], check=True, stdout=subprocess.DEVNULL)
+    with open(os.path.join(out_dir, "info.json")) as fh:
+        info = json.load(fh)
+    return out_dir, info
+
+
+def trim_bag(bag, n, out):
+    """The first n sweeps of a bag and its tf up to them, for ll3d_align_bag (--max-sweeps)."""
+    subprocess.run(["/usr/bin/python3", os.path.join(HERE, "dump_bag.py"), "--trim", str(n), bag, out],
+                   check=True, stdout=subprocess.DEVNULL)
+    return out
+
+
+def trim_truth(src, dst, last_stamp):
+    """The truth up to the last sweep measured (by stamp: a drive's truth may hold dropped sweeps)."""
+    with open(src) as f, open(dst, "w") as g:
+        for line in f:
+            v = line.split()
+            if v and not v[0].startswith("#") and float(v[0]) > last_stamp + 1e-3:
+                break
+            g.write(line)
+    return dst
 
 
 def ensure_venv():
@@ -308,51 +395,72 @@ OURS_RE = re.compile(r"(\d+) sweeps in ([\d.]+) s \(([\d.]+) sweeps/s\); per swe
 
 
 def systems(args, bin_dir, venv_py, pcl_bin):
-    """(key, label, threads, datasets, command(dataset) -> argv, kind, note)."""
+    """(key, label, threads, datasets, command(dataset, prefix) -> argv, kind, note): datasets is a
+    subset of ("sim", "kitti"); label and note are strings or functions of the dataset."""
     cfg = os.path.join(ROOT, "config", "aligner.yaml")
     s = []
 
+    def capped(d):  # the option that gives a peer the first d["n"] sweeps, when it is needed
+        return ["--max-sweeps", str(d["n"])] if d.get("limited") else []
+
+    def no_deskew(note):
+        return lambda d: note + ("; raw drives: it has no deskew, so the raw sweeps as they are"
+                                 if d.get("raw") else "")
+
     def ours(key, label, threads, datasets, extra, note):
         def cmd(d, prefix):
-            return [os.path.join(bin_dir, "ll3d_align_bag"), d["bag"], "--out", prefix + ".tum",
-                    "--params", cfg, "--set", f"threads={threads}", "--quiet"] + extra
+            return [os.path.join(bin_dir, "ll3d_align_bag"), d.get("ours_bag") or d["bag"], "--out",
+                    prefix + ".tum", "--params", cfg, "--set", f"threads={threads}", "--quiet"] + extra
         s.append((key, label, threads, datasets, cmd, "ours", note))
 
-    ours("ours_t1", "ll3d_aligner, constant velocity", 1, ["drive", "kitti"], [],
+    ours("ours_t1", "ll3d_aligner, constant velocity", 1, ["sim", "kitti"], [],
          "headline: no odometry, like the peers; gravity direction from the bag's INS tf")
-    ours("ours_t2", "ll3d_aligner, constant velocity", 2, ["drive", "kitti"], [], "")
-    ours("ours_nograv", "ll3d_aligner, constant velocity, no gravity", 1, ["drive"],
+    ours("ours_t2", "ll3d_aligner, constant velocity", 2, ["sim", "kitti"], [], "")
+    ours("ours_nograv", "ll3d_aligner, constant velocity, no gravity", 1, ["sim"],
          ["--no-gravity"], "exactly the peers' input (points only); on KITTI the bag has no tf anyway")
-    ours("ours_ins", "ll3d_aligner + INS motion hint", 1, ["drive"], ["--odom-frame", "local_utm"],
+    ours("ours_ins", "ll3d_aligner + INS motion hint", 1, ["sim"], ["--odom-frame", "local_utm"],
          "uses the INS motion between sweeps as prediction (the peers get none)")
     if venv_py:
         for t in (1, 2):
-            s.append((f"kiss_t{t}", "KISS-ICP", t, ["drive", "kitti"],
-                      lambda d, prefix, t=t: [venv_py, os.path.join(HERE, "run_kiss_icp.py"),
-                                              d["sweeps"], prefix, "--threads", str(t)],
-                      "py", "default config, max_range 100 m (voxel 1 m), deskew off"))
+            def kiss(d, prefix, t=t):
+                return ([venv_py, os.path.join(HERE, "run_kiss_icp.py"), d["sweeps"], prefix,
+                         "--threads", str(t)] + (["--deskew"] if d.get("raw") else []) + capped(d))
+            s.append((f"kiss_t{t}", lambda d: "KISS-ICP" + (", deskew" if d.get("raw") else ""), t,
+                      ["sim", "kitti"], kiss, "py",
+                      lambda d: "default config, max_range 100 m (voxel 1 m), " +
+                      ("deskew on with the per-point times of the raw sweeps (its poses stamped at "
+                       "the sweep's last point, the instant it deskews to)" if d.get("raw") else
+                       "deskew off (the sweeps are deskewed)")))
         for t in (1, 2):
-            s.append((f"sgicp_t{t}", "small_gicp VGICP scan-to-model", t, ["drive", "kitti"],
+            s.append((f"sgicp_t{t}", "small_gicp VGICP scan-to-model", t, ["sim", "kitti"],
                       lambda d, prefix, t=t: [venv_py, os.path.join(HERE, "run_small_gicp.py"),
-                                              d["sweeps"], prefix, "--threads", str(t)],
-                      "py", "its odometry example: 0.25 m downsample, 1 m Gaussian voxel map"))
+                                              d["sweeps"], prefix, "--threads", str(t)] + capped(d),
+                      "py",
+                      no_deskew("its odometry example: 0.25 m downsample, 1 m Gaussian voxel map")))
     if pcl_bin:
         for key, m, label in (("pcl_icp", "icp_pt2pl", "PCL point-to-plane ICP"),
                               ("pcl_gicp", "gicp", "PCL GICP"), ("pcl_ndt", "ndt", "PCL NDT")):
             def cmd(d, prefix, m=m):
                 c = [pcl_bin, m, d["sweeps"], prefix + ".tum", prefix + ".times", "--leaf",
                      str(args.pcl_leaf), "--max-seconds", str(args.pcl_max_seconds)]
-                if args.pcl_max_sweeps >= 0:
-                    c += ["--max-sweeps", str(args.pcl_max_sweeps)]
+                caps = [n for n in (args.pcl_max_sweeps, d["n"] if d.get("limited") else -1) if n >= 0]
+                if caps:
+                    c += ["--max-sweeps", str(min(caps))]
                 return c
-            s.append((key, label, 1, ["drive", "kitti"], cmd, "pcl",
-                      f"scan-to-scan, {args.pcl_leaf} m voxel grid, constant-velocity guess" +
-                      (" (target at full resolution, 1 m cells)" if m == "ndt" else "")))
+            s.append((key, label, 1, ["sim", "kitti"], cmd, "pcl",
+                      no_deskew(f"scan-to-scan, {args.pcl_leaf} m voxel grid, constant-velocity guess" +
+                                (" (target at full resolution, 1 m cells)" if m == "ndt" else ""))))
     return s
+
+
+def at(v, d):
+    """A label or note of systems(): a string, or a function of the dataset."""
+    return v(d) if callable(v) else v
 
 
 def run_system(entry, d, rdir):
     key, label, threads, datasets, cmd, kind, note = entry
+    label, note = at(label, d), at(note, d)
     prefix = os.path.join(rdir, key)
     for ext in (".tum", ".times", ".json"):
         if os.path.exists(prefix + ext):
@@ -382,6 +490,10 @@ def run_system(entry, d, rdir):
                 info = json.load(f)
             res["e2e_sweeps_per_s"] = info["sweeps"] / info["loop_wall_s"]
             res["rss_before_loop_mib"] = info["rss_before_loop_mib"]
+            if info.get("deskew"):
+                res["deskew"] = {k: info.get(k) for k in ("time_min_s", "time_max_s",
+                                                          "time_span_mean_s",
+                                                          "sweeps_without_time_spread")}
         else:
             info = json.loads(open(prefix + ".log").read().splitlines()[-1])
             res["e2e_sweeps_per_s"] = info["sweeps"] / info["loop_wall_s"]
@@ -397,9 +509,10 @@ def run_system(entry, d, rdir):
 # analysis and output
 
 
-def add_ratios(results, drive_truth, rdir):
-    """Speed and error against KISS-ICP of the same run (same thread count where it exists)."""
-    for ds in ("drive", "kitti"):
+def add_ratios(results, datasets):
+    """Speed and error against KISS-ICP on the same dataset of the same run (same thread count
+    where it exists)."""
+    for ds, d in datasets.items():
         rows = [r for r in results if r["dataset"] == ds and "error" not in r]
         kiss = {r["threads"]: r for r in rows if r["key"].startswith("kiss_")}
         for r in rows:
@@ -408,13 +521,13 @@ def add_ratios(results, drive_truth, rdir):
                 continue
             r["speed_x_kiss"] = k["median_ms"] / r["median_ms"]
             r["vs_kiss_threads"] = k["threads"]
-            if ds != "drive" or not r.get("acc") or not k.get("acc"):
+            if not d.get("sim") or not r.get("acc") or not k.get("acc"):
                 continue
             kacc = k["acc"]
             if r["capped"]:  # KISS-ICP on the same first sweeps, so that the ratio compares alike
-                trimmed = os.path.join(rdir, f"{k['key']}_first{r['sweeps']}.tum")
+                trimmed = os.path.join(d["rdir"], f"{k['key']}_first{r['sweeps']}.tum")
                 trim_tum(k["tum"], trimmed, r["sweeps"])
-                kacc = accuracy(trimmed, drive_truth, trimmed[:-4] + ".acc.json",
+                kacc = accuracy(trimmed, d["truth_eval"], trimmed[:-4] + ".acc.json",
                                 trimmed[:-4] + ".acc.log") or kacc
             if kacc["trans_err_pct"]:
                 r["err_x_kiss"] = r["acc"]["trans_err_pct"] / kacc["trans_err_pct"]
@@ -460,31 +573,62 @@ def label_of(r):
     return s
 
 
-def tables(results, drive_n):
-    """(title, header, rows) of the three tables."""
-    drive = [r for r in results if r["dataset"] == "drive"]
-    kitti = [r for r in results if r["dataset"] == "kitti"]
-    speed = []
-    for r in drive:
-        if "error" in r:
-            speed.append([label_of(r), str(r["threads"]), "failed: " + r["error"][:60]] + [""] * 7)
-            continue
-        speed.append([label_of(r), str(r["threads"]), f(r["median_ms"], ".1f"), f(r["p95_ms"], ".1f"),
-                      f(r["sweeps_per_s"], ".1f"), f(r.get("e2e_sweeps_per_s"), ".1f"),
-                      f(r["peak_rss_mib"], ".0f"), f(r.get("speed_x_kiss"), ".2f", "×"),
-                      f(r["cpu_s"] / r["wall_s"], ".2f"), f(r["others_cores"], ".2f")])
-    acc = []
-    for r in drive:
-        a = r.get("acc")
-        if not a:
-            continue
-        acc.append([label_of(r), str(r["threads"]), f(a["trans_err_pct"], ".3f"),
-                    f(a["rot_err_deg_per_100m"], ".3f"), f(a["ate_rmse_m"], ".3f"),
-                    f(a["final_z_err_m"], "+.3f"), f(a["max_abs_z_err_m"], ".3f"),
-                    f(a["max_pitch_err_deg"], ".3f"), f(a["max_roll_err_deg"], ".3f"),
-                    f(r.get("err_x_kiss"), ".2f", "×")])
+def drive_title(d):
+    """`NAME` (what it is; N sweeps, ~K points each[, raw]) of a simulated drive of a run."""
+    n = f"first {d['n']} of {d['n_total']} sweeps" if d.get("limited") else f"{d['n']} sweeps"
+    pts = f", ~{d['points_mean'] / 1000:.0f}k points each" if d.get("points_mean") else ""
+    what = DRIVE_TEXT.get(d["name"])
+    return f"`{d['name']}` ({(what + '; ') if what else ''}{n}{pts})"
+
+
+def run_drives(run):
+    """The simulated drives of a run (a peers.json before --drives had one, dataset "drive")."""
+    if run.get("drives"):
+        return run["drives"]
+    return [{"name": "drive", "n": run.get("sweeps", 300), "n_total": run.get("sweeps", 300),
+             "points_mean": 120000.0, "raw": False}]
+
+
+def tables(results, drives):
+    """(title, header, rows): speed and accuracy per simulated drive, then the KITTI table."""
+    out = []
+    for d in drives:
+        drive = [r for r in results if r["dataset"] == d["name"]]
+        speed = []
+        for r in drive:
+            if "error" in r:
+                speed.append([label_of(r), str(r["threads"]), "failed: " + r["error"][:60]] + [""] * 7)
+                continue
+            speed.append([label_of(r), str(r["threads"]), f(r["median_ms"], ".1f"),
+                          f(r["p95_ms"], ".1f"), f(r["sweeps_per_s"], ".1f"),
+                          f(r.get("e2e_sweeps_per_s"), ".1f"), f(r["peak_rss_mib"], ".0f"),
+                          f(r.get("speed_x_kiss"), ".2f", "×"), f(r["cpu_s"] / r["wall_s"], ".2f"),
+                          f(r["others_cores"], ".2f")])
+        acc = []
+        for r in drive:
+            a = r.get("acc")
+            if not a:
+                continue
+            acc.append([label_of(r), str(r["threads"]), f(a["trans_err_pct"], ".3f"),
+                        f(a["rot_err_deg_per_100m"], ".3f"), f(a["ate_rmse_m"], ".3f"),
+                        f(a["final_z_err_m"], "+.3f"), f(a["max_abs_z_err_m"], ".3f"),
+                        f(a["max_pitch_err_deg"], ".3f"), f(a["max_roll_err_deg"], ".3f"),
+                        f(r.get("err_x_kiss"), ".2f", "×")])
+        raw = (", raw (motion-distorted) sweeps"
+               if d.get("raw") and "raw" not in DRIVE_TEXT.get(d["name"], "") else "")
+        out += [
+            (f"Speed — simulated drive {drive_title(d)}{raw}",
+             ["system", "threads", "median ms", "p95 ms", "sweeps/s", "sweeps/s e2e", "peak RSS MiB",
+              "speed ×KISS", "cores busy", "others' load"], speed),
+            (f"Accuracy — simulated drive `{d['name']}` against ground truth" +
+             (", raw sweeps" if d.get("raw") else ""),
+             ["system", "threads", "rel. trans %", "rot °/100 m", "ATE RMSE m", "final z err m",
+              "max |z err| m", "max pitch °", "max roll °", "error ×KISS"], acc),
+        ]
     kt = []
-    for r in kitti:
+    for r in results:
+        if r["dataset"] != "kitti":
+            continue
         if "error" in r:
             kt.append([label_of(r), str(r["threads"]), "failed: " + r["error"][:60]] + [""] * 6)
             continue
@@ -494,18 +638,12 @@ def tables(results, drive_n):
                    f(k.get("step_m_mean"), ".3f"),
                    f(k.get("trans_cm_mean"), ".1f") + " / " + f(k.get("trans_cm_max"), ".1f"),
                    f(k.get("rot_deg_mean"), ".3f") + " / " + f(k.get("rot_deg_max"), ".3f")])
-    return [
-        (f"Speed — simulated drive ({drive_n} sweeps, ~120k points each)",
-         ["system", "threads", "median ms", "p95 ms", "sweeps/s", "sweeps/s e2e", "peak RSS MiB",
-          "speed ×KISS", "cores busy", "others' load"], speed),
-        ("Accuracy — simulated drive against ground truth",
-         ["system", "threads", "rel. trans %", "rot °/100 m", "ATE RMSE m", "final z err m",
-          "max |z err| m", "max pitch °", "max roll °", "error ×KISS"], acc),
-        ("Real KITTI sweeps (00, 000000–000005, 124k points): speed and agreement of each step "
-         "with the peers' consensus",
-         ["system", "threads", "median ms", "p95 ms", "peak RSS MiB", "speed ×KISS",
-          "step m", "Δtrans cm mean / max", "Δrot ° mean / max"], kt),
-    ]
+    if kt:
+        out.append(("Real KITTI sweeps (00, 000000–000005, 124k points): speed and agreement of each "
+                    "step with the peers' consensus",
+                    ["system", "threads", "median ms", "p95 ms", "peak RSS MiB", "speed ×KISS",
+                     "step m", "Δtrans cm mean / max", "Δrot ° mean / max"], kt))
+    return out
 
 
 def text_table(title, header, rows):
@@ -540,10 +678,21 @@ NOTES = """\
 - **cores busy** = CPU time / wall time of the process (what the thread setting really used);
   **others' load** = cores the rest of the machine kept busy during that run (/proc/stat), i.e.
   how shared the 2 cores were while it was measured.
-- **Accuracy.** `scripts/ll3d_accuracy_report` on each trajectory: relative errors over 100 and
-  200 m segments (KITTI devkit), ATE after an SE(3) fit, z / pitch / roll errors after aligning the
-  first pose. *error ×KISS* = relative translation error / KISS-ICP's (same threads), over the
-  same first sweeps when a run was capped.
+- **Accuracy.** `scripts/ll3d_accuracy_report` on each trajectory against the drive's truth:
+  relative errors over 100 and 200 m segments (KITTI devkit; 10–50 % of the drive when it is
+  shorter), ATE after an SE(3) fit, z / pitch / roll errors after aligning the first pose.
+  *error ×KISS* = relative translation error / KISS-ICP's on the same drive (same threads), over
+  the same first sweeps when a run was capped.
+- **Drives.** Each simulated drive has its own tables; the named drives are those of
+  `ll3d_simulate_drive --drive NAME` (`ll3d_aligner/sim/drive.hpp`). `--max-sweeps N` gives every
+  system the first N sweeps of each simulated drive (the peers the first N dumped sweeps,
+  ll3d_aligner a bag of them with their tf) and scores them against the truth up to there.
+- **Raw drives** (`raw`, `…-raw`): every point is in the sensor frame of the instant it fired,
+  stamp + its `time` field (0–0.1 s, the spin). KISS-ICP runs with its deskew on and gets those
+  per-point times, as its own ROS readers pass them: it moves the points into the frame of the
+  sweep's latest point using its last step, so its pose of a sweep is stamped at stamp + the
+  sweep's largest time (≈ the next spin's start) for the accuracy report. small_gicp and the PCL
+  peers have no deskew and take the raw sweeps as they are (their poses at the stamp).
 - **Fairness.** Every peer gets the points only and predicts by constant velocity. ll3d_aligner's
   headline rows also read the gravity direction from the bag's INS tf for its pitch/roll regularizer
   (the design of the package); the *no gravity* row takes points only, exactly like the peers; the
@@ -559,58 +708,57 @@ NOTES = """\
 """
 
 
-def plot(results, path, title):
+def plot(results, drives, path, title):
+    """A row of four panels per simulated drive: time per sweep (with the KITTI median), relative
+    translation error, final height error, tilt error; one colour per kind of system."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    drive = [r for r in results if r["dataset"] == "drive" and "error" not in r]
     kitti = {r["key"]: r for r in results if r["dataset"] == "kitti" and "error" not in r}
-    names = [f"{label_of(r)} ({r['threads']}t)" for r in drive]
-    colors = ["tab:red" if r["kind"] == "ours" else "tab:blue" if r["kind"] == "py" else "tab:green"
-              for r in drive]
-    y = np.arange(len(drive))
-    fig, axs = plt.subplots(2, 2, figsize=(16, 10), dpi=100, layout="constrained")
+    rows = [(d, [r for r in results if r["dataset"] == d["name"] and "error" not in r])
+            for d in drives]
+    rows = [(d, rs) for d, rs in rows if rs]
+    if not rows:
+        return
+    heights = [1.2 + 0.3 * len(rs) for _, rs in rows]
+    fig, axs = plt.subplots(len(rows), 4, figsize=(22, 1.0 + sum(heights)), dpi=90,
+                            layout="constrained", squeeze=False,
+                            gridspec_kw={"height_ratios": heights})
+    for i, (d, drive) in enumerate(rows):
+        names = [f"{label_of(r)} ({r['threads']}t)" for r in drive]
+        colors = ["tab:red" if r["kind"] == "ours" else "tab:blue" if r["kind"] == "py" else
+                  "tab:green" for r in drive]
+        y = np.arange(len(drive))
+        n = f"first {d['n']} of {d['n_total']}" if d.get("limited") else f"{d['n']}"
+        tag = f"{d['name']} ({n} sweeps{', raw' if d.get('raw') else ''})"
 
-    ax = axs[0, 0]
-    med = [r["median_ms"] for r in drive]
-    p95 = [r["p95_ms"] for r in drive]
-    ax.barh(y, med, color=colors, alpha=0.85, label="median")
-    ax.plot(p95, y, "k|", ms=14, mew=2, label="p95")
-    kt = [kitti.get(r["key"], {}).get("median_ms", np.nan) for r in drive]
-    ax.plot(kt, y, "D", color="orange", ms=6, label="median on the KITTI sweeps")
-    ax.set_xscale("log")
-    ax.set_yticks(y, names, fontsize=8)
-    ax.invert_yaxis()
-    ax.set_xlabel("ms per sweep (log), simulated drive")
-    ax.set_title("Time per sweep (registration + map update)")
-    ax.grid(True, axis="x", which="both", alpha=0.3)
-    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.17), ncol=3)
+        def panel(ax, v, xlabel, t):
+            ax.barh(y, v, color=colors, alpha=0.85)
+            ax.set_xscale("log")
+            ax.set_yticks(y, names if ax is axs[i, 0] else [""] * len(y), fontsize=8)
+            ax.invert_yaxis()
+            ax.set_xlabel(xlabel, fontsize=9)
+            ax.set_title(f"{tag}: {t}", fontsize=10)
+            ax.grid(True, axis="x", which="both", alpha=0.3)
 
-    def accbar(ax, key, xlabel, t):
-        v = [r.get("acc", {}).get(key, np.nan) if r.get("acc") else np.nan for r in drive]
-        ax.barh(y, np.abs(v), color=colors, alpha=0.85)
-        ax.set_xscale("log")
-        ax.set_yticks(y, names, fontsize=8)
-        ax.invert_yaxis()
-        ax.set_xlabel(xlabel)
-        ax.set_title(t)
-        ax.grid(True, axis="x", which="both", alpha=0.3)
+        def acc(key):
+            return [abs(r["acc"][key]) if r.get("acc") else np.nan for r in drive]
 
-    accbar(axs[0, 1], "trans_err_pct", "relative translation error % (log)",
-           "Relative translation error, simulated drive")
-    accbar(axs[1, 0], "final_z_err_m", "|final z error| m (log)", "Final height error, simulated drive")
-    ax = axs[1, 1]
-    v = [max(r["acc"]["max_pitch_err_deg"], r["acc"]["max_roll_err_deg"]) if r.get("acc") else np.nan
-         for r in drive]
-    ax.barh(y, v, color=colors, alpha=0.85)
-    ax.set_xscale("log")
-    ax.set_yticks(y, names, fontsize=8)
-    ax.invert_yaxis()
-    ax.set_xlabel("max(max |pitch error|, max |roll error|) ° (log)")
-    ax.set_title("Tilt error, simulated drive")
-    ax.grid(True, axis="x", which="both", alpha=0.3)
-    fig.suptitle(title, fontsize=11)
+        ax = axs[i, 0]
+        panel(ax, [r["median_ms"] for r in drive], "ms per sweep (log)", "time per sweep")
+        ax.plot([r["p95_ms"] for r in drive], y, "k|", ms=12, mew=2)
+        ax.plot([kitti.get(r["key"], {}).get("median_ms", np.nan) for r in drive], y, "D",
+                color="orange", ms=5)
+        panel(axs[i, 1], acc("trans_err_pct"), "relative translation error % (log)",
+              "relative translation error")
+        panel(axs[i, 2], acc("final_z_err_m"), "|final z error| m (log)", "final height error")
+        panel(axs[i, 3], [max(r["acc"]["max_pitch_err_deg"], r["acc"]["max_roll_err_deg"])
+                          if r.get("acc") else np.nan for r in drive],
+              "max(max |pitch err|, max |roll err|) ° (log)", "tilt error")
+    fig.suptitle(title + "\nred: ll3d_aligner, blue: Python peers (KISS-ICP, small_gicp), "
+                 "green: PCL. Time per sweep: bar = median on the drive, | = p95, "
+                 "orange \u25c6 = median on the KITTI sweeps", fontsize=11)
     fig.savefig(path)
     plt.close(fig)
 
@@ -632,12 +780,16 @@ def report(run):
             (f" + uncommitted changes in {', '.join(src['modified'])}" if src["modified"] else "") +
             ". Peers: " + ", ".join(f"{k} {v}" for k, v in versions.items() if k != "numpy") +
             f". Command: `{cmdline}` ({elapsed / 60:.1f} min, {run['date']}).")
-    tabs = tables(results, run["sweeps"])
+    drives = run_drives(run)
+    head += " Simulated drives: " + "; ".join(
+        f"{d['name']} ({d['n']}" + (f" of {d['n_total']}" if d.get("limited") else "") + " sweeps" +
+        (", raw" if d.get("raw") else "") + ")" for d in drives) + "."
+    tabs = tables(results, drives)
     print()
     print(head.replace("`", ""))
-    for t in tabs:
+    for title, header, rows in tabs:
         print()
-        print(text_table(*t))
+        print(text_table(title.replace("`", ""), header, rows))
     for what, why in missing.items():
         print(f"\nNOT RUN: {what}: {why}")
     md = ["# ll3d_aligner against its peers", "", head, ""]
@@ -655,7 +807,7 @@ def report(run):
     with open(os.path.join(OUT, "peers.md"), "w") as fh:
         fh.write("\n".join(md))
     try:
-        plot(results, os.path.join(OUT, "peers.png"),
+        plot(results, drives, os.path.join(OUT, "peers.png"),
              f"ll3d_aligner against its peers — {mach['nproc']} cores, {mach['cpu']}, other load "
              f"{o:.2f} cores — {cmdline}")
     except Exception as e:  # a missing matplotlib must not lose the tables
@@ -668,13 +820,24 @@ def report(run):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--ws", required=True, help="the colcon workspace ./run built into")
-    ap.add_argument("--sweeps", type=int, default=300, help="sweeps of the simulated drive (300)")
+    ap.add_argument("--drives", default=DEFAULT_DRIVES,
+                    help="comma-separated simulated drives, ll3d_simulate_drive's names "
+                    f"({DEFAULT_DRIVES})")
+    ap.add_argument("--sweeps", type=int, default=300,
+                    help="sweeps of the `default` drive (300; cached as drive_seed1_N.bag like the "
+                    "demo); the other drives have their own lengths")
+    ap.add_argument("--max-sweeps", type=int, default=-1,
+                    help="every system on the first N sweeps of each simulated drive only (a smoke "
+                    "test; default: all)")
     ap.add_argument("--pcl-leaf", type=float, default=0.5, help="PCL peers' voxel-grid leaf, m (0.5)")
     ap.add_argument("--pcl-max-sweeps", type=int, default=-1,
                     help="cap the PCL peers at the first N sweeps (default: all)")
     ap.add_argument("--pcl-max-seconds", type=float, default=240.0,
                     help="stop a PCL peer once its timed total exceeds this (s, default 240)")
     ap.add_argument("--only", default="", help="comma-separated system keys to run (default: all)")
+    ap.add_argument("--no-build", action="store_true",
+                    help="measure the tools as they are built: no `cmake --build` of ll3d_align_bag "
+                    "before measuring, and the PCL peers only if ll3d_pcl_peers is built already")
     ap.add_argument("--report-only", action="store_true",
                     help="measure nothing: print the tables and write peers.md/png again from the "
                     "figures of the last run (.cache/bench/peers.json)")
@@ -688,6 +851,14 @@ def main():
     os.makedirs(OUT, exist_ok=True)
     ws = os.path.abspath(args.ws)
     bin_dir = os.path.join(ws, "install", "ll3d_aligner", "lib", "ll3d_aligner")
+    drive_list = [n.strip() for n in args.drives.split(",") if n.strip()]
+    if len(set(drive_list)) != len(drive_list):
+        ap.error(f"--drives names a drive twice: {args.drives}")
+    known = drive_names(bin_dir)
+    unknown = [n for n in drive_list if (known is not None and n not in known) or n == "kitti"]
+    if unknown:
+        ap.error(f"unknown drive(s) {', '.join(unknown)}; ll3d_simulate_drive knows: "
+                 f"{', '.join(known or [])}")
     cmdline = ("LL3D_WS=%s " % os.environ["LL3D_WS"] if os.environ.get("LL3D_WS") else "") + \
         "./run bench" + "".join(" " + shlex.quote(a) for a in sys.argv[1:] if a != "--ws" and a != args.ws)
     mach = machine_info()
@@ -695,21 +866,48 @@ def main():
     log(f"machine: {mach['nproc']} cores ({mach['cpu']}), {mach['memory']}, Linux {mach['kernel']}, "
         f"load average {mach['loadavg_start'][0]:.2f}")
 
-    drive_bag, truth = ensure_drive(bin_dir, args.sweeps)
+    bags = {name: ensure_drive(bin_dir, name, args.sweeps) for name in drive_list}
     kitti_bag, kitti_n = ensure_kitti_bag(bin_dir)
-    log("dumping the sweeps to .npy for the peers (once)")
-    datasets = {
-        "drive": {"name": "drive", "bag": drive_bag, "n": args.sweeps,
-                  "sweeps": dump(drive_bag, os.path.join(OUT, f"sweeps_drive{args.sweeps}"))},
-        "kitti": {"name": "kitti", "bag": kitti_bag, "n": kitti_n,
-                  "sweeps": dump(kitti_bag, os.path.join(OUT, "sweeps_kitti"))},
-    }
+    log("dumping the sweeps to .npy for the peers (once per bag, cached)")
+    datasets = {}
+    for name in drive_list:
+        bag, truth = bags[name]
+        stem = os.path.splitext(os.path.basename(bag))[0]
+        sweeps_dir, info = dump(bag, os.path.join(OUT, "sweeps_" + stem), args.max_sweeps)
+        total = info["bag_sweeps"]
+        n = total if args.max_sweeps < 0 else min(total, args.max_sweeps)
+        stamps = np.load(os.path.join(sweeps_dir, "stamps.npy"))
+        if is_raw(name) and not info.get("time_field"):
+            raise SystemExit(f"[bench] {bag}: a raw drive without per-point times")
+        rdir = os.path.join(OUT, "runs", name)
+        os.makedirs(rdir, exist_ok=True)
+        d = {"name": name, "sim": True, "raw": is_raw(name), "bag": bag, "truth": truth,
+             "sweeps": sweeps_dir, "n": n, "n_total": total, "limited": n < total,
+             "points_mean": info.get("points_mean"),
+             "time_range_s": [info.get("time_min_s"), info.get("time_max_s")], "rdir": rdir,
+             "truth_eval": truth}
+        if d["limited"]:
+            d["truth_eval"] = trim_truth(truth, os.path.join(rdir, f"truth_first{n}.tum"),
+                                         float(stamps[n - 1]))
+        log(f"drive {name}: {d['n']}" + (" (--max-sweeps)" if d["limited"] else "") + " sweeps, " +
+            f"~{(d['points_mean'] or 0) / 1000:.0f}k points each" +
+            (f", raw: per-point times {d['time_range_s'][0]:.4f} .. {d['time_range_s'][1]:.4f} s"
+             if d["raw"] else ""))
+        datasets[name] = d
+    kdir, kinfo = dump(kitti_bag, os.path.join(OUT, "sweeps_kitti"))
+    datasets["kitti"] = {"name": "kitti", "sim": False, "raw": False, "bag": kitti_bag, "n": kitti_n,
+                         "sweeps": kdir, "rdir": os.path.join(OUT, "runs", "kitti")}
+    os.makedirs(datasets["kitti"]["rdir"], exist_ok=True)
     missing = {}
     venv_py, versions = ensure_venv()
     if venv_py is None:
         missing["KISS-ICP, small_gicp"] = versions
         versions = {}
-    pcl_bin, why = ensure_pcl_peers(ws)
+    if args.no_build:
+        exe = os.path.join(ws, "build", "ll3d_aligner", "devel", "lib", "ll3d_aligner", "ll3d_pcl_peers")
+        pcl_bin, why = (exe, None) if os.access(exe, os.X_OK) else (None, "not built (--no-build)")
+    else:
+        pcl_bin, why = ensure_pcl_peers(ws)
     if pcl_bin is None:
         missing["PCL peers"] = why
     pcl_version = "?"
@@ -719,46 +917,62 @@ def main():
     versions["PCL"] = pcl_version
     for what, why in missing.items():
         log(f"NOT RUN: {what}: {why}")
-    refresh_build(ws, ["ll3d_align_bag"])
+    if not args.no_build:
+        refresh_build(ws, ["ll3d_align_bag"])
     src = source_state()
     log(f"measuring commit {src['commit']}" +
-        (f" with uncommitted changes in {', '.join(src['modified'])}" if src["modified"] else ""))
+        (f" with uncommitted changes in {', '.join(src['modified'])}" if src["modified"] else "") +
+        (" (--no-build: the tools as built)" if args.no_build else ""))
 
     entries = systems(args, bin_dir, venv_py, pcl_bin)
     if args.only:
         keep = set(args.only.split(","))
         entries = [e for e in entries if e[0] in keep]
     results = []
-    for ds in ("drive", "kitti"):
-        d = datasets[ds]
-        rdir = os.path.join(OUT, "runs", ds)
-        os.makedirs(rdir, exist_ok=True)
-        for e in entries:
-            if ds not in e[3]:
-                continue
-            log(f"{ds}: {e[1]}, {e[2]} thread(s) ...")
-            r = run_system(e, d, rdir)
-            if "error" in r:
-                log(f"  FAILED: {r['error']}")
-            else:
-                msg = (f"  {r['sweeps']} sweeps, median {r['median_ms']:.1f} ms, p95 {r['p95_ms']:.1f} ms, "
-                       f"peak RSS {r['peak_rss_mib']:.0f} MiB, others' load {r['others_cores']:.2f} cores")
-                if ds == "drive":
-                    r["acc"] = accuracy(r["tum"], truth, os.path.join(rdir, e[0] + ".acc.json"),
-                                        os.path.join(rdir, e[0] + ".acc.log"))
-                    if r["acc"]:
-                        msg += f", rel. trans {r['acc']['trans_err_pct']:.3f} %"
-                log(msg)
-            results.append(r)
-    add_ratios(results, truth, os.path.join(OUT, "runs", "drive"))
+    for ds, d in datasets.items():
+        kind = "sim" if d["sim"] else "kitti"
+        todo = [e for e in entries if kind in e[3]]
+        if d.get("limited") and any(e[5] == "ours" for e in todo):
+            # ll3d_align_bag has no sweep limit: a bag of the first n sweeps, for this drive's runs.
+            d["ours_bag"] = trim_bag(d["bag"], d["n"], os.path.join(d["rdir"], f"first{d['n']}.bag"))
+        try:
+            for e in todo:
+                log(f"{ds}: {at(e[1], d)}, {e[2]} thread(s) ...")
+                r = run_system(e, d, d["rdir"])
+                if "error" in r:
+                    log(f"  FAILED: {r['error']}")
+                else:
+                    msg = (f"  {r['sweeps']} sweeps, median {r['median_ms']:.1f} ms, p95 "
+                           f"{r['p95_ms']:.1f} ms, peak RSS {r['peak_rss_mib']:.0f} MiB, others' load "
+                           f"{r['others_cores']:.2f} cores")
+                    if r.get("deskew"):
+                        k = r["deskew"]
+                        msg += (f", deskew with per-point times {k['time_min_s']:.4f} .. "
+                                f"{k['time_max_s']:.4f} s")
+                    if d["sim"]:
+                        r["acc"] = accuracy(r["tum"], d["truth_eval"],
+                                            os.path.join(d["rdir"], e[0] + ".acc.json"),
+                                            os.path.join(d["rdir"], e[0] + ".acc.log"))
+                        if r["acc"]:
+                            msg += f", rel. trans {r['acc']['trans_err_pct']:.3f} %"
+                    log(msg)
+                results.append(r)
+        finally:
+            if d.get("ours_bag"):
+                os.remove(d.pop("ours_bag"))
+    add_ratios(results, datasets)
     kitti_agreement(results)
 
     mach["loadavg_end"] = os.getloadavg()
     others = [r["others_cores"] for r in results if "others_cores" in r]
     mach["others_cores_mean"] = float(np.mean(others)) if others else float("nan")
+    drives = [{k: datasets[n][k] for k in ("name", "raw", "n", "n_total", "limited", "points_mean",
+                                           "time_range_s", "bag", "truth", "truth_eval")}
+              for n in drive_list]
     run = {"machine": mach, "command": cmdline, "source": src, "versions": versions,
-           "missing": missing, "sweeps": args.sweeps, "elapsed_s": time.monotonic() - t_start,
-           "date": time.strftime("%Y-%m-%d %H:%M"), "results": results}
+           "missing": missing, "sweeps": args.sweeps, "max_sweeps": args.max_sweeps, "drives": drives,
+           "elapsed_s": time.monotonic() - t_start, "date": time.strftime("%Y-%m-%d %H:%M"),
+           "results": results}
     with open(os.path.join(OUT, "peers.json"), "w") as fh:
         json.dump(run, fh, indent=1, default=str)
     report(run)

@@ -4,7 +4,8 @@ own KITTI odometry example builds one, with its defaults:
       neighbours: `preprocess_points`) and registered by VGICP to a `GaussianVoxelMap` (1 m voxels,
       LRU horizon 100, clear cycle 10) from a constant-velocity guess; then inserted into it.
   scan-to-scan (--mode scan): GICP of each downsampled sweep against the previous one.
-Timed: preprocessing + registration + map insertion, once per sweep.
+Timed: preprocessing + registration + map insertion, once per sweep. small_gicp has no deskew:
+raw (motion-distorted) sweeps are taken as they are, each pose at the sweep's stamp.
 
 Run it with the venv's python (see run_peers.py):
   V/bin/python run_small_gicp.py SWEEPS_DIR OUT_PREFIX --threads N [--mode model|scan]

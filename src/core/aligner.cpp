@@ -337,6 +337,25 @@ double Aligner::cost(const VoxelGrid& grid, const Eigen::Isometry3d& grid_from_c
   return a.cost;
 }
 
+double Aligner::costOf(const VoxelGrid& grid, const PointVector& points,
+                       const Eigen::Isometry3d& T) {
+  const Eigen::Matrix3f R = T.linear().cast<float>();
+  const Eigen::Vector3f t = (T.translation() - grid.localOrigin()).cast<float>();
+  double cost = 0.0;
+  for (const Eigen::Vector3f& p : points) {
+    if (!p.allFinite()) continue;
+    const Eigen::Vector3f q = R * p + t;
+    const Surfel* s = grid.surfelAtLocal(q);
+    if (s == nullptr) {
+      cost += grid.diagonalSquared();  // v(p) ∉ H (eq. 2)
+    } else {
+      const float d = s->normal.dot(q) - s->offset;
+      cost += static_cast<double>(d * d);
+    }
+  }
+  return cost;
+}
+
 AlignResult Aligner::align(const VoxelGrid& grid, const PointVector& points,
                            const Eigen::Isometry3d& initial,
                            const std::optional<Eigen::Vector3d>& up) {

@@ -1,5 +1,6 @@
 #include "ll3d_aligner/core/tracker.hpp"
 
+#include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <cmath>
@@ -7,38 +8,95 @@
 #include <sstream>
 
 namespace ll3d_aligner {
+namespace {
+
+constexpr double kInf = std::numeric_limits<double>::infinity();
+// A prediction over a gap extrapolates the twist over at most this many seconds (beyond, the
+// covariance says "anywhere" anyway, and a clock jump of hours would fly far off).
+constexpr double kGapHorizon = 10.0;
+// Forward speeds tried when the motion is unknown, every this many m/s.
+constexpr double kSpeedStep = 5.0;
+// Fewer structure points than this cannot choose between hypotheses (structureOf).
+constexpr std::size_t kMinStructurePoints = 300;
+
+bool between(double v, double lo, double hi) { return v >= lo && v <= hi; }
+
+// The sweep's structure: the points of its own voxels (a grid of the sweep alone, in its own
+// frame) that are not ground: voxels whose plane is within 30° of level, and voxels too sparse to
+// tell (far ground rings), are left out; walls, poles, cars and clutter stay. Every `stride`-th
+// point is looked at. With one sweep in the map, the ground makes "no motion" a minimum of eq. 5
+// (a sweep's rings fall where the previous sweep's did); the structure does not alias so.
+PointVector structureOf(const PointVector& points, const Eigen::Vector3d& up,
+                        const GridParams& params, std::size_t stride) {
+  VoxelGrid self(params);
+  self.insert(points, Eigen::Isometry3d::Identity());
+  PointVector out;
+  const double level = std::cos(30.0 * M_PI / 180.0);
+  for (std::size_t i = 0; i < points.size(); i += stride) {
+    const Eigen::Vector3d p = points[i].cast<double>();
+    if (!p.allFinite()) continue;
+    if (const std::optional<Eigen::Vector4d> plane = self.surfelPlaneAt(p)) {
+      if (std::abs(plane->head<3>().dot(up)) > level) continue;
+    } else {
+      const std::optional<VoxelMoments> m = self.moments(self.keyOf(p));
+      if (!m || m->count < params.min_points) continue;
+    }
+    out.push_back(points[i]);
+  }
+  return out;
+}
+
+}  // namespace
 
 std::string validate(const TrackerParams& p) {
   std::ostringstream e;
-  if (!(p.min_inlier_fraction >= 0.0 && p.min_inlier_fraction <= 1.0)) {
-    e << "min_inlier_fraction must be in [0, 1] (got " << p.min_inlier_fraction << ")";
-  } else if (!(p.max_jump_translation > 0.0) || !std::isfinite(p.max_jump_translation)) {
-    e << "max_jump_translation must be finite and > 0 m (got " << p.max_jump_translation << ")";
-  } else if (!(p.max_jump_rotation > 0.0 && p.max_jump_rotation <= M_PI)) {
-    e << "max_jump_rotation must be in (0, pi] rad (got " << p.max_jump_rotation << ")";
+  auto bad = [&](const char* name, double v, const char* range) {
+    e << name << " must be " << range << " (got " << v << ")";
+  };
+  if (!between(p.acceleration_noise, 1e-3, 100.0)) {
+    bad("acceleration_noise", p.acceleration_noise, "in [0.001, 100] m/s^2");
+  } else if (!between(p.lateral_acceleration_noise, 1e-3, 100.0)) {
+    bad("lateral_acceleration_noise", p.lateral_acceleration_noise, "in [0.001, 100] m/s^2");
+  } else if (!between(p.angular_acceleration_noise, 1e-4, 100.0)) {
+    bad("angular_acceleration_noise", p.angular_acceleration_noise, "in [0.0001, 100] rad/s^2");
+  } else if (!between(p.lateral_velocity_sigma, 0.0, 100.0)) {
+    bad("lateral_velocity_sigma", p.lateral_velocity_sigma, "in [0, 100] m/s (0 = off)");
+  } else if (!between(p.max_speed, 0.0, 100.0)) {
+    bad("max_speed", p.max_speed, "in [0, 100] m/s");
+  } else if (!between(p.alignment_effective_points, 1.0, 1e7)) {
+    bad("alignment_effective_points", p.alignment_effective_points, "in [1, 1e7]");
+  } else if (!between(p.alignment_bias, 0.0, 1.0)) {
+    bad("alignment_bias", p.alignment_bias, "in [0, 1] m");
+  } else if (!between(p.alignment_min_sigma, 1e-4, 1.0)) {
+    bad("alignment_min_sigma", p.alignment_min_sigma, "in [0.0001, 1] m");
+  } else if (!between(p.odom_velocity_sigma, 1e-4, 100.0)) {
+    bad("odom_velocity_sigma", p.odom_velocity_sigma, "in [0.0001, 100] m/s");
+  } else if (!between(p.odom_angular_velocity_sigma, 1e-5, 10.0)) {
+    bad("odom_angular_velocity_sigma", p.odom_angular_velocity_sigma, "in [0.00001, 10] rad/s");
+  } else if (!between(p.fine_search_sigma, 0.0, 100.0)) {
+    bad("fine_search_sigma", p.fine_search_sigma, "in [0, 100] m");
   } else if (p.coarse_levels < 0 || p.coarse_levels > 4) {
-    e << "coarse_levels must be in [0, 4] (got " << p.coarse_levels << ")";
-  } else if (!(p.degeneracy_threshold >= 0.0 && p.degeneracy_threshold < 1.0)) {
-    e << "degeneracy_threshold must be in [0, 1) (got " << p.degeneracy_threshold << ")";
-  } else if (!(p.min_relative_inlier_fraction >= 0.0 && p.min_relative_inlier_fraction <= 1.0)) {
-    e << "min_relative_inlier_fraction must be in [0, 1] (got " << p.min_relative_inlier_fraction
-      << ")";
+    bad("coarse_levels", p.coarse_levels, "in [0, 4]");
+  } else if (!between(p.innovation_gate, 1.0, 1e6)) {
+    bad("innovation_gate", p.innovation_gate, "in [1, 1e6]");
+  } else if (!between(p.maneuver_factor, 1.0, 100.0)) {
+    bad("maneuver_factor", p.maneuver_factor, "in [1, 100] (1 = off)");
+  } else if (!between(p.min_inlier_fraction, 0.0, 1.0)) {
+    bad("min_inlier_fraction", p.min_inlier_fraction, "in [0, 1]");
+  } else if (!between(p.min_relative_inlier_fraction, 0.0, 1.0)) {
+    bad("min_relative_inlier_fraction", p.min_relative_inlier_fraction, "in [0, 1]");
   } else if (!(p.max_residual_rms > 0.0) || !std::isfinite(p.max_residual_rms)) {
-    e << "max_residual_rms must be finite and > 0 m (got " << p.max_residual_rms << ")";
-  } else if (!(p.max_stamp_gap >= 0.0) || !std::isfinite(p.max_stamp_gap)) {
-    e << "max_stamp_gap must be finite and >= 0 s (0 = no limit) (got " << p.max_stamp_gap << ")";
-  } else if (p.max_consecutive_failures < 1) {
-    e << "max_consecutive_failures must be >= 1 (got " << p.max_consecutive_failures << ")";
+    bad("max_residual_rms", p.max_residual_rms, "finite and > 0 m");
+  } else if (!between(p.max_gravity_angle, 0.0, M_PI)) {
+    bad("max_gravity_angle", p.max_gravity_angle, "in [0, pi] rad");
+  } else if (p.max_consecutive_failures < 1 || p.max_consecutive_failures > 100000) {
+    bad("max_consecutive_failures", p.max_consecutive_failures, "in [1, 100000]");
+  } else if (!between(p.max_stamp_gap, 0.0, 3600.0)) {
+    bad("max_stamp_gap", p.max_stamp_gap, "in [0, 3600] s (0 = every forward gap is believed)");
+  } else if (p.restart_sweeps < 1 || p.restart_sweeps > 1000) {
+    bad("restart_sweeps", p.restart_sweeps, "in [1, 1000]");
   }
   return e.str();
-}
-
-Eigen::Isometry3d scaleIncrement(const Eigen::Isometry3d& D, double f) {
-  const Eigen::AngleAxisd aa(D.linear());
-  Eigen::Isometry3d out = Eigen::Isometry3d::Identity();
-  out.linear() = Eigen::AngleAxisd(f * aa.angle(), aa.axis()).toRotationMatrix();
-  out.translation() = f * D.translation();
-  return out;
 }
 
 Tracker::Tracker(const GridParams& grid, const AlignerParams& aligner, const TrackerParams& tracker)
@@ -46,246 +104,397 @@ Tracker::Tracker(const GridParams& grid, const AlignerParams& aligner, const Tra
       aligner_params_(aligner),
       params_(tracker),
       grid_(grid),
-      aligner_(aligner) {}
+      aligner_(aligner) {
+  model_.reset(Eigen::Isometry3d::Identity(), Matrix6d::Zero(), Vector6d::Zero(),
+               unknownTwistCovariance());
+}
+
+ProcessNoise Tracker::processNoise() const {
+  return {params_.acceleration_noise, params_.lateral_acceleration_noise,
+          params_.angular_acceleration_noise};
+}
+
+Matrix6d Tracker::unknownTwistCovariance() const {
+  // Unknown motion: any forward speed up to max_speed (the search tries them), turning at up to
+  // ~1 rad/s, sideways as the kinematics allow.
+  const double lateral =
+      params_.lateral_velocity_sigma > 0.0 ? params_.lateral_velocity_sigma : params_.max_speed;
+  Vector6d sd;
+  sd << 0.3, 0.3, 1.0, std::max(1.0, params_.max_speed), lateral, lateral;
+  return sd.cwiseAbs2().asDiagonal();
+}
 
 void Tracker::reset() {
+  if (started_) {
+    anchor_ = model_.pose();
+    continue_at_anchor_ = true;
+  }
   grid_.clear();
   started_ = false;
-  last_pose_ = Eigen::Isometry3d::Identity();
-  last_increment_ = Eigen::Isometry3d::Identity();
-  last_increment_dt_ = 0.0;
+  motion_known_ = false;
+  model_.inflateTwist(unknownTwistCovariance());
+  jump_pending_ = false;
+  earlier_run_ = 0;
   consecutive_failures_ = 0;
-  have_velocity_ = false;
   mean_inlier_fraction_ = 0.0;
   ++resets_;
 }
 
-Eigen::Isometry3d Tracker::predict(double stamp, const std::optional<Eigen::Isometry3d>& hint,
-                                   bool whole_gap) const {
-  if (hint && hint->matrix().allFinite()) return last_pose_ * *hint;
-  const double dt = stamp - last_stamp_;
-  if (last_increment_dt_ <= 0.0 || !(dt > 0.0)) return last_pose_;
-  if (!whole_gap) {
-    // Constant velocity, scaled to this sweep's interval (capped: the cap binds only without the
-    // gap handling, max_stamp_gap 0, where a long gap is no reason to fly).
-    const double f = std::min(dt / last_increment_dt_, 3.0);
-    return last_pose_ * scaleIncrement(last_increment_, f);
+void Tracker::clear() {
+  reset();
+  anchor_ = Eigen::Isometry3d::Identity();
+  continue_at_anchor_ = false;
+  model_.reset(anchor_, Matrix6d::Zero(), Vector6d::Zero(), unknownTwistCovariance());
+  last_stamp_ = std::numeric_limits<double>::quiet_NaN();
+}
+
+void Tracker::resume(VoxelGrid&& grid, const Eigen::Isometry3d& grid_from_cloud) {
+  const std::uint64_t resets = resets_;
+  clear();
+  resets_ = resets;  // a resume is not a reset
+  grid_ = std::move(grid);
+  started_ = true;
+  anchor_ = grid_from_cloud;
+  // Where the vehicle is now is known only roughly (it may have moved since the save): a wide
+  // search around the saved pose, with the motion unknown.
+  Matrix6d pose_cov = Matrix6d::Zero();
+  pose_cov.diagonal() << 0.05 * 0.05, 0.05 * 0.05, 0.2 * 0.2, 2.0 * 2.0, 2.0 * 2.0, 0.5 * 0.5;
+  model_.reset(grid_from_cloud, pose_cov, Vector6d::Zero(), unknownTwistCovariance());
+}
+
+void Tracker::applyKinematics() {
+  if (!(params_.lateral_velocity_sigma > 0.0)) return;
+  Matrix6d cov = Matrix6d::Zero();
+  cov.diagonal() << kInf, kInf, kInf, kInf, 0.0, 0.0;
+  cov(4, 4) = cov(5, 5) = params_.lateral_velocity_sigma * params_.lateral_velocity_sigma;
+  model_.updateTwist(Vector6d::Zero(), cov);
+}
+
+Matrix6d Tracker::measurementCovariance(const AlignResult& a) const {
+  return alignmentCovariance(a.information, std::max(a.residual_rms, params_.alignment_min_sigma),
+                             params_.alignment_effective_points, params_.alignment_bias,
+                             kInformationLength);
+}
+
+std::string Tracker::gates(const AlignResult& a, double d2) const {
+  std::ostringstream why;
+  if (a.num_points == 0 || a.num_associated == 0) {
+    why << "no point associated";
+  } else if (a.inlier_fraction < params_.min_inlier_fraction) {
+    why << "|I|/N " << a.inlier_fraction << " < min_inlier_fraction "
+        << params_.min_inlier_fraction;
+  } else if (mean_inlier_fraction_ > 0.0 &&
+             a.inlier_fraction < params_.min_relative_inlier_fraction * mean_inlier_fraction_) {
+    why << "|I|/N " << a.inlier_fraction << " < " << params_.min_relative_inlier_fraction
+        << " of the recent " << mean_inlier_fraction_;
+  } else if (a.residual_rms > params_.max_residual_rms) {
+    why << "residual RMS " << a.residual_rms << " m > max_residual_rms "
+        << params_.max_residual_rms;
+  } else if (!(d2 <= params_.innovation_gate)) {
+    why << "Mahalanobis distance^2 " << d2 << " from the prediction > innovation_gate "
+        << params_.innovation_gate;
   }
-  // Over a gap longer than 3 sweep intervals (TrackerParams::max_stamp_gap): the whole gap up to
-  // the horizon, no farther than the grid reaches and at most half a turn (scaleIncrement's angle
-  // would wrap beyond π).
-  double f = std::min(dt, kGapHorizon * params_.max_stamp_gap) / last_increment_dt_;
-  const double distance = last_increment_.translation().norm();
-  const double angle = Eigen::AngleAxisd(last_increment_.linear()).angle();
-  if (f * distance > grid_params_.half_extent_xy) f = grid_params_.half_extent_xy / distance;
-  if (f * angle > M_PI) f = M_PI / angle;
-  // (Infinite only for a still increment over a denormal interval: 0·∞ would be NaN.)
-  if (!std::isfinite(f)) return last_pose_;
-  return last_pose_ * scaleIncrement(last_increment_, f);
+  return why.str();
+}
+
+Tracker::Candidate Tracker::align(const PointVector& points, const Eigen::Isometry3d& from,
+                                  int levels, const std::optional<Eigen::Vector3d>& gravity,
+                                  const Matrix6d& /*pose_cov*/) {
+  Eigen::Isometry3d init = from;
+  if (levels > 0) {
+    AlignerParams coarse_params = aligner_params_;
+    coarse_params.gate_distance = 0.0;  // the gate is a fine-scale refinement
+    Aligner coarse(coarse_params);
+    for (int f = 1 << levels; f >= 2; f /= 2) {
+      init = coarse.align(grid_.coarsened(f), points, init, gravity).grid_from_cloud;
+    }
+  }
+  Candidate c;
+  c.a = aligner_.align(grid_, points, init, gravity);
+  c.d2 = model_.poseMahalanobis(c.a.grid_from_cloud, measurementCovariance(c.a));
+  c.why = gates(c.a, c.d2);
+  c.innovation_only = !c.why.empty() && gates(c.a, 0.0).empty();
+  return c;
+}
+
+void Tracker::start(const PointVector& points, double stamp,
+                    const std::optional<Eigen::Vector3d>& up, SweepResult* out) {
+  // A new grid at the anchor: the identity at the very first start, else where the vehicle is
+  // now by dead reckoning (a reset keeps grid_from_cloud continuous). Level when gravity is
+  // known and the grid is new.
+  Eigen::Isometry3d T = anchor_;
+  if (continue_at_anchor_ && std::isfinite(last_stamp_) && stamp > last_stamp_) {
+    model_.predict(std::min(stamp - last_stamp_, kGapHorizon), processNoise());
+    T = model_.pose();
+  }
+  if (!continue_at_anchor_ && up && up->allFinite() && up->norm() > 1e-9) {
+    T.linear() = levellingRotation(*up).toRotationMatrix();
+  }
+  grid_.clear();
+  grid_.recenter(T.translation());
+  out->inserted = grid_.insert(points, T);
+  if (out->inserted == 0) {
+    out->status = SweepResult::Status::kSkipped;
+    out->skip = SweepResult::Skip::kNoPoints;
+    out->message = "no finite point inside the volume: the grid was not started";
+    return;
+  }
+  started_ = true;
+  motion_known_ = false;
+  Vector6d twist = model_.twist();
+  if (!continue_at_anchor_) twist.setZero();
+  model_.reset(T, Matrix6d::Zero(), twist, unknownTwistCovariance());
+  if (!continue_at_anchor_) drift_.setZero();
+  last_stamp_ = stamp;
+  out->status = SweepResult::Status::kStarted;
+  out->grid_from_cloud = out->prediction = T;
 }
 
 SweepResult Tracker::process(const PointVector& points, double stamp,
                              const std::optional<Eigen::Vector3d>& up,
                              const std::optional<Eigen::Isometry3d>& hint) {
   SweepResult out;
+  auto finish = [&]() {
+    out.grid_from_cloud = model_.pose();
+    out.twist = model_.twist();
+    out.pose_covariance = drift_ + model_.poseCovariance();
+    out.twist_covariance = model_.twistCovariance();
+    return out;
+  };
   if (!std::isfinite(stamp)) {
+    out.skip = SweepResult::Skip::kNonFiniteStamp;
     out.message = "non-finite stamp";
-    return out;
+    return finish();
   }
-  if (started_ && stamp == last_stamp_) {
-    // The same sweep twice (a republished message, a bag played with a loop of one message):
-    // inserting it again would count its points twice.
-    out.message = "duplicate stamp: the sweep was not processed";
-    return out;
-  }
-  const bool hint_ok = hint && hint->matrix().allFinite();
-  // Widening of the gates relative to the recent sweeps (1, or g over a forward gap:
-  // TrackerParams::max_stamp_gap).
-  double gate_factor = 1.0;
-  // A gap longer than 3 sweep intervals, within max_stamp_gap, without a hint.
-  bool long_interval = false;
-  std::string gap_message;
-  if (started_ && stamp < last_stamp_) {
-    std::ostringstream m;
-    m << "stamp went backwards by " << (last_stamp_ - stamp) << " s: grid reset";
-    reset();
-    out.reset = true;
-    out.message = m.str();
-  } else if (started_ && params_.max_stamp_gap > 0.0 && !hint_ok &&
-             stamp - last_stamp_ > params_.max_stamp_gap) {
-    // No reset: the velocity is unknown for this sweep (and until a sweep within max_stamp_gap
-    // is accepted), so it is aligned coarse-to-fine from the prediction over the gap.
-    const double gap = stamp - last_stamp_;
-    out.time_gap = true;
-    have_velocity_ = false;
-    gate_factor = std::min(gap, kGapHorizon * params_.max_stamp_gap) / params_.max_stamp_gap;
-    std::ostringstream m;
-    m << "stamp jumped forward by " << gap << " s > max_stamp_gap " << params_.max_stamp_gap
-      << " s without odometry: velocity unknown, aligned"
-      << (params_.coarse_levels > 0 ? " coarse-to-fine" : "") << " from the "
-      << (last_increment_dt_ > 0.0 ? "constant-velocity prediction" : "last pose (no velocity yet)")
-      << " (gates widened x" << gate_factor << ")";
-    gap_message = m.str();
-    out.message = gap_message;
-  } else if (started_ && params_.max_stamp_gap > 0.0 && !hint_ok && last_increment_dt_ > 0.0 &&
-             stamp - last_stamp_ > 3.0 * last_increment_dt_) {
-    // The velocity is still known (it changes little within max_stamp_gap), but a capped
-    // prediction would land short; the gates stay (g = gap / max_stamp_gap <= 1). The message is
-    // completed once it is aligned.
-    long_interval = true;
-    std::ostringstream m;
-    m << std::setprecision(3) << "stamp gap " << (stamp - last_stamp_)
-      << " s > 3 sweep intervals (3 x " << last_increment_dt_
-      << " s) without odometry: constant-velocity prediction over the whole gap";
-    gap_message = m.str();
-  }
-  const bool up_ok = up && up->allFinite() && up->norm() > 1e-9;
   if (!started_) {
-    // The first sweep starts the grid at the cloud's origin, level when gravity is known.
-    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
-    if (up_ok) T.linear() = levellingRotation(*up).toRotationMatrix();
-    grid_.recenter(T.translation());
-    out.inserted = grid_.insert(points, T);
-    if (out.inserted == 0) {
-      out.status = SweepResult::Status::kSkipped;
-      out.message = "no finite point inside the volume: the grid was not started";
-      return out;
-    }
-    started_ = true;
-    last_pose_ = T;
-    last_stamp_ = stamp;
-    out.status = SweepResult::Status::kStarted;
-    out.grid_from_cloud = out.prediction = T;
-    return out;
+    start(points, stamp, up, &out);
+    return finish();
   }
-  const bool whole_gap = out.time_gap || long_interval;
-  out.prediction = predict(stamp, hint, whole_gap);
-  const std::optional<Eigen::Vector3d> gravity = up_ok ? up : std::optional<Eigen::Vector3d>();
-  Eigen::Isometry3d init = out.prediction;
-  const bool coarse_to_fine =
-      (!have_velocity_ || long_interval) && !hint_ok && params_.coarse_levels > 0;
-  if (coarse_to_fine) {
-    AlignerParams coarse_params = aligner_params_;
-    coarse_params.gate_distance = 0.0;  // the gate is a fine-scale refinement
-    Aligner coarse_aligner(coarse_params);
-    for (int f = 1 << params_.coarse_levels; f >= 2; f /= 2) {
-      init = coarse_aligner.align(grid_.coarsened(f), points, init, gravity).grid_from_cloud;
+  const double dt = stamp - last_stamp_;  // NaN after a resume
+  if (dt == 0.0) {
+    // The same sweep twice (a republished message): inserting it again would count its points
+    // twice.
+    out.skip = SweepResult::Skip::kDuplicateStamp;
+    out.message = "duplicate stamp: the sweep was not processed";
+    return finish();
+  }
+  if (dt < 0.0) {
+    // Earlier than the last sweep: one such stamp is a fault; several in a row that follow each
+    // other are a restart (a bag looping, a driver restarted).
+    const bool follows =
+        earlier_run_ > 0 && stamp > earlier_stamp_ &&
+        (params_.max_stamp_gap <= 0.0 || stamp - earlier_stamp_ <= params_.max_stamp_gap);
+    earlier_run_ = follows ? earlier_run_ + 1 : 1;
+    earlier_stamp_ = stamp;
+    if (earlier_run_ >= params_.restart_sweeps) {
+      std::ostringstream m;
+      m << earlier_run_ << " sweeps in a row stamped before the last one (" << (-dt)
+        << " s earlier): restart, grid reset";
+      reset();
+      last_stamp_ = std::numeric_limits<double>::quiet_NaN();
+      out.reset = out.restarted = true;
+      start(points, stamp, up, &out);
+      out.message = m.str();
+      return finish();
+    }
+    std::ostringstream m;
+    m << "stamp " << std::fixed << std::setprecision(3) << stamp << " is " << (-dt)
+      << " s before the last sweep's: skipped";
+    out.skip = SweepResult::Skip::kEarlierStamp;
+    out.message = m.str();
+    return finish();
+  }
+  earlier_run_ = 0;
+  if (params_.max_stamp_gap > 0.0 && dt > params_.max_stamp_gap) {
+    // A forward jump is believed once the next sweep follows it (one absurd stamp must not move
+    // the prediction hours ahead and teleport the vehicle).
+    const bool confirmed =
+        jump_pending_ && stamp > jump_stamp_ && stamp - jump_stamp_ <= params_.max_stamp_gap;
+    if (!confirmed) {
+      jump_pending_ = true;
+      jump_stamp_ = stamp;
+      std::ostringstream m;
+      m << "stamp jumped forward by " << dt << " s > max_stamp_gap " << params_.max_stamp_gap
+        << " s: skipped until the next sweep confirms it";
+      out.skip = SweepResult::Skip::kStampJump;
+      out.message = m.str();
+      return finish();
+    }
+    out.time_gap = dt;
+  }
+  jump_pending_ = false;
+
+  // ---- prediction ----
+  const MotionModel before = model_;
+  const Eigen::Isometry3d previous = model_.pose();
+  const double dt_pred = std::isfinite(dt) ? std::min(dt, kGapHorizon) : 0.0;
+  const bool hint_ok = hint && hint->matrix().allFinite() && dt_pred > 0.0;
+  // The constant-velocity prediction, its process noise scaled by `scale`, and the hint.
+  auto predict = [&](double scale) {
+    model_ = before;
+    ProcessNoise q = processNoise();
+    q.acceleration *= scale;
+    q.lateral_acceleration *= scale;
+    q.angular_acceleration *= scale;
+    model_.predict(dt_pred, q);
+    applyKinematics();
+    out.hint_refused = false;
+    if (!hint_ok) return;
+    // The hint's mean twist over the interval: ω = Log(R)/dt, v = Exp(−ω dt/2)·t/dt.
+    const Eigen::Vector3d w = logSO3(hint->linear()) / dt_pred;
+    Vector6d z;
+    z.head<3>() = w;
+    z.tail<3>() = expSO3(-0.5 * dt_pred * w) * hint->translation() / dt_pred;
+    Matrix6d cov = Matrix6d::Zero();
+    cov.diagonal().head<3>().setConstant(params_.odom_angular_velocity_sigma *
+                                         params_.odom_angular_velocity_sigma);
+    cov.diagonal().tail<3>().setConstant(params_.odom_velocity_sigma * params_.odom_velocity_sigma);
+    if (model_.updateTwist(z, cov, false) <= params_.innovation_gate || !motion_known_) {
+      model_.updateTwist(z, cov);
+    } else {
+      out.hint_refused = true;
+    }
+  };
+  predict(1.0);
+  out.prediction = model_.pose();
+
+  // ---- gravity, as untrusted as the rest ----
+  std::optional<Eigen::Vector3d> gravity;
+  if (up && up->allFinite() && up->norm() > 1e-9) {
+    const double angle =
+        std::acos(std::clamp((out.prediction.linear() * up->normalized()).z(), -1.0, 1.0));
+    if (angle <= params_.max_gravity_angle) {
+      gravity = up;
+    } else {
+      out.gravity_refused = true;
     }
   }
-  out.alignment = aligner_.align(grid_, points, init, gravity);
-  if (long_interval) {
-    std::string how = ": aligned from it";
-    if (coarse_to_fine) {
-      // Both from the prediction: the fine alignment alone (right when the velocity held, but
-      // caught by the street's aliasing from a metre off) and coarse-to-fine (which finds such a
-      // pose, but can also diverge from a right one); the lower cost (what both minimise) wins.
-      AlignResult direct = aligner_.align(grid_, points, out.prediction, gravity);
-      const bool fine_kept = direct.regularized_cost <= out.alignment.regularized_cost;
-      if (fine_kept) out.alignment = std::move(direct);
-      how += std::string(" fine and coarse-to-fine, kept ") +
-             (fine_kept ? "the fine result" : "the coarse-to-fine result") + " (lower cost)";
-    }
-    gap_message += how;
-    out.message = gap_message;
+
+  // ---- search: as wide as the prediction's uncertainty ----
+  const Matrix6d P = model_.poseCovariance();
+  const double sigma =
+      std::max(model_.positionSigma(), kInformationLength * model_.rotationSigma());
+  bool wide = !motion_known_ || sigma > params_.fine_search_sigma;
+  Candidate best;
+  if (!wide) {
+    best = align(points, out.prediction, 0, gravity, P);
+    out.hypotheses = 1;
+    wide = !best.why.empty();  // the first try failed a gate: look wider
   }
-  const AlignResult& a = out.alignment;
-  Eigen::Isometry3d estimate = a.grid_from_cloud;
-  if (params_.degeneracy_threshold > 0.0 && a.num_associated > 0) {
-    // Keep the prediction along the weakly constrained directions: project the correction
-    // ξ = (ω·L, τ) from the prediction onto the well-constrained eigenvectors of H.
-    const Eigen::SelfAdjointEigenSolver<Matrix6d> es(a.information);
-    Eigen::Matrix<double, 6, 1> xi;
-    const Eigen::AngleAxisd aa(a.grid_from_cloud.linear() * out.prediction.linear().transpose());
-    xi.head<3>() = aa.angle() * aa.axis() * kInformationLength;
-    xi.tail<3>() = a.grid_from_cloud.translation() - out.prediction.translation();
-    Eigen::Matrix<double, 6, 1> kept = Eigen::Matrix<double, 6, 1>::Zero();
-    for (int i = 0; i < 6; ++i) {
-      const Eigen::Matrix<double, 6, 1> v = es.eigenvectors().col(i);
-      if (es.eigenvalues()(i) < params_.degeneracy_threshold) {
-        out.degenerate_directions.push_back(v);
-      } else {
-        kept += v.dot(xi) * v;
+  if (wide) {
+    out.wide_search = true;
+    int levels = 0;
+    if (params_.coarse_levels > 0) {
+      const double need = std::max(3.0 * sigma, 2.0 * grid_.voxelSize()) / grid_.voxelSize();
+      levels = std::clamp(static_cast<int>(std::ceil(std::log2(need))), 1, params_.coarse_levels);
+    }
+    std::vector<Eigen::Isometry3d> starts = {out.prediction};
+    if (!motion_known_ && std::isfinite(dt) && dt > 0.0) {
+      // The speed is unknown: forward speeds along the cloud's x axis (a vehicle drives forward).
+      for (double v = 0.0; v <= params_.max_speed + 1e-9; v += kSpeedStep) {
+        Eigen::Isometry3d T = previous;
+        T.translation() += previous.linear() * Eigen::Vector3d(v * dt_pred, 0.0, 0.0);
+        starts.push_back(T);
       }
+    } else if (std::isfinite(dt)) {
+      starts.push_back(previous);  // the vehicle stopped
     }
-    if (!out.degenerate_directions.empty()) {
-      const Eigen::Vector3d w = kept.head<3>() / kInformationLength;
-      estimate.linear() =
-          (w.norm() > 0.0 ? Eigen::AngleAxisd(w.norm(), w.normalized()).toRotationMatrix()
-                          : Eigen::Matrix3d::Identity()) *
-          out.prediction.linear();
-      estimate.translation() = out.prediction.translation() + kept.tail<3>();
+    std::vector<Candidate> candidates;
+    if (best.a.num_points > 0) candidates.push_back(best);
+    for (std::size_t i = 0; i < starts.size(); ++i) {
+      candidates.push_back(align(points, starts[i], i == 0 ? levels : 0, gravity, P));
+    }
+    out.hypotheses += static_cast<int>(starts.size());
+    // The choice: among the candidates passing the gates, the lowest cost (eq. 5) of the sweep's
+    // structure points (structureOf: not the lower cost of all points, which prefers "no motion"
+    // on a young map); without structure (open ground), the one closest to the prediction.
+    const std::size_t stride = std::max<std::size_t>(
+        1, points.size() / std::max<std::size_t>(1, 2 * aligner_params_.max_alignment_points));
+    const PointVector structure = structureOf(
+        points, gravity ? gravity->normalized() : Eigen::Vector3d::UnitZ(), grid_params_, stride);
+    const bool by_structure = structure.size() >= kMinStructurePoints;
+    std::vector<double> score(candidates.size());
+    for (std::size_t i = 0; i < candidates.size(); ++i) {
+      score[i] = by_structure ? Aligner::costOf(grid_, structure, candidates[i].a.grid_from_cloud)
+                              : candidates[i].d2;
+    }
+    std::size_t pick = 0;
+    for (std::size_t i = 1; i < candidates.size(); ++i) {
+      const bool pass = candidates[i].why.empty(), pick_pass = candidates[pick].why.empty();
+      if ((pass && !pick_pass) || (pass == pick_pass && score[i] < score[pick])) pick = i;
+    }
+    best = candidates[pick];
+  }
+  // A maneuver: the best alignment passes every gate but the innovation's, and it is itself sure
+  // that the prediction is wrong (the innovation is significant against the alignment's own
+  // covariance: a turn begun, a hard brake, seen by well-constrained geometry; not a slide along
+  // a weakly constrained direction). It is judged again against the prediction with the process
+  // noise scaled by maneuver_factor (the accelerations a vehicle can do at most).
+  bool measurement_sure = false;
+  if (best.innovation_only) {
+    const Vector6d nu = model_.poseInnovation(best.a.grid_from_cloud);
+    const Matrix6d R = measurementCovariance(best.a);
+    measurement_sure = nu.dot(R.ldlt().solve(nu)) > params_.innovation_gate;
+  }
+  if (best.innovation_only && measurement_sure && params_.maneuver_factor > 1.0) {
+    predict(params_.maneuver_factor);
+    const double d2 = model_.poseMahalanobis(best.a.grid_from_cloud, measurementCovariance(best.a));
+    if (d2 <= params_.innovation_gate) {
+      best.d2 = d2;
+      best.why.clear();
+      out.maneuver = true;
+    } else {
+      predict(1.0);
     }
   }
-  const bool degenerate = !out.degenerate_directions.empty();
-  const Eigen::Isometry3d jump = out.prediction.inverse() * estimate;
-  const double jump_t = jump.translation().norm();
-  const double jump_r = Eigen::AngleAxisd(jump.linear()).angle();
-  const double max_jump_t = params_.max_jump_translation * gate_factor;
-  const double max_jump_r = std::min(M_PI, params_.max_jump_rotation * gate_factor);
-  // Over a gap the sweep sees farther past the mapped part than the recent ones did.
-  const double min_relative = params_.min_relative_inlier_fraction / gate_factor;
-  std::ostringstream why;
-  if (a.num_points == 0) {
-    why << "no finite point";
-  } else if (a.inlier_fraction < params_.min_inlier_fraction) {
-    why << "|I|/N " << a.inlier_fraction << " < min_inlier_fraction "
-        << params_.min_inlier_fraction;
-  } else if (mean_inlier_fraction_ > 0.0 &&
-             a.inlier_fraction < min_relative * mean_inlier_fraction_) {
-    why << "|I|/N " << a.inlier_fraction << " < " << min_relative << " of the recent "
-        << mean_inlier_fraction_;
-    if (out.time_gap) why << " (min_relative_inlier_fraction / " << gate_factor << ")";
-  } else if (a.residual_rms > params_.max_residual_rms) {
-    why << "residual RMS " << a.residual_rms << " m > max_residual_rms "
-        << params_.max_residual_rms;
-  } else if (params_.require_convergence && !a.converged && !degenerate) {
-    // (Along degenerate directions ICP slides without converging; those are not used.)
-    why << "not converged in " << a.iterations << " iterations";
-  } else if (jump_t > max_jump_t) {
-    why << "jump of " << jump_t << " m from the prediction > max_jump_translation";
-    if (out.time_gap) why << " x " << gate_factor << " = " << max_jump_t << " m";
-  } else if (jump_r > max_jump_r) {
-    why << "jump of " << jump_r << " rad from the prediction > max_jump_rotation";
-    if (out.time_gap) why << " x " << gate_factor << " = " << max_jump_r << " rad";
-  }
-  const double dt = stamp - last_stamp_;
-  const bool rejected = !why.str().empty();
-  if (rejected) {
-    // Quality gate: the map is not touched; dead-reckon on the prediction.
+  out.alignment = best.a;
+  out.mahalanobis2 = best.d2;
+  if (best.why.empty()) {
+    const Matrix6d R = measurementCovariance(best.a);
+    // Directions the posterior takes mostly from the prediction.
+    const Eigen::SelfAdjointEigenSolver<Matrix6d> es(best.a.information);
+    Vector6d s;
+    s << kInformationLength, kInformationLength, kInformationLength, 1.0, 1.0, 1.0;
+    for (int i = 0; i < 6; ++i) {
+      const Vector6d v = es.eigenvectors().col(i);
+      const Vector6d u = s.cwiseInverse().cwiseProduct(v);  // in (ω, τ)
+      if (u.dot(R * u) > u.dot(P * u)) out.weak_directions.push_back(v);
+    }
+    model_.updatePose(best.a.grid_from_cloud, R);
+    if (std::isfinite(dt)) motion_known_ = true;
+    out.status = SweepResult::Status::kAligned;
+    consecutive_failures_ = 0;
+    ++aligned_;
+    mean_inlier_fraction_ = mean_inlier_fraction_ > 0.0
+                                ? 0.9 * mean_inlier_fraction_ + 0.1 * best.a.inlier_fraction
+                                : best.a.inlier_fraction;
+    grid_.recenter(model_.pose().translation());
+    out.inserted = grid_.insert(points, model_.pose());
+    // The map now holds this sweep at this pose: the next one is predicted from it. Its
+    // uncertainty joins the drift of the pose against the world.
+    drift_ += model_.poseCovariance();
+    model_.anchorPose();
+  } else {
+    // Quality gate: the map is not touched; the pose is the prediction (dead reckoning).
     out.status = SweepResult::Status::kRejected;
-    out.message = whole_gap ? gap_message + "; rejected: " + why.str() : why.str();
-    out.grid_from_cloud = out.prediction;
+    out.message = best.why;
     ++rejected_;
     if (++consecutive_failures_ >= params_.max_consecutive_failures) {
       reset();
       out.reset = true;
-      out.message += "; too many consecutive failures: grid reset";
-      return out;
+      out.message +=
+          "; too many consecutive failures: the grid is rebuilt from the next sweep at "
+          "the dead-reckoned pose";
     }
-  } else {
-    out.status = SweepResult::Status::kAligned;
-    out.grid_from_cloud = estimate;
-    consecutive_failures_ = 0;
-    // A velocity needs a previous stamp (none after resuming on a loaded map: last_stamp_ NaN),
-    // and one within max_stamp_gap: over a gap it is only a mean (the vehicle may have stopped or
-    // turned meanwhile), good enough for the next prediction but aligned coarse-to-fine.
-    if (dt > 0.0 && !out.time_gap) have_velocity_ = true;
-    ++aligned_;
-    // Running mean over ~10 sweeps.
-    mean_inlier_fraction_ = mean_inlier_fraction_ > 0.0
-                                ? 0.9 * mean_inlier_fraction_ + 0.1 * a.inlier_fraction
-                                : a.inlier_fraction;
-    grid_.recenter(estimate.translation());
-    out.inserted = grid_.insert(points, estimate);
   }
-  // (A rejected sweep over a gap keeps the velocity: its prediction may have been bounded.)
-  if (dt > 0.0 && !(rejected && whole_gap)) {
-    last_increment_ = last_pose_.inverse() * out.grid_from_cloud;
-    last_increment_dt_ = dt;
+  if (out.time_gap > 0.0) {
+    std::ostringstream m;
+    m << "predicted over a gap of " << out.time_gap << " s" << (out.message.empty() ? "" : "; ")
+      << out.message;
+    out.message = m.str();
   }
-  last_pose_ = out.grid_from_cloud;
   last_stamp_ = stamp;
-  return out;
+  return finish();
 }
 
 }  // namespace ll3d_aligner

@@ -112,16 +112,26 @@ AlignerRosParams loadParams(const ros::NodeHandle& pnh) {
   a.subsample_seed = static_cast<std::uint32_t>(seed);
   readParam(pnh, "threads", &a.threads);
   TrackerParams& t = p.tracker;
+  readParam(pnh, "acceleration_noise", &t.acceleration_noise);
+  readParam(pnh, "lateral_acceleration_noise", &t.lateral_acceleration_noise);
+  readParam(pnh, "angular_acceleration_noise", &t.angular_acceleration_noise);
+  readParam(pnh, "lateral_velocity_sigma", &t.lateral_velocity_sigma);
+  readParam(pnh, "max_speed", &t.max_speed);
+  readParam(pnh, "alignment_effective_points", &t.alignment_effective_points);
+  readParam(pnh, "alignment_bias", &t.alignment_bias);
+  readParam(pnh, "alignment_min_sigma", &t.alignment_min_sigma);
+  readParam(pnh, "odom_velocity_sigma", &t.odom_velocity_sigma);
+  readParam(pnh, "odom_angular_velocity_sigma", &t.odom_angular_velocity_sigma);
+  readParam(pnh, "fine_search_sigma", &t.fine_search_sigma);
+  readParam(pnh, "coarse_levels", &t.coarse_levels);
+  readParam(pnh, "innovation_gate", &t.innovation_gate);
   readParam(pnh, "min_inlier_fraction", &t.min_inlier_fraction);
   readParam(pnh, "min_relative_inlier_fraction", &t.min_relative_inlier_fraction);
   readParam(pnh, "max_residual_rms", &t.max_residual_rms);
-  readParam(pnh, "max_jump_translation", &t.max_jump_translation);
-  readParam(pnh, "max_jump_rotation", &t.max_jump_rotation);
-  readParam(pnh, "require_convergence", &t.require_convergence);
-  readParam(pnh, "coarse_levels", &t.coarse_levels);
-  readParam(pnh, "degeneracy_threshold", &t.degeneracy_threshold);
+  readParam(pnh, "max_gravity_angle", &t.max_gravity_angle);
   readParam(pnh, "max_consecutive_failures", &t.max_consecutive_failures);
   readParam(pnh, "max_stamp_gap", &t.max_stamp_gap);
+  readParam(pnh, "restart_sweeps", &t.restart_sweeps);
   for (const std::string& err : {validate(g), validate(a), validate(t)}) {
     if (err.empty()) continue;
     // The core's messages start with the field name, which is the parameter name; the others
@@ -211,9 +221,12 @@ const std::vector<std::string>& parameterNames() {
       "max_alignment_points", "coarse_alignment_points", "coarse_tolerance_factor", "gate_distance",
       "accelerate", "subsample_seed", "threads",
       // TrackerParams
-      "min_inlier_fraction", "min_relative_inlier_fraction", "max_residual_rms",
-      "max_jump_translation", "max_jump_rotation", "require_convergence", "coarse_levels",
-      "degeneracy_threshold", "max_consecutive_failures", "max_stamp_gap",
+      "acceleration_noise", "lateral_acceleration_noise", "angular_acceleration_noise",
+      "lateral_velocity_sigma", "max_speed", "alignment_effective_points", "alignment_bias",
+      "alignment_min_sigma", "odom_velocity_sigma", "odom_angular_velocity_sigma",
+      "fine_search_sigma", "coarse_levels", "innovation_gate", "min_inlier_fraction",
+      "min_relative_inlier_fraction", "max_residual_rms", "max_gravity_angle",
+      "max_consecutive_failures", "max_stamp_gap", "restart_sweeps",
       // RosSettings
       "grid_frame", "gravity_frame", "publish_tf", "publish_child_frame", "odom_frame",
       "tf_timeout", "path_length", "surfels_rate", "queue_size", "map_file", "save_map_on_shutdown",
@@ -392,7 +405,7 @@ namespace {
 
 // "along x", "yaw", ... for each direction ξ = (ω·L, τ) kept at the prediction: the name of its
 // dominant component, with the component's share when the direction mixes (|ξ_i| < 0.9).
-std::string describeDirections(const std::vector<Eigen::Matrix<double, 6, 1>>& directions) {
+std::string describeDirections(const std::vector<Vector6d>& directions) {
   if (directions.empty()) return "none";
   static const char* const kNames[6] = {"roll", "pitch", "yaw", "along x", "along y", "along z"};
   std::ostringstream out;
@@ -466,7 +479,6 @@ void AlignerRos::processCloud(const sensor_msgs::PointCloud2& msg) {
   } else if (resumed_ && result.status == SweepResult::Status::kAligned) {
     // The motion since the map was saved is unknown: no velocity from this first sweep, so the
     // next one is aligned coarse-to-fine too (as the second sweep after a start).
-    tracker_.forgetVelocity();
     resumed_ = false;
   }
   const bool published = result.status != SweepResult::Status::kSkipped &&
@@ -516,11 +528,11 @@ void AlignerRos::processCloud(const sensor_msgs::PointCloud2& msg) {
   if (!skipped && !up) ++s.no_gravity;
   if (skipped && result.message.rfind("duplicate stamp", 0) == 0) ++s.duplicates;
   if (result.reset && result.message.rfind("stamp went backwards", 0) == 0) ++s.time_jump_resets;
-  if (result.time_gap) ++s.time_gaps;
+  if (result.time_gap > 0.0) ++s.time_gaps;
   if (frame_changed) ++s.frame_change_resets;
   if (!skipped) {
-    if (!result.degenerate_directions.empty()) ++s.degenerate_sweeps;
-    s.degenerate_directions = describeDirections(result.degenerate_directions);
+    if (!result.weak_directions.empty()) ++s.degenerate_sweeps;
+    s.degenerate_directions = describeDirections(result.weak_directions);
   }
   if (published && tf_ok && settings_.publish_tf) {
     s.latencies[s.latency_next] = s.latency;

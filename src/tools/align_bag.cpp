@@ -7,8 +7,10 @@
 #include <tf2/exceptions.h>
 #include <tf2_msgs/TFMessage.h>
 
+#include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
@@ -32,12 +34,13 @@ void usage() {
       "                      [--set NAME=VALUE ...] [--gravity-frame local_utm | --no-gravity]\n"
       "                      [--odom-frame FRAME] [--out-bag OUT.bag] [--grid-frame grid] "
       "[--quiet]\n"
-      "                      [--loop N (1)] [--rss-every K (0)]\n"
+      "                      [--loop N (1)] [--rss-every K (0)] [--trace TRACE.csv]\n"
       "  TRAJ.tum: 'stamp tx ty tz qx qy qz qw' of grid_from_cloud per sweep.\n"
       "  --loop N: plays the bag N times (a soak); pass k's stamps are shifted forward by\n"
       "    k * (bag duration + 2 s) and no odometry hint crosses the seam; the grid is reset at\n"
       "    each seam (the jump back to the bag's start is no motion a prediction could bridge).\n"
-      "  --rss-every K: prints 'rss SWEEPS KiB' (VmRSS of this process) every K sweeps.\n");
+      "  --rss-every K: prints 'rss SWEEPS KiB' (VmRSS of this process) every K sweeps.\n"
+      "  --trace TRACE.csv: one line per sweep: what the tracker did (status, search, gates).\n");
 }
 
 int fail(const std::string& m) {
@@ -68,7 +71,7 @@ long rssKiB() {
 
 int main(int argc, char** argv) {
   std::string in, out, out_bag, topic = "/metaspin", params_file, gravity_frame = "local_utm",
-                                odom_frame, grid_frame = "grid";
+                                odom_frame, grid_frame = "grid", trace_path;
   bool quiet = false;
   long loops = 1, rss_every = 0;
   CoreParams params;
@@ -106,6 +109,8 @@ int main(int argc, char** argv) {
       loops = std::atol(next().c_str());
     else if (a == "--rss-every")
       rss_every = std::atol(next().c_str());
+    else if (a == "--trace")
+      trace_path = next();
     else if (a == "-h" || a == "--help") {
       usage();
       return 0;
@@ -178,6 +183,15 @@ int main(int argc, char** argv) {
     }
   }
 
+  std::ofstream trace;
+  if (!trace_path.empty()) {
+    trace.open(trace_path);
+    if (!trace) return fail("cannot write '" + trace_path + "'");
+    trace << "stamp,status,skip,wide,hypotheses,mahalanobis2,inlier_fraction,residual_rms,"
+             "iterations,position_sigma,rotation_sigma_deg,v_x,v_y,v_z,w_z,weak,gravity_refused,"
+             "hint_refused,reset,icp_tx,icp_ty,icp_tz,icp_qx,icp_qy,icp_qz,icp_qw,H,message\n";
+    trace.precision(9);
+  }
   rosbag::View clouds(bag, rosbag::TopicQuery(topic));
   const std::size_t total = clouds.size() * static_cast<std::size_t>(loops);
   Tracker tracker(params.grid, params.aligner, params.tracker);
@@ -231,6 +245,30 @@ int main(int argc, char** argv) {
         const SweepResult r = tracker.process(points, stamp.toSec(), up, hint);
         ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
         if (r.reset && !quiet) std::fprintf(stderr, "\nll3d_align_bag: %s\n", r.message.c_str());
+        if (trace.is_open()) {
+          std::string msg = r.message;
+          std::replace(msg.begin(), msg.end(), ',', ';');
+          const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> ps(
+              r.pose_covariance.bottomRightCorner<3, 3>()),
+              rs(r.pose_covariance.topLeftCorner<3, 3>());
+          trace << stamp.toSec() << ',' << static_cast<int>(r.status) << ','
+                << static_cast<int>(r.skip) << ',' << r.wide_search << ',' << r.hypotheses << ','
+                << r.mahalanobis2 << ',' << r.alignment.inlier_fraction << ','
+                << r.alignment.residual_rms << ',' << r.alignment.iterations << ','
+                << std::sqrt(std::max(0.0, ps.eigenvalues().maxCoeff())) << ','
+                << std::sqrt(std::max(0.0, rs.eigenvalues().maxCoeff())) * 180.0 / M_PI << ','
+                << r.twist(3) << ',' << r.twist(4) << ',' << r.twist(5) << ',' << r.twist(2) << ','
+                << r.weak_directions.size() << ',' << r.gravity_refused << ',' << r.hint_refused
+                << ',' << r.reset << ',';
+          const Eigen::Isometry3d& A = r.alignment.grid_from_cloud;
+          const Eigen::Quaterniond qa(A.linear());
+          trace << A.translation().x() << ',' << A.translation().y() << ',' << A.translation().z()
+                << ',' << qa.x() << ',' << qa.y() << ',' << qa.z() << ',' << qa.w() << ',';
+          for (int i = 0; i < 6; ++i)
+            for (int j = i; j < 6; ++j)
+              trace << (i + j ? " " : "") << r.alignment.information(i, j);
+          trace << ',' << msg << '\n';
+        }
         if (r.status == SweepResult::Status::kSkipped) continue;
         const Eigen::Isometry3d& T = r.grid_from_cloud;
         const Eigen::Quaterniond q(T.linear());

@@ -1,5 +1,7 @@
-// The per-sweep pipeline shared by the nodelet and the offline tools: motion prediction, alignment,
-// quality gate, insertion into the bounded grid, and resets. ROS-free.
+// The per-sweep pipeline shared by the nodelet and the offline tools: the motion model's
+// prediction, a search as wide as its uncertainty, the alignment fused as a measurement, the
+// gates, insertion into the bounded grid, recovery without a jump, and untrusted stamps and
+// gravity. ROS-free.
 #pragma once
 
 #include <cstdint>
@@ -9,95 +11,69 @@
 #include <vector>
 
 #include "ll3d_aligner/core/aligner.hpp"
+#include "ll3d_aligner/core/motion_model.hpp"
 
 namespace ll3d_aligner {
 
-/// Parameters of the per-sweep pipeline.
+/// Parameters of the per-sweep pipeline (docs/design.md explains each mechanism).
 struct TrackerParams {
-  /// Quality gate: a sweep with |I|/N below this is not inserted (its prediction is used).
-  double min_inlier_fraction = 0.3;
-  /// Quality gate: reject a sweep whose |I|/N falls below this fraction of the running mean of
-  /// the accepted sweeps' (a sweep that does not belong where it is put associates mostly ground).
-  double min_relative_inlier_fraction = 0.7;
-  /// Quality gate: reject a sweep whose associated points lie farther than this from their
-  /// surfels, RMS [m] (a good fit is the sensor noise, a few cm; a wrong pose is ~l/2).
-  double max_residual_rms = 0.15;
-  /// Quality gate: reject a result farther than this from the prediction [m] ...
-  double max_jump_translation = 2.0;
-  /// ... or rotated more than this from it [rad].
-  double max_jump_rotation = 0.17;
-  /// Quality gate: reject a sweep whose ICP stopped on max_iterations.
-  bool require_convergence = true;
-  /// Coarse-to-fine: a sweep without a velocity estimate (the first after a start or a reset) is
-  /// first aligned to the grid coarsened by 2^L, ..., 4, 2 (exact moment unions), widening the
-  /// basin of the voxel-lookup association: with one sweep in the map, the l² term of eq. 5 makes
-  /// local minima every few decimetres along a street (ring aliasing). 0 disables it.
+  // ---- motion model (MotionModel; cloud frame axes: x forward, REP-103) ----
+  /// σ of the acceleration along the cloud's x axis between two sweeps [m/s²].
+  double acceleration_noise = 2.0;
+  /// σ of the acceleration along y and z [m/s²].
+  double lateral_acceleration_noise = 0.5;
+  /// σ of the angular acceleration [rad/s²].
+  double angular_acceleration_noise = 0.5;
+  /// Vehicle kinematics: the cloud frame's velocity along y and z is 0 within this σ (a car
+  /// does not move sideways; a sensor ahead of the rear axle moves sideways by ω·lever arm in a
+  /// turn) [m/s]. 0 disables it (a sensor not mounted x forward, a holonomic robot).
+  double lateral_velocity_sigma = 0.5;
+  /// The fastest the vehicle may be driving when the motion is unknown (a start, a reset): the
+  /// search tries forward speeds from 0 to this [m/s].
+  double max_speed = 30.0;
+  // ---- the alignment as a measurement (alignmentCovariance) ----
+  /// n: effectively independent points of an alignment [count].
+  double alignment_effective_points = 100.0;
+  /// b: the discreteness bias of an alignment along a direction of unit curvature [m].
+  double alignment_bias = 0.0015;
+  /// σ floor of the points' residual [m] (the measured RMS is used above it).
+  double alignment_min_sigma = 0.01;
+  // ---- an odometry hint (a measurement of the twist, never adopted as it is) ----
+  double odom_velocity_sigma = 0.3;           ///< σ of the hint's velocity [m/s]
+  double odom_angular_velocity_sigma = 0.02;  ///< σ of the hint's angular velocity [rad/s]
+  // ---- search ----
+  /// Above this σ of the predicted position [m] (or its rotation's equivalent at 10 m) the
+  /// sweep is aligned coarse-to-fine, below it from the prediction alone.
+  double fine_search_sigma = 0.15;
+  /// Coarse-to-fine: at most this many levels (grids coarsened by 2, 4, ..., 2^L).
   int coarse_levels = 3;
-  /// Degeneracy: directions whose eigenvalue of the information matrix H/N (AlignResult::
-  /// information; roughly the fraction of points constraining them) is below this are taken from
-  /// the prediction instead of the alignment (a tunnel, an open field: no sliding). On the sample
-  /// drive streets give ≥ 0.02, the open stretch 1e-4…1e-3. 0 disables it.
-  double degeneracy_threshold = 0.005;
-  /// After this many consecutive rejected sweeps the grid is rebuilt from the next sweep.
+  // ---- gates ----
+  /// Reject an alignment whose squared Mahalanobis distance from the prediction exceeds this
+  /// (χ², 6 degrees of freedom: 30 is p ≈ 4·10⁻⁵) [-].
+  double innovation_gate = 30.0;
+  /// An alignment that fails only the innovation gate is judged again against the prediction
+  /// with the process noise × this (a maneuver: a turn begun, hard braking) [-] (1 = off).
+  double maneuver_factor = 8.0;
+  /// Reject a sweep with |I|/N below this [-].
+  double min_inlier_fraction = 0.3;
+  /// Reject a sweep whose |I|/N falls below this fraction of the recent sweeps' [-].
+  double min_relative_inlier_fraction = 0.7;
+  /// Reject a sweep whose associated points lie farther than this from their surfels, RMS [m].
+  double max_residual_rms = 0.15;
+  /// Refuse a gravity direction more than this from the grid's up at the predicted pose [rad];
+  /// the sweep is then aligned without the regularizer.
+  double max_gravity_angle = 0.5236;
+  // ---- recovery and stamps ----
+  /// After this many consecutive rejected sweeps the grid is rebuilt from the next sweep, at the
+  /// dead-reckoned pose (grid_from_cloud stays continuous) [count].
   int max_consecutive_failures = 10;
-  /// Forward stamp gap [s]. A sweep stamped more than this after the previous one without a
-  /// motion hint (a sensor dropout, sweeps the nodelet dropped under overload, a paused bag) keeps
-  /// the grid; its velocity is treated as unknown (SweepResult::time_gap):
-  /// - prediction: the last constant velocity extrapolated over the whole gap Δt (not capped at 3
-  ///   sweep intervals), but over at most kGapHorizon·max_stamp_gap, to at most the grid's
-  ///   half_extent_xy and at most half a turn: beyond those the extrapolation leaves the map
-  ///   (nothing the alignment could check) or wraps the rotation, and a clock jump of hours would
-  ///   fly kilometres;
-  /// - alignment: coarse-to-fine (coarse_levels) from that prediction;
-  /// - the gates relative to the recent sweeps are widened by
-  ///   g = min(Δt, kGapHorizon·max_stamp_gap) / max_stamp_gap ≥ 1: the jump gate to
-  ///   max_jump_translation·g and min(π, max_jump_rotation·g), since a velocity error δv grows the
-  ///   prediction's error as δv·Δt (the defaults allow 2 m/s and 0.17 rad/s of it; a vehicle that
-  ///   stopped from 10 m/s early in a 2.5 s gap is 25 m off: rejected); the relative inlier gate
-  ///   to min_relative_inlier_fraction / g, since a sweep Δt·v away from the last one sees more
-  ///   of what the map does not hold yet (|I|/N 0.37 against a recent 0.80 after 25 m on the
-  ///   rostest's street). The absolute gates (min_inlier_fraction, max_residual_rms,
-  ///   require_convergence) are unchanged; a rejected sweep is dead-reckoned (its velocity kept)
-  ///   and counts towards max_consecutive_failures as any other;
-  /// - the sweeps after it are aligned coarse-to-fine too, predicted from the mean velocity over
-  ///   the gap, until one within max_stamp_gap of its predecessor is accepted (a new velocity).
-  /// A shorter gap that is still longer than 3 of the last sweep intervals (Δt > 3·δt, δt the
-  /// last accepted interval: sweeps dropped under overload, a 0.6 s gap at 10 Hz) without a motion
-  /// hint. In one line: any forward gap > 3 sweep intervals without a hint is predicted over the
-  /// whole gap and aligned coarse-to-fine from it; below max_stamp_gap the fine alignment from the
-  /// prediction competes (the lower cost wins), the velocity stays known and the gates are not
-  /// widened. In detail, for Δt in (3·δt, max_stamp_gap]:
-  /// - prediction: the constant velocity over the whole gap, bounded as above (no cap at 3
-  ///   intervals: at 10 m/s a 0.6 s gap capped lands 3 m short; over the whole gap test_tracker's
-  ///   street predicts 0.07 m off at 0.6 s, 0.19 m at 1 s);
-  /// - alignment: twice from the prediction, fine alone and coarse-to-fine (coarse_levels), the
-  ///   result of lower AlignResult::regularized_cost (what both minimise) kept (fine alone when
-  ///   coarse_levels is 0). Measured (test_tracker): from 1–1.9 m off along the street (braking
-  ///   at 3.7 m/s² for 0.9 s is 1.5 m) the fine alignment alone stays 0.7–1.9 m off, often
-  ///   "converged" at |I|/N 0.69–0.75 against a recent 0.84 and an RMS of 0.04 m, i.e. passing
-  ///   every gate, where coarse-to-fine finds the pose (3–7 mm) from up to 1.5 m; but on the
-  ///   rostests' street coarse-to-fine diverged (10 m off, |I|/N 0.01) from a prediction 5 cm
-  ///   off, which the fine alignment gets right. In every case measured where one of the two was
-  ///   right, it had the lower cost. Cost: one fine alignment more than coarse-to-fine (~2 ms
-  ///   next to ~9 ms there), on such sweeps only;
-  /// - gates: not widened. The same g = Δt / max_stamp_gap is ≤ 1 here, so the gates are
-  ///   continuous at max_stamp_gap and never narrower for a longer gap (a factor relative to the
-  ///   3-interval horizon would be ×3.3 just below max_stamp_gap and ×1 just above it); the
-  ///   gate's 2 m is ½aΔt² of 4 m/s² over 1 s, and the right poses kept |I|/N ≥ 0.92 of the
-  ///   recent mean up to 1 s, so a wider gate would only pass more of the aliases above;
-  /// - velocity: known (SweepResult::time_gap stays false): an accepted sweep gives the mean
-  ///   velocity over the gap and the next sweep is aligned as usual from it; a rejected one is
-  ///   dead-reckoned with its velocity kept, as any rejected sweep. SweepResult::message names the
-  ///   gap and which result was kept.
-  /// A stamp going backwards always resets the grid; a repeated stamp is skipped.
-  /// 0 disables the gap handling of both kinds (every prediction is then capped at 3 sweep
-  /// intervals).
+  /// A forward stamp gap longer than this [s] is believed only when the next sweep follows it
+  /// (the first sweep after it is skipped); a shorter one is predicted over.
   double max_stamp_gap = 1.0;
+  /// Sweeps stamped earlier than the last one are skipped; this many in a row that follow each
+  /// other (a bag looping, a restarted driver) restart the grid [count].
+  int restart_sweeps = 3;
 };
-
-/// Longest stretch of a forward gap (in multiples of max_stamp_gap) that the prediction
-/// extrapolates and the gates widen for (TrackerParams::max_stamp_gap).
-constexpr double kGapHorizon = 10.0;
 
 std::string validate(const TrackerParams& p);
 
@@ -107,87 +83,100 @@ struct SweepResult {
   Status status = Status::kSkipped;
   Eigen::Isometry3d grid_from_cloud = Eigen::Isometry3d::Identity();  ///< published pose
   Eigen::Isometry3d prediction = Eigen::Isometry3d::Identity();
-  AlignResult alignment;     ///< valid for kAligned and kRejected
-  std::size_t inserted = 0;  ///< points inserted into the grid
-  bool reset = false;        ///< the grid was reset before this sweep
-  /// The stamp jumped forward by more than max_stamp_gap without a motion hint: the grid was kept,
-  /// the sweep predicted over the gap and aligned coarse-to-fine with widened gates.
-  bool time_gap = false;
-  /// Directions (ξ = (ω·L, τ), see AlignResult::information) kept at the prediction.
-  std::vector<Eigen::Matrix<double, 6, 1>> degenerate_directions;
+  Vector6d twist = Vector6d::Zero();             ///< (ω, v) in the cloud frame [rad/s, m/s]
+  Matrix6d pose_covariance = Matrix6d::Zero();   ///< (δθ, δp) grid frame
+  Matrix6d twist_covariance = Matrix6d::Zero();  ///< (δω, δv)
+  AlignResult alignment;                         ///< valid for kAligned and kRejected
+  std::size_t inserted = 0;                      ///< points inserted into the grid
+  bool reset = false;  ///< the grid was rebuilt before this sweep (pose kept)
+  /// Why a kSkipped sweep was skipped.
+  enum class Skip { kNone, kNoPoints, kNonFiniteStamp, kDuplicateStamp, kEarlierStamp, kStampJump };
+  Skip skip = Skip::kNone;
+  bool restarted = false;        ///< sweeps kept coming earlier: a restart (reset) before this one
+  bool gravity_refused = false;  ///< the gravity direction disagreed with the grid's up
+  bool hint_refused = false;     ///< the odometry hint disagreed with the prediction
+  bool wide_search = false;      ///< aligned coarse-to-fine / from several hypotheses
+  bool maneuver = false;         ///< accepted against the maneuvering motion model
+  int hypotheses = 0;            ///< alignments tried
+  double mahalanobis2 = 0.0;     ///< of the kept alignment against the prediction
+  double time_gap = 0.0;         ///< > 0: predicted over a gap of this many seconds
+  /// Directions (ξ = (ω·L, τ), see AlignResult::information) the posterior takes mostly from the
+  /// prediction (the alignment's variance there exceeds the prediction's).
+  std::vector<Vector6d> weak_directions;
   std::string message;  ///< why it was rejected / skipped / reset
 };
 
-/// Keeps a VoxelGrid and the trajectory of the sweeps aligned to it.
+/// Keeps a VoxelGrid and the motion of the sweeps aligned to it.
 class Tracker {
  public:
   Tracker(const GridParams& grid, const AlignerParams& aligner, const TrackerParams& tracker);
 
   /// Processes one sweep (cloud-frame points) stamped `stamp` [s].
   /// `gravity_up_in_cloud`: u = R_L^C ẑ (eq. 9) when the gravity reference is available.
-  /// `motion_hint`: cloud_prev_from_cloud from an odometry source; when absent the prediction is
-  /// constant velocity.
+  /// `motion_hint`: cloud_prev_from_cloud from an odometry source since the previous sweep given
+  /// to process() (a measurement of the twist with odom_*_sigma).
   SweepResult process(const PointVector& points_in_cloud, double stamp,
                       const std::optional<Eigen::Vector3d>& gravity_up_in_cloud = std::nullopt,
                       const std::optional<Eigen::Isometry3d>& motion_hint = std::nullopt);
 
-  /// Drops the grid and the trajectory; the next sweep starts a new grid.
+  /// Drops the grid; the next sweep starts a new one at the current pose (grid_from_cloud stays
+  /// continuous), with the motion unknown.
   void reset();
+  /// Drops the grid and the pose: the next sweep starts a new grid at the identity.
+  void clear();
 
   /// Continues on a saved grid (core/map_io) instead of starting a new one: the next sweep is
-  /// aligned to `grid` from `grid_from_cloud` (the pose when the map was saved) as the first sweep
-  /// after a start is (no velocity yet: coarse-to-fine), not inserted at the identity. `grid`
-  /// must have this tracker's GridParams (the loader checks them).
-  void resume(VoxelGrid&& grid, const Eigen::Isometry3d& grid_from_cloud) {
-    const std::uint64_t resets = resets_;
-    reset();
-    resets_ = resets;  // a resume is not a reset
-    grid_ = std::move(grid);
-    started_ = true;
-    last_pose_ = grid_from_cloud;
-    // No stamp yet: with NaN the next sweep is neither "backwards" nor a velocity sample.
-    last_stamp_ = std::numeric_limits<double>::quiet_NaN();
-  }
-  /// The next sweep is aligned as if the motion were unknown (coarse-to-fine from the last pose,
-  /// like the second sweep after a start). For the sweep after the first one on a resumed map:
-  /// that first sweep, aligned from the saved pose, gave no velocity sample.
-  void forgetVelocity() {
-    have_velocity_ = false;
-    last_increment_dt_ = 0.0;
-  }
+  /// aligned to `grid` from `grid_from_cloud` (the pose when the map was saved) with the motion
+  /// unknown (a wide search), not inserted at the identity. `grid` must have this tracker's
+  /// GridParams (the loader checks them).
+  void resume(VoxelGrid&& grid, const Eigen::Isometry3d& grid_from_cloud);
 
   const VoxelGrid& grid() const { return grid_; }
   bool started() const { return started_; }
-  const Eigen::Isometry3d& lastPose() const { return last_pose_; }
+  const Eigen::Isometry3d& lastPose() const { return model_.pose(); }
   double lastStamp() const { return last_stamp_; }
+  const MotionModel& motion() const { return model_; }
   std::uint64_t sweepsAligned() const { return aligned_; }
   std::uint64_t sweepsRejected() const { return rejected_; }
   std::uint64_t resets() const { return resets_; }
 
  private:
-  /// `whole_gap`: over a forward gap > 3 sweep intervals (or > max_stamp_gap) without a hint,
-  /// extrapolated over the whole gap (see TrackerParams::max_stamp_gap); otherwise capped at 3.
-  Eigen::Isometry3d predict(double stamp, const std::optional<Eigen::Isometry3d>& hint,
-                            bool whole_gap) const;
+  struct Candidate {
+    AlignResult a;
+    double d2 = 0.0;               // Mahalanobis against the prediction
+    std::string why;               // "" = passes the gates
+    bool innovation_only = false;  // fails only the innovation gate
+  };
+  Candidate align(const PointVector& points, const Eigen::Isometry3d& from, int levels,
+                  const std::optional<Eigen::Vector3d>& gravity, const Matrix6d& pose_cov);
+  std::string gates(const AlignResult& a, double d2) const;
+  Matrix6d measurementCovariance(const AlignResult& a) const;
+  void start(const PointVector& points, double stamp, const std::optional<Eigen::Vector3d>& up,
+             SweepResult* out);
+  void applyKinematics();
+  Matrix6d unknownTwistCovariance() const;
+  ProcessNoise processNoise() const;
 
   GridParams grid_params_;
   AlignerParams aligner_params_;
   TrackerParams params_;
   VoxelGrid grid_;
   Aligner aligner_;
+  MotionModel model_;
+  Matrix6d drift_ = Matrix6d::Zero();  // accumulated uncertainty of the pose against the world
   bool started_ = false;
-  Eigen::Isometry3d last_pose_ = Eigen::Isometry3d::Identity();
-  double last_stamp_ = 0.0;
-  // Constant velocity: the last accepted increment cloud_prev_from_cloud and its duration.
-  Eigen::Isometry3d last_increment_ = Eigen::Isometry3d::Identity();
-  double last_increment_dt_ = 0.0;
+  bool motion_known_ = false;  // the twist has been measured since the start / reset
+  Eigen::Isometry3d anchor_ = Eigen::Isometry3d::Identity();  // where a new grid starts
+  bool continue_at_anchor_ = false;  // after a reset: the new grid starts where the vehicle is
+  double last_stamp_ = std::numeric_limits<double>::quiet_NaN();
+  // Untrusted stamps: a pending forward jump, a run of earlier stamps.
+  bool jump_pending_ = false;
+  double jump_stamp_ = 0.0;
+  int earlier_run_ = 0;
+  double earlier_stamp_ = 0.0;
   int consecutive_failures_ = 0;
-  bool have_velocity_ = false;
   double mean_inlier_fraction_ = 0.0;  // running mean over accepted sweeps (0 = none yet)
   std::uint64_t aligned_ = 0, rejected_ = 0, resets_ = 0;
 };
-
-/// Scales a rigid increment by `f` (rotation angle and translation; exact for f = 0 and 1).
-Eigen::Isometry3d scaleIncrement(const Eigen::Isometry3d& D, double f);
 
 }  // namespace ll3d_aligner
