@@ -11,6 +11,7 @@ z_max: 30.0                # upper z bound of the volume, grid frame [m] (z_max 
 min_points: 5              # points a voxel needs before it may hold a surfel [count] (>= 3)
 max_planarity_ratio: 0.1   # surfel valid when lambda0 < ratio * lambda1 [-] (in (0, 1])
 max_points_per_voxel: 100  # cap on a voxel's point weight, then moving average [count] (>= min_points)
+confirm_sweeps: 10         # a voxel joins the map once a second sweep sees it within this many sweeps, else it is dropped (no trail of phantom surfaces behind moving vehicles) [sweeps] (0..1000; 0 = at once)
 surfel_refresh_fraction: 0.1  # refit a voxel's plane once the points since its last fit reach this fraction of its weight [-] (0..1; 0 = every insert)
 
 # ---- ICP (AlignerParams) ----
@@ -27,13 +28,13 @@ subsample_seed: 1              # seed of the deterministic alignment subset [-] 
 threads: 1                     # threads for the association passes [count] (1..16)
 
 # ---- per-sweep pipeline (TrackerParams) ----
-acceleration_noise: 2.0          # motion model: sigma of the acceleration along the cloud's x axis [m/s^2] (0.001..100)
+acceleration_noise: 0.5          # motion model: sigma of the acceleration along the cloud's x axis [m/s^2] (0.001..100)
 lateral_acceleration_noise: 0.5  # ... along y and z [m/s^2] (0.001..100)
 angular_acceleration_noise: 0.5  # ... angular [rad/s^2] (0.0001..100)
 lateral_velocity_sigma: 0.5      # vehicle kinematics: velocity along the cloud's y and z is 0 within this [m/s] (0..100; 0 = off)
 max_speed: 30.0                  # fastest speed tried when the motion is unknown (start, reset) [m/s] (0..100)
 alignment_effective_points: 100.0  # alignment as a measurement: effectively independent points [count] (1..1e7)
-alignment_bias: 0.0015           # ... bias along a direction of unit curvature (H/N eigenvalue) [m] (0..1)
+alignment_bias: 0.0007           # ... bias along a direction of unit curvature (H/N eigenvalue) [m] (0..1)
 alignment_min_sigma: 0.01        # ... floor of the residual sigma [m] (0.0001..1)
 odom_velocity_sigma: 0.3         # odometry hint: sigma of its velocity [m/s] (0.0001..100)
 odom_angular_velocity_sigma: 0.02  # odometry hint: sigma of its angular velocity [rad/s] (0.00001..10)

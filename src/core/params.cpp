@@ -50,6 +50,7 @@ const std::map<std::string, Setter>& table() {
       {"max_planarity_ratio", num(&CoreParams::grid, &GridParams::max_planarity_ratio)},
       {"max_points_per_voxel", integer(&CoreParams::grid, &GridParams::max_points_per_voxel)},
       {"surfel_refresh_fraction", num(&CoreParams::grid, &GridParams::surfel_refresh_fraction)},
+      {"confirm_sweeps", integer(&CoreParams::grid, &GridParams::confirm_sweeps)},
       {"max_iterations", integer(&CoreParams::aligner, &AlignerParams::max_iterations)},
       {"translation_tolerance", num(&CoreParams::aligner, &AlignerParams::translation_tolerance)},
       {"rotation_tolerance", num(&CoreParams::aligner, &AlignerParams::rotation_tolerance)},

@@ -18,6 +18,8 @@ constexpr double kGapHorizon = 10.0;
 constexpr double kSpeedStep = 5.0;
 // Fewer structure points than this cannot choose between hypotheses (structureOf).
 constexpr std::size_t kMinStructurePoints = 300;
+// Sweeps over which the odometry hint's noise is averaged (Tracker::learnHintNoise).
+constexpr double kHintNoiseWindow = 50.0;
 
 bool between(double v, double lo, double hi) { return v >= lo && v <= hi; }
 
@@ -160,6 +162,14 @@ void Tracker::resume(VoxelGrid&& grid, const Eigen::Isometry3d& grid_from_cloud)
   Matrix6d pose_cov = Matrix6d::Zero();
   pose_cov.diagonal() << 0.05 * 0.05, 0.05 * 0.05, 0.2 * 0.2, 2.0 * 2.0, 2.0 * 2.0, 0.5 * 0.5;
   model_.reset(grid_from_cloud, pose_cov, Vector6d::Zero(), unknownTwistCovariance());
+}
+
+Matrix6d Tracker::hintCovariance() const {
+  Vector6d var;
+  var.head<3>().setConstant(params_.odom_angular_velocity_sigma *
+                            params_.odom_angular_velocity_sigma);
+  var.tail<3>().setConstant(params_.odom_velocity_sigma * params_.odom_velocity_sigma);
+  return var.cwiseMax(hint_noise_).asDiagonal();
 }
 
 void Tracker::applyKinematics() {
@@ -345,10 +355,15 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     Vector6d z;
     z.head<3>() = w;
     z.tail<3>() = expSO3(-0.5 * dt_pred * w) * hint->translation() / dt_pred;
-    Matrix6d cov = Matrix6d::Zero();
-    cov.diagonal().head<3>().setConstant(params_.odom_angular_velocity_sigma *
-                                         params_.odom_angular_velocity_sigma);
-    cov.diagonal().tail<3>().setConstant(params_.odom_velocity_sigma * params_.odom_velocity_sigma);
+    // Its noise as seen so far: E[ν²] − the prediction's variance (innovation-based).
+    const Vector6d nu = z - model_.twist();
+    const Vector6d sample = (nu.cwiseAbs2() - model_.twistCovariance().diagonal()).cwiseMax(0.0);
+    if (motion_known_ && scale == 1.0) {
+      const double a = 1.0 / kHintNoiseWindow;
+      hint_noise_ = hint_samples_ == 0 ? sample : (1.0 - a) * hint_noise_ + a * sample;
+      ++hint_samples_;
+    }
+    const Matrix6d cov = hintCovariance();
     if (model_.updateTwist(z, cov, false) <= params_.innovation_gate || !motion_known_) {
       model_.updateTwist(z, cov);
     } else {
@@ -370,6 +385,40 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     }
   }
 
+  // An alignment that fails only the innovation gate. If it is itself sure that the prediction
+  // is wrong (the innovation is significant against the alignment's own covariance: a turn
+  // begun, a hard brake, seen by well-constrained geometry), it is judged again against the
+  // prediction with the process noise × maneuver_factor (the accelerations a vehicle can do at
+  // most). If it is not (a slide along a weakly constrained direction), it is down-weighted along
+  // the innovation: R + c·ννᵀ with c such that the distance is the gate's
+  // (νᵀ(S + cννᵀ)⁻¹ν = d²/(1 + c·d²)), the other directions kept. Returns true when accepted.
+  Matrix6d R;
+  auto resolve = [&](Candidate* c) {
+    R = measurementCovariance(c->a);
+    if (c->why.empty()) return true;
+    if (!c->innovation_only) return false;
+    const Vector6d nu = model_.poseInnovation(c->a.grid_from_cloud);
+    const bool sure = nu.dot(R.ldlt().solve(nu)) > params_.innovation_gate;
+    if (sure) {
+      if (params_.maneuver_factor <= 1.0) return false;
+      predict(params_.maneuver_factor);
+      const double d2 = model_.poseMahalanobis(c->a.grid_from_cloud, R);
+      if (d2 > params_.innovation_gate) {
+        predict(1.0);
+        return false;
+      }
+      c->d2 = d2;
+      out.maneuver = true;
+    } else {
+      const double d2 = c->d2, g = params_.innovation_gate;
+      R += ((d2 - g) / (g * d2)) * nu * nu.transpose();
+      c->d2 = g;
+      out.down_weighted = true;
+    }
+    c->why.clear();
+    return true;
+  };
+
   // ---- search: as wide as the prediction's uncertainty ----
   const Matrix6d P = model_.poseCovariance();
   const double sigma =
@@ -379,7 +428,7 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   if (!wide) {
     best = align(points, out.prediction, 0, gravity, P);
     out.hypotheses = 1;
-    wide = !best.why.empty();  // the first try failed a gate: look wider
+    wide = !resolve(&best);  // the first try failed: look wider
   }
   if (wide) {
     out.wide_search = true;
@@ -424,33 +473,11 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
       if ((pass && !pick_pass) || (pass == pick_pass && score[i] < score[pick])) pick = i;
     }
     best = candidates[pick];
-  }
-  // A maneuver: the best alignment passes every gate but the innovation's, and it is itself sure
-  // that the prediction is wrong (the innovation is significant against the alignment's own
-  // covariance: a turn begun, a hard brake, seen by well-constrained geometry; not a slide along
-  // a weakly constrained direction). It is judged again against the prediction with the process
-  // noise scaled by maneuver_factor (the accelerations a vehicle can do at most).
-  bool measurement_sure = false;
-  if (best.innovation_only) {
-    const Vector6d nu = model_.poseInnovation(best.a.grid_from_cloud);
-    const Matrix6d R = measurementCovariance(best.a);
-    measurement_sure = nu.dot(R.ldlt().solve(nu)) > params_.innovation_gate;
-  }
-  if (best.innovation_only && measurement_sure && params_.maneuver_factor > 1.0) {
-    predict(params_.maneuver_factor);
-    const double d2 = model_.poseMahalanobis(best.a.grid_from_cloud, measurementCovariance(best.a));
-    if (d2 <= params_.innovation_gate) {
-      best.d2 = d2;
-      best.why.clear();
-      out.maneuver = true;
-    } else {
-      predict(1.0);
-    }
+    resolve(&best);
   }
   out.alignment = best.a;
   out.mahalanobis2 = best.d2;
   if (best.why.empty()) {
-    const Matrix6d R = measurementCovariance(best.a);
     // Directions the posterior takes mostly from the prediction.
     const Eigen::SelfAdjointEigenSolver<Matrix6d> es(best.a.information);
     Vector6d s;

@@ -39,6 +39,8 @@ std::string validate(const GridParams& p) {
     e << "max_planarity_ratio must be in (0, 1] (got " << p.max_planarity_ratio << ")";
   } else if (!(p.surfel_refresh_fraction >= 0.0 && p.surfel_refresh_fraction <= 1.0)) {
     e << "surfel_refresh_fraction must be in [0, 1] (got " << p.surfel_refresh_fraction << ")";
+  } else if (p.confirm_sweeps < 0 || p.confirm_sweeps > 1000) {
+    e << "confirm_sweeps must be in [0, 1000] (got " << p.confirm_sweeps << ")";
   } else if (p.max_points_per_voxel < p.min_points) {
     e << "max_points_per_voxel must be >= min_points (" << p.min_points << ") (got "
       << p.max_points_per_voxel << ")";
@@ -88,7 +90,8 @@ void VoxelGrid::dropSlot(std::size_t slot) {
   if (v < 0) return;
   Voxel& vox = voxels_[static_cast<std::size_t>(v)];
   if (vox.has_surfel) --num_surfels_;
-  vox.alive = vox.has_surfel = vox.dirty = false;
+  if (vox.confirmed) --num_confirmed_;
+  vox.alive = vox.has_surfel = vox.dirty = vox.confirmed = false;
   free_.push_back(v);
   slot_to_voxel_[slot] = -1;
 }
@@ -113,6 +116,8 @@ void VoxelGrid::clear() {
   surfels_.clear();
   free_.clear();
   dirty_.clear();
+  tentative_.clear();
+  num_confirmed_ = 0;
   num_surfels_ = 0;
 }
 
@@ -247,6 +252,9 @@ std::size_t VoxelGrid::insertImpl(const PointVector& points,
   const float s = static_cast<float>(s_), inv_s = inv_s_;
   const float fnx = fnx_, fny = fny_, fnz = fnz_;
   std::size_t inserted = 0;
+  ++inserts_;
+  // The first insert into an empty grid is the map; later ones join it once seen again.
+  const bool confirm_all = params_.confirm_sweeps == 0 || num_confirmed_ == 0;
   // Consecutive points of a sweep mostly fall in the same voxel (82 % on KITTI, runs of 5.5
   // points): each run is accumulated in registers and stored once.
   const std::size_t n = points.size();
@@ -312,8 +320,20 @@ std::size_t VoxelGrid::insertImpl(const PointVector& points,
       nv.pending = 0.f;
       nv.has_surfel = nv.dirty = false;
       nv.alive = true;
+      nv.born = inserts_;
+      nv.confirmed = confirm_all;
+      if (confirm_all) {
+        ++num_confirmed_;
+      } else {
+        tentative_.push_back(v);
+      }
     }
     Voxel& vox = voxels_[static_cast<std::size_t>(v)];
+    if (!vox.confirmed && vox.born != inserts_) {
+      vox.confirmed = true;  // a second sweep saw it: part of the map (surfel refreshed below)
+      ++num_confirmed_;
+      vox.pending = vox.count;
+    }
     float count = vox.count;
     const std::int32_t run_slot = slot;
     const std::size_t run_start = i;
@@ -399,6 +419,18 @@ std::size_t VoxelGrid::insertImpl(const PointVector& points,
   }
   stats_.refreshed = refreshed;
   dirty_.clear();
+  // Tentative voxels no second insert confirmed in time are dropped (a passing vehicle).
+  std::size_t kept = 0;
+  for (const std::int32_t v : tentative_) {
+    const Voxel& vox = voxels_[static_cast<std::size_t>(v)];
+    if (!vox.alive || vox.confirmed) continue;
+    if (inserts_ - vox.born >= static_cast<std::uint32_t>(params_.confirm_sweeps)) {
+      dropSlot(static_cast<std::size_t>(slotOfKey(vox.key)));
+      continue;
+    }
+    tentative_[kept++] = v;
+  }
+  tentative_.resize(kept);
   stats_.insert_seconds = std::chrono::duration<double>(t1 - t0).count();
   stats_.refresh_seconds = std::chrono::duration<double>(Clock::now() - t1).count();
   return inserted;
@@ -416,7 +448,7 @@ void VoxelGrid::refreshSurfel(std::size_t v) {
   const bool had = vox.has_surfel;
   vox.has_surfel = false;
   surfels_[v].normal.x() = std::numeric_limits<float>::quiet_NaN();
-  if (vox.count >= static_cast<float>(params_.min_points)) {
+  if (vox.confirmed && vox.count >= static_cast<float>(params_.min_points)) {
     double l0 = 0.0, l1 = 0.0;
     Eigen::Vector3d normal;
     if (smallestEigenpair(vox.cov, &l0, &l1, &normal) && l1 > 0.0 &&
@@ -447,10 +479,16 @@ bool VoxelGrid::setVoxel(const VoxelMoments& m) {
   if (v < 0) {
     v = allocateVoxel();
     voxels_[static_cast<std::size_t>(v)].has_surfel = false;
+    voxels_[static_cast<std::size_t>(v)].confirmed = false;
   }
   Voxel& vox = voxels_[static_cast<std::size_t>(v)];
   vox.key = m.key;
   vox.alive = true;
+  vox.born = inserts_;
+  if (!vox.confirmed) {
+    vox.confirmed = true;
+    ++num_confirmed_;
+  }
   vox.count =
       static_cast<float>(std::min(m.count, static_cast<double>(params_.max_points_per_voxel)));
   vox.mean = (m.mean - (m.key.cast<double>() + Eigen::Vector3d::Constant(0.5)) * s_).cast<float>();
@@ -480,7 +518,7 @@ VoxelGrid VoxelGrid::coarsened(int factor) const {
   std::vector<Eigen::Vector3i> keys;
   std::vector<std::int32_t> index(out.slot_to_voxel_.size(), -1);
   for (const Voxel& v : voxels_) {
-    if (!v.alive) continue;
+    if (!v.alive || !v.confirmed) continue;
     const Eigen::Vector3d mean =
         (v.key.cast<double>() + Eigen::Vector3d::Constant(0.5)) * s_ + v.mean.cast<double>();
     const Eigen::Vector3i ck = out.keyOf(mean);
@@ -550,7 +588,7 @@ std::vector<VoxelMoments> VoxelGrid::allVoxels() const {
 std::size_t VoxelGrid::memoryBytes() const {
   return slot_to_voxel_.capacity() * sizeof(std::int32_t) + voxels_.capacity() * sizeof(Voxel) +
          surfels_.capacity() * sizeof(Surfel) +
-         (free_.capacity() + dirty_.capacity()) * sizeof(std::int32_t);
+         (free_.capacity() + dirty_.capacity() + tentative_.capacity()) * sizeof(std::int32_t);
 }
 
 }  // namespace ll3d_aligner

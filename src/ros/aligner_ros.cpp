@@ -96,6 +96,7 @@ AlignerRosParams loadParams(const ros::NodeHandle& pnh) {
   readParam(pnh, "max_planarity_ratio", &g.max_planarity_ratio);
   readParam(pnh, "max_points_per_voxel", &g.max_points_per_voxel);
   readParam(pnh, "surfel_refresh_fraction", &g.surfel_refresh_fraction);
+  readParam(pnh, "confirm_sweeps", &g.confirm_sweeps);
   AlignerParams& a = p.aligner;
   readParam(pnh, "max_iterations", &a.max_iterations);
   readParam(pnh, "translation_tolerance", &a.translation_tolerance);
@@ -215,7 +216,7 @@ const std::vector<std::string>& parameterNames() {
   static const std::vector<std::string> names = {
       // GridParams
       "voxel_size", "half_extent_xy", "z_min", "z_max", "min_points", "max_planarity_ratio",
-      "max_points_per_voxel", "surfel_refresh_fraction",
+      "max_points_per_voxel", "surfel_refresh_fraction", "confirm_sweeps",
       // AlignerParams
       "max_iterations", "translation_tolerance", "rotation_tolerance", "pitch_roll_weight",
       "max_alignment_points", "coarse_alignment_points", "coarse_tolerance_factor", "gate_distance",

@@ -19,7 +19,7 @@ namespace ll3d_aligner {
 struct TrackerParams {
   // ---- motion model (MotionModel; cloud frame axes: x forward, REP-103) ----
   /// σ of the acceleration along the cloud's x axis between two sweeps [m/s²].
-  double acceleration_noise = 2.0;
+  double acceleration_noise = 0.5;
   /// σ of the acceleration along y and z [m/s²].
   double lateral_acceleration_noise = 0.5;
   /// σ of the angular acceleration [rad/s²].
@@ -34,8 +34,9 @@ struct TrackerParams {
   // ---- the alignment as a measurement (alignmentCovariance) ----
   /// n: effectively independent points of an alignment [count].
   double alignment_effective_points = 100.0;
-  /// b: the discreteness bias of an alignment along a direction of unit curvature [m].
-  double alignment_bias = 0.0015;
+  /// b: the bias of an alignment along a direction of unit curvature (what the cost's
+  /// discreteness, moving objects and vegetation pull a result by) [m].
+  double alignment_bias = 0.0007;
   /// σ floor of the points' residual [m] (the measured RMS is used above it).
   double alignment_min_sigma = 0.01;
   // ---- an odometry hint (a measurement of the twist, never adopted as it is) ----
@@ -97,6 +98,7 @@ struct SweepResult {
   bool hint_refused = false;     ///< the odometry hint disagreed with the prediction
   bool wide_search = false;      ///< aligned coarse-to-fine / from several hypotheses
   bool maneuver = false;         ///< accepted against the maneuvering motion model
+  bool down_weighted = false;    ///< accepted, down-weighted along an unsure innovation
   int hypotheses = 0;            ///< alignments tried
   double mahalanobis2 = 0.0;     ///< of the kept alignment against the prediction
   double time_gap = 0.0;         ///< > 0: predicted over a gap of this many seconds
@@ -154,6 +156,7 @@ class Tracker {
   void start(const PointVector& points, double stamp, const std::optional<Eigen::Vector3d>& up,
              SweepResult* out);
   void applyKinematics();
+  Matrix6d hintCovariance() const;
   Matrix6d unknownTwistCovariance() const;
   ProcessNoise processNoise() const;
 
@@ -174,6 +177,9 @@ class Tracker {
   double jump_stamp_ = 0.0;
   int earlier_run_ = 0;
   double earlier_stamp_ = 0.0;
+  // What the odometry hint's noise has been seen to be (its innovations' variance).
+  Vector6d hint_noise_ = Vector6d::Zero();
+  std::uint64_t hint_samples_ = 0;
   int consecutive_failures_ = 0;
   double mean_inlier_fraction_ = 0.0;  // running mean over accepted sweeps (0 = none yet)
   std::uint64_t aligned_ = 0, rejected_ = 0, resets_ = 0;

@@ -32,6 +32,12 @@ struct GridParams {
   /// few sweeps); a surfel thus always reflects ≥ 1 − this of its voxel's weight. 0 refits every
   /// changed voxel after every insert.
   double surfel_refresh_fraction = 0.1;
+  /// A voxel joins the map (may hold a surfel) once points of a second insert land in it, within
+  /// this many inserts of its first; a voxel no second insert confirms is dropped. Static
+  /// surfaces are seen again by the next sweeps; a vehicle driving at more than a voxel per sweep
+  /// is not, and leaves no trail of phantom surfaces in the map. The first insert into an empty
+  /// grid is confirmed as it is (a start needs a map). 0 = every voxel at once.
+  int confirm_sweeps = 10;
 };
 
 /// Returns an empty string when `p` is valid, else a message naming the bad field and its range.
@@ -152,13 +158,13 @@ class VoxelGrid {
     float cov[6];          ///< covariance xx xy xz yy yz zz
     Surfel surfel;         ///< local coordinates; NaN normal.x() = no surfel
   };
-  /// The live voxels in storage order (the order coarsened() sums them in).
+  /// The live, confirmed voxels in storage order (the order coarsened() sums them in).
   std::vector<StoredVoxel> storedVoxels() const {
     std::vector<StoredVoxel> out;
     out.reserve(numVoxels());
     for (std::size_t v = 0; v < voxels_.size(); ++v) {
       const Voxel& x = voxels_[v];
-      if (!x.alive) continue;
+      if (!x.alive || !x.confirmed) continue;
       StoredVoxel s{x.key, x.count, x.mean, {}, surfels_[v]};
       std::copy(std::begin(x.cov), std::end(x.cov), std::begin(s.cov));
       if (!x.has_surfel) {
@@ -169,8 +175,9 @@ class VoxelGrid {
     }
     return out;
   }
-  /// Adds a voxel as stored, surfel included (no refresh). The caller (core/map_io) has checked
-  /// the values; false when the key is outside the box or already present.
+  /// Adds a voxel as stored, surfel included (no refresh), confirmed (GridParams::confirm_sweeps).
+  /// The caller (core/map_io) has checked the values; false when the key is outside the box or
+  /// already present.
   bool addStoredVoxel(const StoredVoxel& s) {
     const std::int32_t slot = slotOfKey(s.key);
     if (slot < 0 || slot_to_voxel_[static_cast<std::size_t>(slot)] >= 0) return false;
@@ -185,6 +192,9 @@ class VoxelGrid {
     x.pending = 0.f;
     x.dirty = false;
     x.alive = true;
+    x.confirmed = true;
+    ++num_confirmed_;
+    x.born = inserts_;
     surfels_[static_cast<std::size_t>(v)] = s.surfel;
     if (x.has_surfel) ++num_surfels_;
     return true;
@@ -199,6 +209,8 @@ class VoxelGrid {
   const InsertStats& lastInsertStats() const { return stats_; }
 
   std::size_t numVoxels() const { return voxels_.size() - free_.size(); }
+  /// Voxels seen by one insert only so far, not part of the map yet (GridParams::confirm_sweeps).
+  std::size_t numTentative() const { return tentative_.size(); }
   std::size_t numSurfels() const { return num_surfels_; }
   /// Bytes held by the grid's containers (capacity, not size).
   std::size_t memoryBytes() const;
@@ -210,9 +222,11 @@ class VoxelGrid {
     Eigen::Vector3f mean;  // relative to the voxel centre
     float cov[6];          // covariance xx xy xz yy yz zz
     float pending;         // points added since the surfel was last fitted
+    std::uint32_t born;    // the insert that created it (GridParams::confirm_sweeps)
     bool has_surfel;
     bool dirty;
     bool alive;
+    bool confirmed;  // seen by a second insert (or confirmed as it came)
   };
 
   std::int32_t slotOfLocal(const Eigen::Vector3f& q) const {
@@ -264,6 +278,9 @@ class VoxelGrid {
   std::vector<Surfel> surfels_;  // parallel to voxels_
   std::vector<std::int32_t> free_;
   std::vector<std::int32_t> dirty_;
+  std::vector<std::int32_t> tentative_;  // unconfirmed voxels (GridParams::confirm_sweeps)
+  std::uint32_t inserts_ = 0;            // inserts so far
+  std::size_t num_confirmed_ = 0;
   std::size_t num_surfels_ = 0;
   InsertStats stats_;
 };
