@@ -6,6 +6,8 @@
 #include <cmath>
 #include <iomanip>
 #include <sstream>
+#include <iostream>
+#include <cstdlib>
 
 namespace ll3d_aligner {
 namespace {
@@ -164,12 +166,18 @@ void Tracker::resume(VoxelGrid&& grid, const Eigen::Isometry3d& grid_from_cloud)
   model_.reset(grid_from_cloud, pose_cov, Vector6d::Zero(), unknownTwistCovariance());
 }
 
-Matrix6d Tracker::hintCovariance() const {
+Matrix6d Tracker::hintCovariance(const Eigen::Matrix3d& R, double dt) const {
+  // Per component of the motion in the previous sweep's frame: the parameters' σ, or what the
+  // hint has been seen to be if noisier (rates: × dt for the motion over the interval).
   Vector6d var;
   var.head<3>().setConstant(params_.odom_angular_velocity_sigma *
                             params_.odom_angular_velocity_sigma);
   var.tail<3>().setConstant(params_.odom_velocity_sigma * params_.odom_velocity_sigma);
-  return var.cwiseMax(hint_noise_).asDiagonal();
+  for (int i = 0; i < 6; ++i)
+    if (hint_seen_(i)) var(i) = std::max(var(i), hint_noise_(i));
+  Matrix6d B = Matrix6d::Zero();
+  B.topLeftCorner<3, 3>() = B.bottomRightCorner<3, 3>() = R;
+  return B * (var * dt * dt).asDiagonal() * B.transpose();
 }
 
 void Tracker::applyKinematics() {
@@ -340,32 +348,34 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   const double dt_pred = std::isfinite(dt) ? std::min(dt, kGapHorizon) : 0.0;
   const bool hint_ok = hint && hint->matrix().allFinite() && dt_pred > 0.0;
   // The constant-velocity prediction, its process noise scaled by `scale`, and the hint.
-  auto predict = [&](double scale) {
-    model_ = before;
+  auto scaled = [&](double scale) {
     ProcessNoise q = processNoise();
     q.acceleration *= scale;
     q.lateral_acceleration *= scale;
     q.angular_acceleration *= scale;
-    model_.predict(dt_pred, q);
+    return q;
+  };
+  auto predict = [&](double scale) {
+    model_ = before;
+    model_.predict(dt_pred, scaled(scale));
     applyKinematics();
     out.hint_refused = false;
     if (!hint_ok) return;
-    // The hint's mean twist over the interval: ω = Log(R)/dt, v = Exp(−ω dt/2)·t/dt.
-    const Eigen::Vector3d w = logSO3(hint->linear()) / dt_pred;
-    Vector6d z;
-    z.head<3>() = w;
-    z.tail<3>() = expSO3(-0.5 * dt_pred * w) * hint->translation() / dt_pred;
-    // Its noise as seen so far: E[ν²] − the prediction's variance (innovation-based).
-    const Vector6d nu = z - model_.twist();
-    const Vector6d sample = (nu.cwiseAbs2() - model_.twistCovariance().diagonal()).cwiseMax(0.0);
-    if (motion_known_ && scale == 1.0) {
-      const double a = 1.0 / kHintNoiseWindow;
-      hint_noise_ = hint_samples_ == 0 ? sample : (1.0 - a) * hint_noise_ + a * sample;
-      ++hint_samples_;
+    // The hint predicts the pose: previous · hint, with the covariance of its motion over the
+    // interval (body frame of the previous sweep, rotated into the grid frame).
+    hint_pose_ = previous * *hint;
+    const Matrix6d cov = hintCovariance(previous.linear(), dt_pred);
+    // Refused only when even a maneuver (the prediction with maneuver_factor) cannot explain it:
+    // a hint is most informative exactly when the vehicle does what the prediction did not expect.
+    bool consistent =
+        !motion_known_ || model_.updatePose(hint_pose_, cov, false) <= params_.innovation_gate;
+    if (!consistent && params_.maneuver_factor > scale) {
+      MotionModel wide = before;
+      wide.predict(dt_pred, scaled(params_.maneuver_factor));
+      consistent = wide.updatePose(hint_pose_, cov, false) <= params_.innovation_gate;
     }
-    const Matrix6d cov = hintCovariance();
-    if (model_.updateTwist(z, cov, false) <= params_.innovation_gate || !motion_known_) {
-      model_.updateTwist(z, cov);
+    if (consistent) {
+      model_.updatePose(hint_pose_, cov);
     } else {
       out.hint_refused = true;
     }
@@ -487,8 +497,29 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
       const Vector6d u = s.cwiseInverse().cwiseProduct(v);  // in (ω, τ)
       if (u.dot(R * u) > u.dot(P * u)) out.weak_directions.push_back(v);
     }
+    const bool was_known = motion_known_;
     model_.updatePose(best.a.grid_from_cloud, R);
     if (std::isfinite(dt)) motion_known_ = true;
+    // The hint's noise as seen so far: its disagreement with where the alignment put the sweep,
+    // per component (body frame of the previous sweep), where the alignment is much surer than
+    // the hint (so that the posterior is the alignment's, not the hint's own); a running mean of
+    // the squares, on ordinary sweeps only (not at a maneuver or after a slide).
+    if (hint_ok && was_known && !out.maneuver && !out.down_weighted && !out.wide_search) {
+      Matrix6d B = Matrix6d::Zero();
+      B.topLeftCorner<3, 3>() = B.bottomRightCorner<3, 3>() = previous.linear().transpose();
+      Vector6d r;
+      r.head<3>() = logSO3(hint_pose_.linear() * model_.pose().linear().transpose());
+      r.tail<3>() = hint_pose_.translation() - model_.pose().translation();
+      r = B * r / dt_pred;  // rates, as the parameters
+      const Vector6d meas = (B * R * B.transpose()).diagonal() / (dt_pred * dt_pred);
+      const Vector6d current = hintCovariance(Eigen::Matrix3d::Identity(), 1.0).diagonal();
+      const double a = 1.0 / kHintNoiseWindow;
+      for (int i = 0; i < 6; ++i) {
+        if (!(meas(i) < 0.25 * current(i))) continue;
+        hint_noise_(i) = hint_seen_(i) ? (1.0 - a) * hint_noise_(i) + a * r(i) * r(i) : r(i) * r(i);
+        hint_seen_(i) = true;
+      }
+    }
     out.status = SweepResult::Status::kAligned;
     consecutive_failures_ = 0;
     ++aligned_;

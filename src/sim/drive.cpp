@@ -575,7 +575,10 @@ bool namedDrive(const std::string& name, DriveParams* p) {
   } else if (name == "cold-start-10") {
     q.start_speed = q.speed = 10.0;
   } else if (name == "cold-start-20") {
-    q.start_speed = q.speed = 20.0;
+    // Started at 20 m/s, slowing to the town's 10 m/s before the first corner (20 m/s round a
+    // 25 m corner would be 1.6 g).
+    q.start_speed = 20.0;
+    q.speed = 10.0;
   } else if (name == "drops") {
     q.drop_every = 2;
     q.gaps = true;

@@ -156,7 +156,8 @@ class Tracker {
   void start(const PointVector& points, double stamp, const std::optional<Eigen::Vector3d>& up,
              SweepResult* out);
   void applyKinematics();
-  Matrix6d hintCovariance() const;
+  // The hint's covariance for the motion over `dt`, rotated by R (the previous sweep's frame).
+  Matrix6d hintCovariance(const Eigen::Matrix3d& R, double dt) const;
   Matrix6d unknownTwistCovariance() const;
   ProcessNoise processNoise() const;
 
@@ -177,9 +178,10 @@ class Tracker {
   double jump_stamp_ = 0.0;
   int earlier_run_ = 0;
   double earlier_stamp_ = 0.0;
-  // What the odometry hint's noise has been seen to be (its innovations' variance).
-  Vector6d hint_noise_ = Vector6d::Zero();
-  std::uint64_t hint_samples_ = 0;
+  // The odometry hint of the sweep in progress, and what its noise has been seen to be.
+  Eigen::Isometry3d hint_pose_ = Eigen::Isometry3d::Identity();
+  Vector6d hint_noise_ = Vector6d::Zero();  // [rad²/s², m²/s²]
+  Eigen::Matrix<bool, 6, 1> hint_seen_ = Eigen::Matrix<bool, 6, 1>::Constant(false);
   int consecutive_failures_ = 0;
   double mean_inlier_fraction_ = 0.0;  // running mean over accepted sweeps (0 = none yet)
   std::uint64_t aligned_ = 0, rejected_ = 0, resets_ = 0;

@@ -71,8 +71,8 @@ struct DriveParams {
 /// The named drives (for tests, benchmarks, the demo): "default", "hard" (traffic, high
 /// vegetation, beam calibration error, a 150 m open field; 400 sweeps), "hard-raw" (the same,
 /// raw sweeps), "hard-short" (the first 200 sweeps of "hard"), "raw" (default, raw sweeps),
-/// "standstill" (default from 0 m/s), "cold-start-10" and "cold-start-20" (default started at
-/// 10 and 20 m/s), "drops" (every 2nd sweep dropped and random gaps), "gnss" (default with the
+/// "standstill" (default from 0 m/s), "cold-start-10" (the default: 10 m/s from the first sweep)
+/// and "cold-start-20" (started at 20 m/s, slowing to 10 m/s at 1.5 m/s²), "drops" (every 2nd sweep dropped and random gaps), "gnss" (default with the
 /// poor GNSS-like prior), "traffic", "vegetation", "calibration", "field" (one effect each).
 /// Returns false for an unknown name (`*p` untouched).
 bool namedDrive(const std::string& name, DriveParams* p);
