@@ -28,7 +28,10 @@ subsample_seed: 1              # seed of the deterministic alignment subset [-] 
 threads: 1                     # threads for the association passes [count] (1..16)
 
 # ---- per-sweep pipeline (TrackerParams) ----
-acceleration_noise: 0.5          # motion model: sigma of the acceleration along the cloud's x axis [m/s^2] (0.001..100)
+acceleration_noise: 0.5          # motion model: sigma of the acceleration along the cloud's x axis beyond the modelled one [m/s^2] (0.001..100)
+acceleration_sigma: 0.0          # ... a modelled acceleration (braking, speeding up): stationary sigma along x (0.2 of it along y, z) [m/s^2] (0..100; 0 = constant velocity)
+acceleration_time: 3.0           # ... and how long it persists (Gauss-Markov correlation time) [s] (0.01..1000)
+angular_velocity_time: 2.0       # the angular velocity reverts to 0 with this correlation time (a vehicle drives straight unless turning) [s] (0..1000; 0 = constant)
 lateral_acceleration_noise: 0.5  # ... along y and z [m/s^2] (0.001..100)
 angular_acceleration_noise: 0.5  # ... angular [rad/s^2] (0.0001..100)
 lateral_velocity_sigma: 0.5      # vehicle kinematics: velocity along the cloud's y and z is 0 within this [m/s] (0..100; 0 = off)

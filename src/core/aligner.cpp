@@ -1,5 +1,6 @@
 #include "ll3d_aligner/core/aligner.hpp"
 
+#include <Eigen/Eigenvalues>
 #include <chrono>
 #include <cmath>
 #include <sstream>
@@ -280,6 +281,7 @@ void Aligner::finalRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, std:
   const Transformer tr(R, t);
   double rr[6] = {0, 0, 0, 0, 0, 0}, rt[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0},
          tt[6] = {0, 0, 0, 0, 0, 0};
+  double g[6] = {0, 0, 0, 0, 0, 0};  // Σ J d
   double cost = 0.0;
   std::size_t associated = 0;
   for (std::size_t i = begin; i < end; ++i) {
@@ -299,7 +301,11 @@ void Aligner::finalRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, std:
       for (int k = 0; k < 3; ++k) rt[3 * r + k] += c(r) * n(k);
     tt[0] += n.x() * n.x(), tt[1] += n.x() * n.y(), tt[2] += n.x() * n.z();
     tt[3] += n.y() * n.y(), tt[4] += n.y() * n.z(), tt[5] += n.z() * n.z();
+    const double dd = static_cast<double>(dist);
+    g[0] += c.x() * dd, g[1] += c.y() * dd, g[2] += c.z() * dd;
+    g[3] += n.x() * dd, g[4] += n.y() * dd, g[5] += n.z() * dd;
   }
+  for (int k = 0; k < 6; ++k) out->gradient(k) = g[k];
   Matrix6d& H = out->information;
   const int up[3][3] = {{0, 1, 2}, {1, 3, 4}, {2, 4, 5}};
   for (int r = 0; r < 3; ++r) {
@@ -323,9 +329,13 @@ Aligner::Final Aligner::finalPass(const VoxelGrid& grid, const Eigen::Isometry3d
     out.cost += parts[k].cost;
     out.associated += parts[k].associated;
     out.information += parts[k].information;
+    out.gradient += parts[k].gradient;
   }
   out.cost += static_cast<double>(n - out.associated) * grid.diagonalSquared();
-  if (n > 0) out.information /= static_cast<double>(n);
+  if (n > 0) {
+    out.information /= static_cast<double>(n);
+    out.gradient /= static_cast<double>(n);
+  }
   return out;
 }
 
@@ -359,6 +369,40 @@ double Aligner::costOf(const VoxelGrid& grid, const PointVector& points,
 AlignResult Aligner::align(const VoxelGrid& grid, const PointVector& points,
                            const Eigen::Isometry3d& initial,
                            const std::optional<Eigen::Vector3d>& up) {
+  AlignResult first = alignOnce(grid, points, initial, up);
+  if (first.converged || !params_.polish || first.num_associated == 0) return first;
+  // The Gauss–Newton step of Σ_{i∈I} (d_i + J_i ξ)² at the result, on the directions the points
+  // constrain (AlignerParams::polish).
+  const Eigen::SelfAdjointEigenSolver<Matrix6d> es(first.information);
+  Vector6d xi = Vector6d::Zero();
+  for (int k = 0; k < 6; ++k) {
+    const double l = es.eigenvalues()(k);
+    if (!(l >= params_.polish_min_information)) continue;
+    const Vector6d v = es.eigenvectors().col(k);
+    xi -= (v.dot(first.gradient) / l) * v;
+  }
+  if (!xi.allFinite() || xi.norm() < params_.translation_tolerance) return first;
+  // T' : q ↦ exp([ω]×)(q − t) + t + τ with ξ = (ω·L, τ).
+  Eigen::Isometry3d start = first.grid_from_cloud;
+  const Eigen::Vector3d w = xi.head<3>() / kInformationLength;
+  if (w.norm() > 0.0) {
+    start.linear() =
+        Eigen::AngleAxisd(w.norm(), w.normalized()).toRotationMatrix() * start.linear();
+  }
+  start.translation() += xi.tail<3>();
+  AlignResult second = alignOnce(grid, points, start, up);
+  if (!(second.regularized_cost < first.regularized_cost)) return first;
+  second.iterations += first.iterations;
+  second.lookups += first.lookups;
+  second.association_seconds += first.association_seconds;
+  second.solve_seconds += first.solve_seconds;
+  second.polished = true;
+  return second;
+}
+
+AlignResult Aligner::alignOnce(const VoxelGrid& grid, const PointVector& points,
+                               const Eigen::Isometry3d& initial,
+                               const std::optional<Eigen::Vector3d>& up) {
   AlignResult res;
   res.grid_from_cloud = initial;
   if (!initial.matrix().allFinite()) return res;
@@ -508,6 +552,7 @@ AlignResult Aligner::align(const VoxelGrid& grid, const PointVector& points,
         std::sqrt(std::max(0.0, f.cost - unassociated) / static_cast<double>(f.associated));
   }
   res.information = f.information;
+  res.gradient = f.gradient;
   res.regularized_cost = res.cost;
   if (use_reg) {
     // eq. 13: C̄ = C − λN(ζ − 1)

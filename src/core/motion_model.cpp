@@ -38,9 +38,12 @@ void MotionModel::reset(const Eigen::Isometry3d& pose, const Matrix6d& pose_cov,
                         const Vector6d& twist, const Matrix6d& twist_cov) {
   pose_ = pose;
   twist_ = twist;
+  accel_.setZero();
   P_.setZero();
   P_.topLeftCorner<6, 6>() = pose_cov;
-  P_.bottomRightCorner<6, 6>() = twist_cov;
+  P_.block<6, 6>(6, 6) = twist_cov;
+  // An unknown acceleration: what a vehicle does (braking hard, speeding up).
+  P_.block<3, 3>(12, 12) = Eigen::Matrix3d::Identity() * 4.0;
 }
 
 void MotionModel::predict(double dt, const ProcessNoise& q) {
@@ -49,55 +52,73 @@ void MotionModel::predict(double dt, const ProcessNoise& q) {
   const Eigen::Matrix3d R = pose_.linear();
   const Eigen::Matrix3d R_mid = R * expSO3(0.5 * dt * w);
   const Eigen::Matrix3d R_end = R * expSO3(dt * w);
-  const Eigen::Vector3d step = R_mid * (v * dt);  // grid frame
+  const Eigen::Vector3d body = v * dt + 0.5 * dt * dt * accel_;  // motion in the body frame
+  const Eigen::Vector3d step = R_mid * body;                     // grid frame
   pose_.translation() += step;
   pose_.linear() = R_end;
+  twist_.tail<3>() += accel_ * dt;
+  // The acceleration fades as a Gauss–Markov process: a ← φ·a, φ = exp(−dt/τ), its variance
+  // refilled to the stationary σ².
+  const double phi = std::exp(-dt / std::max(1e-3, q.acceleration_time));
+  accel_ *= phi;
+  const double phi_w =
+      q.angular_velocity_time > 0.0 ? std::exp(-dt / q.angular_velocity_time) : 1.0;
+  twist_.head<3>() *= phi_w;
   // Linearized error propagation: δθ' = δθ + R_end δω dt; δp' = δp − [step]× δθ
-  // − R_mid [v dt]× δω dt/2 + R_mid δv dt; the twist errors are constant.
-  Matrix12d F = Matrix12d::Identity();
+  // − R_mid [body]× δω dt/2 + R_mid δv dt + R_mid δa dt²/2; δv' = δv + δa dt.
+  MatrixS F = MatrixS::Identity();
   F.block<3, 3>(0, 6) = R_end * dt;
   F.block<3, 3>(3, 0) = -skew(step);
-  F.block<3, 3>(3, 6) = -R_mid * skew(v * dt) * (0.5 * dt);
+  F.block<3, 3>(3, 6) = -R_mid * skew(body) * (0.5 * dt);
   F.block<3, 3>(3, 9) = R_mid * dt;
-  // A constant acceleration over the interval, of σ q: the twist changes by a·dt, the pose by
-  // a·dt²/2 (rotated as the step).
-  Eigen::Matrix<double, 12, 6> G = Eigen::Matrix<double, 12, 6>::Zero();
+  F.block<3, 3>(3, 12) = R_mid * (0.5 * dt * dt);
+  F.block<3, 3>(9, 12) = Eigen::Matrix3d::Identity() * dt;
+  F.block<3, 3>(12, 12) = Eigen::Matrix3d::Identity() * phi;
+  F.block<3, 3>(6, 6) = Eigen::Matrix3d::Identity() * phi_w;
+  // Noise, each a constant over the interval: an angular acceleration (ω changes by α dt, the
+  // rotation by α dt²/2) and an acceleration beyond the state's (v by a dt, the position by
+  // a dt²/2); and the Gauss–Markov refill of the state's acceleration, σ²(1 − φ²).
+  Eigen::Matrix<double, kStates, 6> G = Eigen::Matrix<double, kStates, 6>::Zero();
   G.block<3, 3>(0, 0) = R_end * (0.5 * dt);
-  G.block<3, 3>(3, 3) = R_mid * (0.5 * dt);
   G.block<3, 3>(6, 0).setIdentity();
+  G.block<3, 3>(3, 3) = R_mid * (0.5 * dt);
   G.block<3, 3>(9, 3).setIdentity();
-  Vector6d a;
-  a << q.angular_acceleration, q.angular_acceleration, q.angular_acceleration, q.acceleration,
+  Vector6d sd;
+  sd << q.angular_acceleration, q.angular_acceleration, q.angular_acceleration, q.acceleration,
       q.lateral_acceleration, q.lateral_acceleration;
-  const Vector6d var = (a * dt).cwiseAbs2();
+  const Vector6d var = (sd * dt).cwiseAbs2();
   P_ = F * P_ * F.transpose() + G * var.asDiagonal() * G.transpose();
+  const Eigen::Vector3d sa(q.acceleration_sigma, q.lateral_acceleration_sigma,
+                           q.lateral_acceleration_sigma);
+  P_.block<3, 3>(12, 12).diagonal() += sa.cwiseAbs2() * (1.0 - phi * phi);
+  if (phi_w < 1.0) {
+    P_.block<3, 3>(6, 6).diagonal().array() +=
+        q.angular_velocity_sigma * q.angular_velocity_sigma * (1.0 - phi_w * phi_w);
+  }
   P_ = 0.5 * (P_ + P_.transpose());
 }
 
-template <int M>
-double MotionModel::update(const Eigen::Matrix<double, M, 1>& nu,
-                           const Eigen::Matrix<double, M, 12>& H,
-                           const Eigen::Matrix<double, M, M>& cov, bool apply) {
-  using MatM = Eigen::Matrix<double, M, M>;
-  const MatM S = H * P_ * H.transpose() + cov;
-  const Eigen::LDLT<MatM> ldlt(S);
+double MotionModel::update(const Eigen::VectorXd& nu, const Eigen::MatrixXd& H,
+                           const Eigen::MatrixXd& cov, bool apply) {
+  const Eigen::MatrixXd S = H * P_ * H.transpose() + cov;
+  const Eigen::LDLT<Eigen::MatrixXd> ldlt(S);
   if (ldlt.info() != Eigen::Success) return std::numeric_limits<double>::infinity();
   const double d2 = nu.dot(ldlt.solve(nu));
   if (!apply || !std::isfinite(d2)) return d2;
   // K = P Hᵀ S⁻¹; Joseph form keeps P symmetric positive semi-definite.
-  const Eigen::Matrix<double, 12, M> PHt = P_ * H.transpose();
-  const Eigen::Matrix<double, 12, M> K = ldlt.solve(PHt.transpose()).transpose();
+  const Eigen::MatrixXd K = ldlt.solve((P_ * H.transpose()).transpose()).transpose();
   inject(K * nu);
-  const Matrix12d IKH = Matrix12d::Identity() - K * H;
+  const MatrixS IKH = MatrixS::Identity() - K * H;
   P_ = IKH * P_ * IKH.transpose() + K * cov * K.transpose();
   P_ = 0.5 * (P_ + P_.transpose());
   return d2;
 }
 
-void MotionModel::inject(const Eigen::Matrix<double, 12, 1>& dx) {
+void MotionModel::inject(const VectorS& dx) {
   pose_.linear() = expSO3(dx.head<3>()) * pose_.linear();
   pose_.translation() += dx.segment<3>(3);
-  twist_ += dx.tail<6>();
+  twist_ += dx.segment<6>(6);
+  accel_ += dx.tail<3>();
 }
 
 Vector6d MotionModel::poseInnovation(const Eigen::Isometry3d& z) const {
@@ -108,10 +129,9 @@ Vector6d MotionModel::poseInnovation(const Eigen::Isometry3d& z) const {
 }
 
 double MotionModel::updatePose(const Eigen::Isometry3d& z, const Matrix6d& cov, bool apply) {
-  const Vector6d nu = poseInnovation(z);
-  Eigen::Matrix<double, 6, 12> H = Eigen::Matrix<double, 6, 12>::Zero();
+  Eigen::MatrixXd H = Eigen::MatrixXd::Zero(6, kStates);
   H.leftCols<6>().setIdentity();
-  return update<6>(nu, H, cov, apply);
+  return update(poseInnovation(z), H, cov, apply);
 }
 
 double MotionModel::updateTwist(const Vector6d& z, const Matrix6d& cov, bool apply) {
@@ -120,25 +140,14 @@ double MotionModel::updateTwist(const Vector6d& z, const Matrix6d& cov, bool app
   for (int i = 0; i < 6; ++i)
     if (std::isfinite(cov(i, i))) idx[m++] = i;
   if (m == 0) return 0.0;
-  Eigen::MatrixXd Hd = Eigen::MatrixXd::Zero(m, 12), Cd(m, m);
+  Eigen::MatrixXd H = Eigen::MatrixXd::Zero(m, kStates), C(m, m);
   Eigen::VectorXd nu(m);
   for (int r = 0; r < m; ++r) {
-    Hd(r, 6 + idx[r]) = 1.0;
+    H(r, 6 + idx[r]) = 1.0;
     nu(r) = z(idx[r]) - twist_(idx[r]);
-    for (int c = 0; c < m; ++c) Cd(r, c) = cov(idx[r], idx[c]);
+    for (int c = 0; c < m; ++c) C(r, c) = cov(idx[r], idx[c]);
   }
-  // (Dynamic size: at most 6 rows.)
-  const Eigen::MatrixXd S = Hd * P_ * Hd.transpose() + Cd;
-  const Eigen::LDLT<Eigen::MatrixXd> ldlt(S);
-  if (ldlt.info() != Eigen::Success) return std::numeric_limits<double>::infinity();
-  const double d2 = nu.dot(ldlt.solve(nu));
-  if (!apply || !std::isfinite(d2)) return d2;
-  const Eigen::MatrixXd K = ldlt.solve((P_ * Hd.transpose()).transpose()).transpose();
-  inject(K * nu);
-  const Matrix12d IKH = Matrix12d::Identity() - K * Hd;
-  P_ = IKH * P_ * IKH.transpose() + K * Cd * K.transpose();
-  P_ = 0.5 * (P_ + P_.transpose());
-  return d2;
+  return update(nu, H, C, apply);
 }
 
 void MotionModel::anchorPose() {
@@ -147,18 +156,19 @@ void MotionModel::anchorPose() {
 }
 
 void MotionModel::inflateTwist(const Matrix6d& twist_cov) {
-  // Keep the cross-covariances only where the twist's variance does not grow.
+  // Keep the correlations; scale a component's row and column up to the target variance.
   for (int i = 0; i < 6; ++i) {
+    const int k = 6 + i;
     const double target = twist_cov(i, i);
-    if (P_(6 + i, 6 + i) >= target) continue;
-    const double s = P_(6 + i, 6 + i) > 0.0 ? std::sqrt(target / P_(6 + i, 6 + i)) : 0.0;
-    if (s > 0.0) {
-      P_.row(6 + i) *= s;
-      P_.col(6 + i) *= s;
+    if (P_(k, k) >= target) continue;
+    if (P_(k, k) > 0.0) {
+      const double s = std::sqrt(target / P_(k, k));
+      P_.row(k) *= s;
+      P_.col(k) *= s;
     } else {
-      P_.row(6 + i).setZero();
-      P_.col(6 + i).setZero();
-      P_(6 + i, 6 + i) = target;
+      P_.row(k).setZero();
+      P_.col(k).setZero();
+      P_(k, k) = target;
     }
   }
 }

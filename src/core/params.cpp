@@ -71,6 +71,9 @@ const std::map<std::string, Setter>& table() {
          return true;
        }},
       {"acceleration_noise", num(&CoreParams::tracker, &TrackerParams::acceleration_noise)},
+      {"acceleration_sigma", num(&CoreParams::tracker, &TrackerParams::acceleration_sigma)},
+      {"acceleration_time", num(&CoreParams::tracker, &TrackerParams::acceleration_time)},
+      {"angular_velocity_time", num(&CoreParams::tracker, &TrackerParams::angular_velocity_time)},
       {"lateral_acceleration_noise",
        num(&CoreParams::tracker, &TrackerParams::lateral_acceleration_noise)},
       {"angular_acceleration_noise",

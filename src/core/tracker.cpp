@@ -4,10 +4,10 @@
 #include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <cmath>
-#include <iomanip>
-#include <sstream>
-#include <iostream>
 #include <cstdlib>
+#include <iomanip>
+#include <iostream>
+#include <sstream>
 
 namespace ll3d_aligner {
 namespace {
@@ -63,6 +63,10 @@ std::string validate(const TrackerParams& p) {
     bad("lateral_acceleration_noise", p.lateral_acceleration_noise, "in [0.001, 100] m/s^2");
   } else if (!between(p.angular_acceleration_noise, 1e-4, 100.0)) {
     bad("angular_acceleration_noise", p.angular_acceleration_noise, "in [0.0001, 100] rad/s^2");
+  } else if (!between(p.acceleration_sigma, 0.0, 100.0)) {
+    bad("acceleration_sigma", p.acceleration_sigma, "in [0, 100] m/s^2");
+  } else if (!between(p.acceleration_time, 0.01, 1000.0)) {
+    bad("acceleration_time", p.acceleration_time, "in [0.01, 1000] s");
   } else if (!between(p.lateral_velocity_sigma, 0.0, 100.0)) {
     bad("lateral_velocity_sigma", p.lateral_velocity_sigma, "in [0, 100] m/s (0 = off)");
   } else if (!between(p.max_speed, 0.0, 100.0)) {
@@ -114,8 +118,15 @@ Tracker::Tracker(const GridParams& grid, const AlignerParams& aligner, const Tra
 }
 
 ProcessNoise Tracker::processNoise() const {
-  return {params_.acceleration_noise, params_.lateral_acceleration_noise,
-          params_.angular_acceleration_noise};
+  ProcessNoise q;
+  q.acceleration = params_.acceleration_noise;
+  q.lateral_acceleration = params_.lateral_acceleration_noise;
+  q.angular_acceleration = params_.angular_acceleration_noise;
+  q.acceleration_sigma = params_.acceleration_sigma;
+  q.lateral_acceleration_sigma = 0.2 * params_.acceleration_sigma;
+  q.acceleration_time = params_.acceleration_time;
+  q.angular_velocity_time = params_.angular_velocity_time;
+  return q;
 }
 
 Matrix6d Tracker::unknownTwistCovariance() const {
@@ -353,6 +364,8 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     q.acceleration *= scale;
     q.lateral_acceleration *= scale;
     q.angular_acceleration *= scale;
+    q.acceleration_sigma *= scale;
+    q.lateral_acceleration_sigma *= scale;
     return q;
   };
   auto predict = [&](double scale) {

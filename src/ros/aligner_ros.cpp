@@ -114,6 +114,9 @@ AlignerRosParams loadParams(const ros::NodeHandle& pnh) {
   readParam(pnh, "threads", &a.threads);
   TrackerParams& t = p.tracker;
   readParam(pnh, "acceleration_noise", &t.acceleration_noise);
+  readParam(pnh, "acceleration_sigma", &t.acceleration_sigma);
+  readParam(pnh, "acceleration_time", &t.acceleration_time);
+  readParam(pnh, "angular_velocity_time", &t.angular_velocity_time);
   readParam(pnh, "lateral_acceleration_noise", &t.lateral_acceleration_noise);
   readParam(pnh, "angular_acceleration_noise", &t.angular_acceleration_noise);
   readParam(pnh, "lateral_velocity_sigma", &t.lateral_velocity_sigma);
@@ -222,12 +225,12 @@ const std::vector<std::string>& parameterNames() {
       "max_alignment_points", "coarse_alignment_points", "coarse_tolerance_factor", "gate_distance",
       "accelerate", "subsample_seed", "threads",
       // TrackerParams
-      "acceleration_noise", "lateral_acceleration_noise", "angular_acceleration_noise",
-      "lateral_velocity_sigma", "max_speed", "alignment_effective_points", "alignment_bias",
-      "alignment_min_sigma", "odom_velocity_sigma", "odom_angular_velocity_sigma",
-      "fine_search_sigma", "coarse_levels", "innovation_gate", "min_inlier_fraction",
-      "min_relative_inlier_fraction", "max_residual_rms", "max_gravity_angle",
-      "max_consecutive_failures", "max_stamp_gap", "restart_sweeps",
+      "acceleration_noise", "acceleration_sigma", "acceleration_time", "angular_velocity_time",
+      "lateral_acceleration_noise", "angular_acceleration_noise", "lateral_velocity_sigma",
+      "max_speed", "alignment_effective_points", "alignment_bias", "alignment_min_sigma",
+      "odom_velocity_sigma", "odom_angular_velocity_sigma", "fine_search_sigma", "coarse_levels",
+      "innovation_gate", "min_inlier_fraction", "min_relative_inlier_fraction", "max_residual_rms",
+      "max_gravity_angle", "max_consecutive_failures", "max_stamp_gap", "restart_sweeps",
       // RosSettings
       "grid_frame", "gravity_frame", "publish_tf", "publish_child_frame", "odom_frame",
       "tf_timeout", "path_length", "surfels_rate", "queue_size", "map_file", "save_map_on_shutdown",

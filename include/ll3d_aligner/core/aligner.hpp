@@ -40,6 +40,13 @@ struct AlignerParams {
   /// only removes the slow linear convergence along planes.
   bool accelerate = true;
   std::uint32_t subsample_seed = 1;  ///< seed of the deterministic subsampling.
+  /// An alignment that stops on max_iterations has not reached the fixed point along a weakly
+  /// constrained direction (Algorithm 1's steps shrink the error there by only the fraction of
+  /// points constraining it, per step: along a street, ~2 % a step): it is restarted once from
+  /// the Gauss–Newton step of the point-to-plane cost at its result (directions whose information
+  /// eigenvalue is ≥ polish_min_information), and the result of lower C̄ (eq. 13) kept.
+  bool polish = true;
+  double polish_min_information = 1e-3;  ///< see polish [-]
   /// Threads for the association passes of subsets of ≥ 20000 points (a thread per extra chunk
   /// and pass; below that the start-up costs more than it saves).
   /// Results are deterministic for a given count; 1 and 2 differ only by summation order.
@@ -72,6 +79,11 @@ struct AlignResult {
   std::vector<double> iteration_costs;
   int extrapolations = 0;                   ///< accepted accelerations (AlignerParams::accelerate)
   Matrix6d information = Matrix6d::Zero();  ///< see Matrix6d above
+  /// Σ_{i∈I} J_i·d_i / N at the result (d_i the signed point-to-surfel distance): with
+  /// `information`, the Gauss–Newton step of the point-to-plane cost, −H⁻¹·gradient (in ξ).
+  Eigen::Matrix<double, 6, 1> gradient = Eigen::Matrix<double, 6, 1>::Zero();
+  bool polished =
+      false;  ///< the result comes from the Gauss–Newton restart (AlignerParams::polish)
   std::size_t lookups = 0;  ///< point → voxel lookups made (a machine-independent work count)
   double association_seconds = 0.0;  ///< time spent in voxel lookups and sums
   double solve_seconds = 0.0;        ///< time spent in the closed-form steps
@@ -112,7 +124,11 @@ class Aligner {
     double cost = 0.0;             // C(T) of eq. 5
     std::size_t associated = 0;    // |I|
     Matrix6d information = Matrix6d::Zero();
+    Eigen::Matrix<double, 6, 1> gradient = Eigen::Matrix<double, 6, 1>::Zero();
   };
+  AlignResult alignOnce(const VoxelGrid& grid, const PointVector& points_in_cloud,
+                        const Eigen::Isometry3d& initial_grid_from_cloud,
+                        const std::optional<Eigen::Vector3d>& gravity_up_in_cloud);
   Final finalPass(const VoxelGrid& grid, const Eigen::Isometry3d& T) const;
   int threadsFor(std::size_t n) const;  // threads for a pass over n points
   void finalRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, std::size_t begin,

@@ -3,9 +3,10 @@
 // alignment, its covariance from the information matrix H) and twist measurements (an odometry
 // hint, the vehicle's kinematics). ROS-free.
 //
-// Error state (12): δθ, δp of the pose in the grid frame (R = Exp(δθ)·R̂, t = t̂ + δp: the
+// Error state (15): δθ, δp of the pose in the grid frame (R = Exp(δθ)·R̂, t = t̂ + δp: the
 // perturbation AlignResult::information is expressed in), then δω, δv of the body twist (rad/s,
-// m/s, in the cloud frame).
+// m/s, in the cloud frame), then δa of the body's linear acceleration (m/s²): a vehicle brakes
+// and speeds up for seconds, which a constant velocity would follow only with a lag.
 #pragma once
 
 #include <Eigen/Core>
@@ -15,14 +16,28 @@ namespace ll3d_aligner {
 
 using Matrix6d = Eigen::Matrix<double, 6, 6>;
 using Vector6d = Eigen::Matrix<double, 6, 1>;
-using Matrix12d = Eigen::Matrix<double, 12, 12>;
+constexpr int kStates = 15;
+using MatrixS = Eigen::Matrix<double, kStates, kStates>;
+using VectorS = Eigen::Matrix<double, kStates, 1>;
 
-/// Process noise of the constant-velocity model: the accelerations a vehicle does between two
-/// sweeps, as a constant acceleration over each prediction interval drawn with these σ.
+/// Process noise: what changes between two sweeps, each drawn as a constant over the prediction
+/// interval with these σ.
 struct ProcessNoise {
-  double acceleration = 2.0;          ///< along the cloud's x axis (braking, speeding up) [m/s²]
-  double lateral_acceleration = 0.5;  ///< along y and z (slip, bumps) [m/s²]
+  double acceleration = 0.5;  ///< acceleration not explained by the state's, along x [m/s²]
+  double lateral_acceleration = 0.5;  ///< ... along y and z (slip, bumps) [m/s²]
   double angular_acceleration = 0.5;  ///< about every axis [rad/s²]
+  /// The state's acceleration is a first-order Gauss–Markov process (a vehicle brakes or speeds
+  /// up for a few seconds, then drives on): stationary σ along x, along y and z, and its
+  /// correlation time. In a stretch where nothing observes it, it fades back to 0 instead of
+  /// wandering.
+  double acceleration_sigma = 1.5;          ///< [m/s²]
+  double lateral_acceleration_sigma = 0.2;  ///< [m/s²]
+  double acceleration_time = 3.0;           ///< [s] (> 0)
+  /// The angular velocity reverts to 0 with this correlation time (a vehicle drives straight
+  /// unless it is turning, and a turn lasts seconds), its variance refilled to
+  /// angular_velocity_sigma² [s]; 0 = constant angular velocity.
+  double angular_velocity_time = 0.0;
+  double angular_velocity_sigma = 0.3;  ///< [rad/s]
 };
 
 /// The rotation vector of R (angle·axis, |angle| ≤ π) and its inverse.
@@ -36,9 +51,10 @@ class MotionModel {
   void reset(const Eigen::Isometry3d& pose, const Matrix6d& pose_cov, const Vector6d& twist,
              const Matrix6d& twist_cov);
 
-  /// Constant twist over `dt` seconds (the rotation at the interval's middle carries the
-  /// velocity, so that a constant turn is an arc): pose ← pose·(Exp(ω dt), R_mid v dt); the
-  /// covariance grows by the process noise.
+  /// Constant angular velocity and linear acceleration over `dt` seconds (the rotation at the
+  /// interval's middle carries the motion, so that a constant turn is an arc):
+  /// pose ← pose·(Exp(ω dt), R_mid (v dt + a dt²/2)), v ← v + a dt; the covariance grows by the
+  /// process noise.
   void predict(double dt, const ProcessNoise& q);
 
   /// Fuses a measurement z of the pose with covariance `cov` (grid frame, as the state).
@@ -68,24 +84,25 @@ class MotionModel {
 
   const Eigen::Isometry3d& pose() const { return pose_; }
   const Vector6d& twist() const { return twist_; }
-  const Matrix12d& covariance() const { return P_; }
+  /// The body's linear acceleration [m/s²].
+  const Eigen::Vector3d& acceleration() const { return accel_; }
+  const MatrixS& covariance() const { return P_; }
   Matrix6d poseCovariance() const { return P_.topLeftCorner<6, 6>(); }
-  Matrix6d twistCovariance() const { return P_.bottomRightCorner<6, 6>(); }
+  Matrix6d twistCovariance() const { return P_.block<6, 6>(6, 6); }
   /// The largest standard deviation of the position [m] and of the rotation [rad].
   double positionSigma() const;
   double rotationSigma() const;
 
  private:
   // Kalman update of the error state with a linear measurement ν = Hx x + noise.
-  template <int M>
-  double update(const Eigen::Matrix<double, M, 1>& innovation,
-                const Eigen::Matrix<double, M, 12>& H, const Eigen::Matrix<double, M, M>& cov,
-                bool apply);
-  void inject(const Eigen::Matrix<double, 12, 1>& dx);
+  double update(const Eigen::VectorXd& innovation, const Eigen::MatrixXd& H,
+                const Eigen::MatrixXd& cov, bool apply);
+  void inject(const VectorS& dx);
 
   Eigen::Isometry3d pose_ = Eigen::Isometry3d::Identity();
   Vector6d twist_ = Vector6d::Zero();
-  Matrix12d P_ = Matrix12d::Identity();
+  Eigen::Vector3d accel_ = Eigen::Vector3d::Zero();
+  MatrixS P_ = MatrixS::Identity();
 };
 
 /// The covariance of an alignment result in the state's pose coordinates (δθ, δp) from its

@@ -18,8 +18,16 @@ namespace ll3d_aligner {
 /// Parameters of the per-sweep pipeline (docs/design.md explains each mechanism).
 struct TrackerParams {
   // ---- motion model (MotionModel; cloud frame axes: x forward, REP-103) ----
-  /// σ of the acceleration along the cloud's x axis between two sweeps [m/s²].
+  /// σ of the acceleration along the cloud's x axis between two sweeps beyond the state's own
+  /// (the motion model carries a linear acceleration: braking, speeding up) [m/s²].
   double acceleration_noise = 0.5;
+  /// That acceleration: stationary σ along x (0.2 of it along y and z) [m/s²] ...
+  double acceleration_sigma = 0.0;
+  /// ... and how long it persists (a first-order Gauss–Markov process) [s].
+  double acceleration_time = 3.0;
+  /// The angular velocity reverts to 0 with this correlation time (a vehicle drives straight
+  /// unless it is turning) [s]; 0 = constant angular velocity.
+  double angular_velocity_time = 2.0;
   /// σ of the acceleration along y and z [m/s²].
   double lateral_acceleration_noise = 0.5;
   /// σ of the angular acceleration [rad/s²].
