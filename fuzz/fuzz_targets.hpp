@@ -310,7 +310,7 @@ class SweepHarness {
     a.gate_distance = (config & 16) != 0 ? 0.3 : 0.0;
     TrackerParams t;
     t.coarse_levels = (config >> 5) & 3;
-    t.require_convergence = (config & 128) != 0;
+    t.maneuver_factor = (config & 128) != 0 ? 8.0 : 1.0;
     t.max_consecutive_failures = 3;
     tracker_.emplace(fuzzGridParams(), a, t);
   }
@@ -395,7 +395,7 @@ class SweepHarness {
     if (!error.empty()) return;
 
     if (tracker_->started() && frame != cloud_frame_) {
-      tracker_->reset();
+      tracker_->clear();
       path_.clear();
     }
     cloud_frame_ = frame;

@@ -20,6 +20,10 @@ constexpr double kGapHorizon = 10.0;
 constexpr double kSpeedStep = 5.0;
 // Fewer structure points than this cannot choose between hypotheses (structureOf).
 constexpr std::size_t kMinStructurePoints = 300;
+// Structure costs within this fraction of each other do not tell candidates apart.
+constexpr double kStructureTie = 0.01;
+// See Tracker::process: the hint's σ while the motion is unknown, in multiples of odom_*_sigma.
+constexpr double kUnknownHintScale = 10.0;
 // Sweeps over which the odometry hint's noise is averaged (Tracker::learnHintNoise).
 constexpr double kHintNoiseWindow = 50.0;
 
@@ -377,11 +381,14 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     // The hint predicts the pose: previous · hint, with the covariance of its motion over the
     // interval (body frame of the previous sweep, rotated into the grid frame).
     hint_pose_ = previous * *hint;
-    const Matrix6d cov = hintCovariance(previous.linear(), dt_pred);
+    // While the motion is unknown (a start, a reset) the hint's noise is not known either: it is
+    // taken kUnknownHintScale times noisier than the parameters say (and is one of the search's
+    // hypotheses besides).
+    const double unknown = motion_known_ ? 1.0 : kUnknownHintScale * kUnknownHintScale;
+    const Matrix6d cov = unknown * hintCovariance(previous.linear(), dt_pred);
     // Refused only when even a maneuver (the prediction with maneuver_factor) cannot explain it:
     // a hint is most informative exactly when the vehicle does what the prediction did not expect.
-    bool consistent =
-        !motion_known_ || model_.updatePose(hint_pose_, cov, false) <= params_.innovation_gate;
+    bool consistent = model_.updatePose(hint_pose_, cov, false) <= params_.innovation_gate;
     if (!consistent && params_.maneuver_factor > scale) {
       MotionModel wide = before;
       wide.predict(dt_pred, scaled(params_.maneuver_factor));
@@ -461,6 +468,7 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
       levels = std::clamp(static_cast<int>(std::ceil(std::log2(need))), 1, params_.coarse_levels);
     }
     std::vector<Eigen::Isometry3d> starts = {out.prediction};
+    if (!motion_known_ && hint_ok) starts.push_back(previous * *hint);
     if (!motion_known_ && std::isfinite(dt) && dt > 0.0) {
       // The speed is unknown: forward speeds along the cloud's x axis (a vehicle drives forward).
       for (double v = 0.0; v <= params_.max_speed + 1e-9; v += kSpeedStep) {
@@ -494,6 +502,24 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     for (std::size_t i = 1; i < candidates.size(); ++i) {
       const bool pass = candidates[i].why.empty(), pick_pass = candidates[pick].why.empty();
       if ((pass && !pick_pass) || (pass == pick_pass && score[i] < score[pick])) pick = i;
+    }
+    if (by_structure) {
+      // Costs within kStructureTie of the lowest cannot tell the candidates apart (a tunnel, a
+      // facade without ends): the one nearest to the hint's pose (motion unknown) or to the
+      // prediction is kept.
+      const Eigen::Isometry3d ref = !motion_known_ && hint_ok ? previous * *hint : out.prediction;
+      auto distance = [&](const Eigen::Isometry3d& T) {
+        return (T.translation() - ref.translation()).norm() +
+               kInformationLength *
+                   Eigen::AngleAxisd(T.linear() * ref.linear().transpose()).angle();
+      };
+      for (std::size_t i = 0; i < candidates.size(); ++i) {
+        if (candidates[i].why.empty() != candidates[pick].why.empty()) continue;
+        if (score[i] > score[pick] * (1.0 + kStructureTie)) continue;
+        if (distance(candidates[i].a.grid_from_cloud) <
+            distance(candidates[pick].a.grid_from_cloud))
+          pick = i;
+      }
     }
     best = candidates[pick];
     resolve(&best);

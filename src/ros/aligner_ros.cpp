@@ -467,7 +467,7 @@ void AlignerRos::processCloud(const sensor_msgs::PointCloud2& msg) {
   if (tracker_.started() && !cloud_frame_.empty() && frame != cloud_frame_) {
     ROS_WARN("%s: metaspin frame changed from '%s' to '%s': grid reset",
              pnh_.getNamespace().c_str(), cloud_frame_.c_str(), frame.c_str());
-    tracker_.reset();
+    tracker_.clear();
     path_.clear();
     resumed_ = false;
     frame_changed = true;

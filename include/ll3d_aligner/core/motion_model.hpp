@@ -52,7 +52,7 @@ class MotionModel {
              const Matrix6d& twist_cov);
 
   /// Constant angular velocity and linear acceleration over `dt` seconds (the rotation at the
-  /// interval's middle carries the motion, so that a constant turn is an arc):
+  /// interval's middle carries the motion: a constant turn is an arc within (ω dt)²/24 of a step):
   /// pose ← pose·(Exp(ω dt), R_mid (v dt + a dt²/2)), v ← v + a dt; the covariance grows by the
   /// process noise.
   void predict(double dt, const ProcessNoise& q);

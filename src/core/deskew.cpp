@@ -1,0 +1,233 @@
+#include "ll3d_aligner/core/deskew.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <limits>
+
+namespace ll3d_aligner {
+
+namespace {
+
+constexpr std::size_t kMaxBins = std::size_t{1} << 20;  // the table's size cap (~50 MB)
+
+// T(τ) in single precision, for moving points (evaluated in double).
+struct MotionF {
+  Eigen::Matrix3f R;
+  Eigen::Vector3f t;
+};
+
+// T(τ) = (Exp(ωτ), Exp(ωτ/2)·vτ), with Exp(ωτ) = Exp(ωτ/2)² (one Exp).
+MotionF motionAt(const Eigen::Vector3d& w, const Eigen::Vector3d& v, double tau) {
+  const Eigen::Matrix3d half = expSO3(0.5 * tau * w);
+  MotionF m;
+  m.R = (half * half).cast<float>();
+  m.t = (half * (v * tau)).cast<float>();
+  return m;
+}
+
+constexpr float kBig = std::numeric_limits<float>::max();
+
+// The range and number of the finite times (NaN fails every comparison, ±inf the bounds).
+struct TimeRange {
+  float lo = kBig, hi = -kBig;
+  std::size_t count = 0;
+};
+// (Not inlined: in the caller's body GCC kept lo and hi in memory, a store-load chain a time.)
+[[gnu::noinline]] TimeRange finiteRange(const std::vector<float>& times) {
+  float lo = kBig, hi = -kBig;
+  std::size_t count = 0;
+  for (const float t : times) {
+    if (t >= -kBig && t <= kBig) {
+      ++count;
+      lo = t < lo ? t : lo;
+      hi = t > hi ? t : hi;
+    }
+  }
+  return {lo, hi, count};
+}
+
+// The transform of a time: T at the centre of its bin, evaluated on the bin's first use.
+struct BinnedMotion {
+  const Eigen::Vector3d w, v;
+  const float t_min, inv_q;
+  const double q;
+  const std::int32_t last_bin;
+  std::vector<MotionF> table;
+  std::vector<std::uint8_t> ready;
+  std::size_t evaluations = 0;
+  BinnedMotion(const Eigen::Vector3d& w_, const Eigen::Vector3d& v_, float t_min_, double q_,
+               std::size_t bins)
+      : w(w_),
+        v(v_),
+        t_min(t_min_),
+        inv_q(static_cast<float>(1.0 / q_)),
+        q(q_),
+        last_bin(static_cast<std::int32_t>(bins) - 1),
+        table(bins),
+        ready(bins, 0) {}
+  const MotionF& operator()(float tau) {
+    // 0 ≤ (tau − t_min)·inv_q ≤ span/q + rounding < 2^21: the index is in [0, bins].
+    const std::size_t k = static_cast<std::size_t>(
+        std::min(static_cast<std::int32_t>((tau - t_min) * inv_q), last_bin));
+    if (!ready[k]) {
+      table[k] = motionAt(w, v, static_cast<double>(t_min) + (static_cast<double>(k) + 0.5) * q);
+      ready[k] = 1;
+      ++evaluations;
+    }
+    return table[k];
+  }
+};
+
+// The transform of a time, exact, evaluated again only when the time changes.
+struct ExactMotion {
+  const Eigen::Vector3d w, v;
+  float last;
+  MotionF m;
+  std::size_t evaluations = 0;
+  ExactMotion(const Eigen::Vector3d& w_, const Eigen::Vector3d& v_, float first)
+      : w(w_), v(v_), last(first), m(motionAt(w_, v_, first)), evaluations(1) {}
+  const MotionF& operator()(float tau) {
+    if (!(tau == last)) {
+      m = motionAt(w, v, tau);
+      last = tau;
+      ++evaluations;
+    }
+    return m;
+  }
+};
+
+// Moves every point whose time is in [lo, hi] (finite) by motion(time). Returns the largest
+// finite squared norm of the points moved and the number of non-finite ones among them.
+struct MoveResult {
+  float max_sq = 0.0f;
+  std::size_t non_finite = 0;
+};
+template <class Motion>
+MoveResult moveAll(Eigen::Vector3f* pts, const float* times, std::size_t n, float lo, float hi,
+                   Motion& motion) {
+  float max_sq = 0.0f;
+  std::size_t non_finite = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    const float tau = times[i];
+    if (!(tau >= lo && tau <= hi)) continue;  // not finite
+    const MotionF& m = motion(tau);
+    // (Written out: at -O2 GCC called Eigen's assignment loop out of line for each point.)
+    float* p = pts[i].data();
+    const float x = p[0], y = p[1], z = p[2];
+    const float sq = x * x + y * y + z * z;
+    if (!(sq <= kBig)) {
+      ++non_finite;
+    } else {
+      max_sq = sq > max_sq ? sq : max_sq;
+    }
+    const float* R = m.R.data();  // column-major
+    const float* t = m.t.data();
+    p[0] = R[0] * x + R[3] * y + R[6] * z + t[0];
+    p[1] = R[1] * x + R[4] * y + R[7] * z + t[1];
+    p[2] = R[2] * x + R[5] * y + R[8] * z + t[2];
+  }
+  return {max_sq, non_finite};
+}
+
+}  // namespace
+
+Eigen::Isometry3d constantTwistMotion(const Vector6d& twist, double tau) {
+  const Eigen::Vector3d w = twist.head<3>(), v = twist.tail<3>();
+  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+  T.linear() = expSO3(tau * w);
+  T.translation() = expSO3(0.5 * tau * w) * (v * tau);
+  return T;
+}
+
+bool deskew(PointVector* points, const std::vector<float>& times, const Vector6d& twist,
+            const DeskewOptions& options, DeskewStats* stats) {
+  if (stats) *stats = DeskewStats();
+  if (points == nullptr || times.size() != points->size() || !twist.allFinite() ||
+      !std::isfinite(options.time_quantum) || options.time_quantum < 0.0 || options.max_bins == 0) {
+    return false;
+  }
+  PointVector& pts = *points;
+  const std::size_t n = pts.size();
+  const Eigen::Vector3d w = twist.head<3>(), v = twist.tail<3>();
+
+  const TimeRange range = finiteRange(times);
+  const float t_min = range.lo, t_max = range.hi;
+  const std::size_t finite_times = range.count;
+  DeskewStats s;
+  s.non_finite_times = n - finite_times;
+  if (finite_times == 0) {
+    if (stats) *stats = s;
+    return true;
+  }
+  s.time_min = t_min;
+  s.time_max = t_max;
+
+  // Every point with a finite time is transformed: a non-finite coordinate makes every
+  // coordinate of R·p + t non-finite (IEEE: 0·NaN, 0·inf and inf − inf are NaN), so a non-finite
+  // point stays non-finite. Its squared norm is not finite either, which counts it.
+  MoveResult moved;
+  const double span = static_cast<double>(t_max) - static_cast<double>(t_min);
+  if (options.time_quantum == 0.0 || span == 0.0) {
+    // Exact: T at every point's own time, evaluated once per run of equal times.
+    ExactMotion motion(w, v, t_min);
+    moved = moveAll(pts.data(), times.data(), n, t_min, t_max, motion);
+    s.transforms = motion.evaluations;
+    s.time_quantum = 0.0;
+  } else {
+    // Bins of width q over [t_min, t_max], T at each used bin's centre, evaluated on first use.
+    double q = options.time_quantum;
+    const std::size_t bin_cap = std::min<std::size_t>(options.max_bins, kMaxBins);
+    const double max_bins = static_cast<double>(bin_cap);
+    if (span / q + 1.0 > max_bins) q = span / (max_bins - 1.0 > 0.0 ? max_bins - 1.0 : 1.0);
+    const std::size_t bins =
+        std::min<std::size_t>(bin_cap, static_cast<std::size_t>(std::floor(span / q)) + 1);
+    BinnedMotion motion(w, v, t_min, q, bins);
+    moved = moveAll(pts.data(), times.data(), n, t_min, t_max, motion);
+    s.transforms = motion.evaluations;
+    s.time_quantum = q;
+  }
+  s.non_finite_points = moved.non_finite;
+  s.moved = finite_times - moved.non_finite;
+  s.max_range = std::sqrt(static_cast<double>(moved.max_sq));
+  const double wn = w.norm(), vn = v.norm();
+  const double h = 0.5 * s.time_quantum;
+  const double tau_max = std::max(std::fabs(s.time_min), std::fabs(s.time_max)) + h;
+  s.error_bound = h * (wn * s.max_range + vn * (1.0 + 0.5 * wn * tau_max));
+  if (stats) *stats = s;
+  return true;
+}
+
+void timesFromAzimuth(const PointVector& points, double period, SpinDirection spin,
+                      std::vector<float>* times) {
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  times->assign(points.size(), nan);
+  // The first point with a finite position off the z axis fixes the start azimuth.
+  std::size_t first = points.size();
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    const Eigen::Vector3f& p = points[i];
+    if (p.allFinite() && (p.x() != 0.0f || p.y() != 0.0f)) {
+      first = i;
+      break;
+    }
+  }
+  if (first == points.size() || !std::isfinite(period) || !(period > 0.0)) return;
+  const double two_pi = 2.0 * M_PI;
+  const double a0 =
+      std::atan2(static_cast<double>(points[first].y()), static_cast<double>(points[first].x()));
+  const double sign = spin == SpinDirection::kCounterClockwise ? 1.0 : -1.0;
+  const double scale = period / two_pi;
+  const float below_period = std::nextafter(static_cast<float>(period), 0.0f);
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    const Eigen::Vector3f& p = points[i];
+    if (!p.allFinite()) continue;
+    const double a = std::atan2(static_cast<double>(p.y()), static_cast<double>(p.x()));
+    double d = sign * (a - a0);  // in (−2π, 2π)
+    if (d < 0.0) d += two_pi;
+    if (d >= two_pi) d -= two_pi;
+    // (Rounding to float can reach `period` itself; the range is [0, period).)
+    (*times)[i] = std::min(static_cast<float>(d * scale), below_period);
+  }
+}
+
+}  // namespace ll3d_aligner
