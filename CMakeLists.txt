@@ -115,6 +115,9 @@ foreach(tool simulate_drive align_bag kitti_to_bag record_tf)
   target_link_libraries(ll3d_${tool} ll3d_aligner_nodelet ll3d_aligner_sim ${catkin_LIBRARIES})
   install(TARGETS ll3d_${tool} RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 endforeach()
+add_executable(ll3d_params src/tools/params.cpp)
+target_link_libraries(ll3d_params ll3d_aligner_core)
+install(TARGETS ll3d_params RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 install(PROGRAMS scripts/ll3d_accuracy_report scripts/ll3d_trajectory.py
   DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 
@@ -127,6 +130,8 @@ if(CATKIN_ENABLE_TESTING)
     LL3D_REPORT="${CMAKE_CURRENT_SOURCE_DIR}/scripts/ll3d_accuracy_report"
     LL3D_CONFIG="${CMAKE_CURRENT_SOURCE_DIR}/config/aligner.yaml")
   # The shared data's directory comes from io::sharedDataDir() (ll3d_aligner_sim; LL3D_DATA_DIR).
+  ll3d_add_gtest(test_params_table ll3d_aligner_core)
+  target_compile_definitions(test_params_table PRIVATE ${LL3D_TOOL_DEFS})
   ll3d_add_gtest(test_tools ll3d_aligner_sim)
   target_compile_definitions(test_tools PRIVATE ${LL3D_TOOL_DEFS})
   add_dependencies(test_tools ll3d_simulate_drive ll3d_align_bag ll3d_kitti_to_bag)

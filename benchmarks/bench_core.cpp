@@ -349,7 +349,7 @@ int main(int argc, char** argv) {
       open_stretch = v != 0.0;
     } else if (k == "drive") {
       n_drive = static_cast<int>(v);
-    } else if (const std::string err = setParam(&cfg, k, argv[i + 1]); !err.empty()) {
+    } else if (const std::string err = setParamText(&cfg, k, argv[i + 1]); !err.empty()) {
       std::fprintf(stderr, "%s\n", err.c_str());
       return 2;
     }

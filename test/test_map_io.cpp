@@ -74,7 +74,9 @@ Eigen::Vector3d upInCloud(const Eigen::Isometry3d& world_from_cloud) {
              << "voxel " << i << " (key " << x.key.transpose() << ") differs";
     }
   }
-  if (a.numSurfels() != b.numSurfels() || a.numVoxels() != b.numVoxels() ||
+  // (A map holds the confirmed voxels: tentative ones, seen by one sweep only, are not saved.)
+  if (a.numSurfels() != b.numSurfels() ||
+      a.numVoxels() - a.numTentative() != b.numVoxels() - b.numTentative() ||
       a.localOrigin() != b.localOrigin() || a.centre() != b.centre()) {
     return ::testing::AssertionFailure() << "counts or box differ";
   }
@@ -234,7 +236,7 @@ TEST_F(MapIo, RoundTripIsBitIdentical) {
   const std::string path = dir_.file("map.ll3dmap");
   const MapStatus saved = saveMap(path, grid(), info_);
   ASSERT_TRUE(saved.ok) << saved.message;
-  EXPECT_EQ(saved.voxels, grid().numVoxels());
+  EXPECT_EQ(saved.voxels, grid().numVoxels() - grid().numTentative());
   EXPECT_EQ(saved.bytes, readFile(path).size());
 
   VoxelGrid loaded = otherGrid();
@@ -242,12 +244,13 @@ TEST_F(MapIo, RoundTripIsBitIdentical) {
   const MapStatus st = loadMap(path, GridParams(), &loaded, &info);
   ASSERT_TRUE(st.ok) << st.message;
   EXPECT_EQ(st.message, "");
-  EXPECT_EQ(st.voxels, grid().numVoxels());
+  EXPECT_EQ(st.voxels, grid().numVoxels() - grid().numTentative());
   EXPECT_TRUE(bitIdentical(grid(), loaded));
   // Through the public accessors too: moments and surfel planes exactly equal.
   const auto va = grid().allVoxels();
   std::size_t planes = 0;
   for (const VoxelMoments& m : va) {
+    if (!m.confirmed) continue;
     const auto o = loaded.moments(m.key);
     ASSERT_TRUE(o);
     EXPECT_EQ(o->count, m.count);

@@ -109,7 +109,9 @@ TEST(VoxelGrid, SurfelIsLeastSquaresPlane) {
 }
 
 TEST(VoxelGrid, Theorem1DistanceToSurfelBoundedByDiagonal) {
-  VoxelGrid grid;
+  GridParams gp;
+  gp.confirm_sweeps = 0;  // every voxel of one insert holds its surfel at once
+  VoxelGrid grid(gp);
   std::mt19937 rng(3);
   std::uniform_real_distribution<double> u(0.0, 1.0);
   std::normal_distribution<double> g(0.0, 1.0);
@@ -404,4 +406,36 @@ TEST(VoxelGrid, CoarsenedMomentsAreTheExactUnion) {
   ASSERT_TRUE(plane.has_value());
   EXPECT_GT(std::abs(plane->head<3>().dot(Eigen::Vector3d(-0.2, 0.1, 1.0).normalized())),
             1.0 - 1e-6);
+}
+
+// A voxel joins the map once a second insert sees it (GridParams::confirm_sweeps): the first
+// insert into an empty grid is the map; a later insert's new voxels are tentative (no surfel) until
+// another insert confirms them, and are dropped when none does in time (a passing vehicle).
+TEST(VoxelGrid, NewVoxelsWaitForASecondSweep) {
+  GridParams gp;
+  gp.confirm_sweeps = 3;
+  VoxelGrid grid(gp);
+  std::mt19937 rng(5);
+  const double s = grid.voxelSize();
+  const Eigen::Vector3d n = Eigen::Vector3d::UnitZ();
+  auto plane = [&](const Eigen::Vector3d& lo) {
+    return planarPointsInVoxel(rng, lo, s, lo + Eigen::Vector3d::Constant(0.5 * s), n, 20, 0.001);
+  };
+  const Eigen::Vector3d a(0.0, 0.0, 1.0), b(2.0, 0.0, 1.0), c(4.0, 0.0, 1.0);
+  grid.insert(plane(a), Eigen::Isometry3d::Identity());
+  EXPECT_TRUE(grid.surfelPlaneAt(a + Eigen::Vector3d::Constant(0.5 * s)));  // the first map
+  grid.insert(plane(b), Eigen::Isometry3d::Identity());
+  EXPECT_FALSE(grid.surfelPlaneAt(b + Eigen::Vector3d::Constant(0.5 * s)));  // seen once
+  EXPECT_EQ(grid.numTentative(), 1u);
+  grid.insert(plane(b), Eigen::Isometry3d::Identity());  // seen again: part of the map
+  EXPECT_TRUE(grid.surfelPlaneAt(b + Eigen::Vector3d::Constant(0.5 * s)));
+  EXPECT_EQ(grid.numTentative(), 0u);
+  // Seen once, then never again within 3 inserts: dropped, the rest untouched.
+  grid.insert(plane(c), Eigen::Isometry3d::Identity());
+  EXPECT_TRUE(grid.moments(grid.keyOf(c + Eigen::Vector3d::Constant(0.5 * s))));
+  for (int k = 0; k < 3; ++k) grid.insert(plane(a), Eigen::Isometry3d::Identity());
+  EXPECT_FALSE(grid.moments(grid.keyOf(c + Eigen::Vector3d::Constant(0.5 * s))));
+  EXPECT_EQ(grid.numTentative(), 0u);
+  EXPECT_EQ(grid.numVoxels(), 2u);
+  EXPECT_EQ(grid.numSurfels(), 2u);
 }

@@ -92,34 +92,6 @@ Eigen::Isometry3d translated(const Eigen::Vector3d& shift, const Eigen::Isometry
 
 }  // namespace
 
-std::string validate(const AlignerParams& p) {
-  std::ostringstream e;
-  if (p.max_iterations < 1 || p.max_iterations > 10000) {
-    e << "max_iterations must be in [1, 10000] (got " << p.max_iterations << ")";
-  } else if (!(p.translation_tolerance > 0.0) || !std::isfinite(p.translation_tolerance)) {
-    e << "translation_tolerance must be finite and > 0 m (got " << p.translation_tolerance << ")";
-  } else if (!(p.rotation_tolerance > 0.0) || !std::isfinite(p.rotation_tolerance)) {
-    e << "rotation_tolerance must be finite and > 0 rad (got " << p.rotation_tolerance << ")";
-  } else if (!(p.pitch_roll_weight >= 0.0) || !std::isfinite(p.pitch_roll_weight)) {
-    e << "pitch_roll_weight must be finite and >= 0 (got " << p.pitch_roll_weight << ")";
-  } else if (p.max_alignment_points < 0) {
-    e << "max_alignment_points must be >= 0 (0 = all points) (got " << p.max_alignment_points
-      << ")";
-  } else if (p.coarse_alignment_points < 0) {
-    e << "coarse_alignment_points must be >= 0 (0 = no coarse stage) (got "
-      << p.coarse_alignment_points << ")";
-  } else if (!(p.coarse_tolerance_factor >= 1.0) || !std::isfinite(p.coarse_tolerance_factor)) {
-    e << "coarse_tolerance_factor must be finite and >= 1 (got " << p.coarse_tolerance_factor
-      << ")";
-  } else if (p.threads < 1 || p.threads > 16) {
-    e << "threads must be in [1, 16] (got " << p.threads << ")";
-  } else if (!(p.gate_distance >= 0.0) || !std::isfinite(p.gate_distance)) {
-    e << "gate_distance must be finite and >= 0 m (0 = no second stage) (got " << p.gate_distance
-      << ")";
-  }
-  return e.str();
-}
-
 void Aligner::selectPoints(const PointVector& points) {
   selected_.clear();
   const std::size_t n = points.size();

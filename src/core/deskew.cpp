@@ -33,101 +33,113 @@ struct TimeRange {
   float lo = kBig, hi = -kBig;
   std::size_t count = 0;
 };
-// (Not inlined: in the caller's body GCC kept lo and hi in memory, a store-load chain a time.)
-[[gnu::noinline]] TimeRange finiteRange(const std::vector<float>& times) {
-  float lo = kBig, hi = -kBig;
+// (Not inlined, and four running minima and maxima: inlined in the caller's body GCC kept lo and
+// hi in memory, and a single pair is a chain of dependent min/max a time.)
+[[gnu::noinline]] TimeRange finiteRange(const float* t, std::size_t n) {
+  float lo0 = kBig, lo1 = kBig, lo2 = kBig, lo3 = kBig;
+  float hi0 = -kBig, hi1 = -kBig, hi2 = -kBig, hi3 = -kBig;
   std::size_t count = 0;
-  for (const float t : times) {
-    if (t >= -kBig && t <= kBig) {
+  auto take = [&count](float x, float* lo, float* hi) {
+    if (x >= -kBig && x <= kBig) {
       ++count;
-      lo = t < lo ? t : lo;
-      hi = t > hi ? t : hi;
+      *lo = x < *lo ? x : *lo;
+      *hi = x > *hi ? x : *hi;
     }
+  };
+  std::size_t i = 0;
+  for (; i + 4 <= n; i += 4) {
+    take(t[i], &lo0, &hi0);
+    take(t[i + 1], &lo1, &hi1);
+    take(t[i + 2], &lo2, &hi2);
+    take(t[i + 3], &lo3, &hi3);
   }
-  return {lo, hi, count};
+  for (; i < n; ++i) take(t[i], &lo0, &hi0);
+  return {std::min(std::min(lo0, lo1), std::min(lo2, lo3)),
+          std::max(std::max(hi0, hi1), std::max(hi2, hi3)), count};
 }
 
-// The transform of a time: T at the centre of its bin, evaluated on the bin's first use.
-struct BinnedMotion {
-  const Eigen::Vector3d w, v;
-  const float t_min, inv_q;
-  const double q;
-  const std::int32_t last_bin;
-  std::vector<MotionF> table;
-  std::vector<std::uint8_t> ready;
+// What moving the points found: the largest finite squared norm among the points moved, how many
+// of them were not finite, and how many times T was evaluated.
+struct MoveResult {
+  float max_sq = 0.0f;
+  std::size_t non_finite = 0;
   std::size_t evaluations = 0;
-  BinnedMotion(const Eigen::Vector3d& w_, const Eigen::Vector3d& v_, float t_min_, double q_,
-               std::size_t bins)
-      : w(w_),
-        v(v_),
-        t_min(t_min_),
-        inv_q(static_cast<float>(1.0 / q_)),
-        q(q_),
-        last_bin(static_cast<std::int32_t>(bins) - 1),
-        table(bins),
-        ready(bins, 0) {}
-  const MotionF& operator()(float tau) {
-    // 0 ≤ (tau − t_min)·inv_q ≤ span/q + rounding < 2^21: the index is in [0, bins].
-    const std::size_t k = static_cast<std::size_t>(
-        std::min(static_cast<std::int32_t>((tau - t_min) * inv_q), last_bin));
-    if (!ready[k]) {
-      table[k] = motionAt(w, v, static_cast<double>(t_min) + (static_cast<double>(k) + 0.5) * q);
-      ready[k] = 1;
-      ++evaluations;
-    }
-    return table[k];
-  }
 };
 
-// The transform of a time, exact, evaluated again only when the time changes.
-struct ExactMotion {
-  const Eigen::Vector3d w, v;
-  float last;
-  MotionF m;
-  std::size_t evaluations = 0;
-  ExactMotion(const Eigen::Vector3d& w_, const Eigen::Vector3d& v_, float first)
-      : w(w_), v(v_), last(first), m(motionAt(w_, v_, first)), evaluations(1) {}
-  const MotionF& operator()(float tau) {
-    if (!(tau == last)) {
+// p ← m·p, keeping the largest finite squared norm and counting non-finite points. (Written out:
+// at -O2 GCC called Eigen's assignment loop out of line for each point.)
+inline void movePoint(const MotionF& m, float* p, float* max_sq, std::size_t* non_finite) {
+  const float x = p[0], y = p[1], z = p[2];
+  const float sq = x * x + y * y + z * z;
+  if (!(sq <= kBig)) {
+    ++*non_finite;
+  } else {
+    *max_sq = sq > *max_sq ? sq : *max_sq;
+  }
+  const float* R = m.R.data();  // column-major
+  const float* t = m.t.data();
+  p[0] = R[0] * x + R[3] * y + R[6] * z + t[0];
+  p[1] = R[1] * x + R[4] * y + R[7] * z + t[1];
+  p[2] = R[2] * x + R[5] * y + R[8] * z + t[2];
+}
+
+// Moves every point whose time is in [lo, hi] (finite) by T at the centre of its bin of width q
+// (bins from lo), evaluated on the bin's first use. (Not inlined, state in locals: inlined in
+// deskew's body, or reading it through a reference, GCC kept it in memory: the stores to the
+// points may alias any float.)
+[[gnu::noinline]] MoveResult moveBinned(Eigen::Vector3f* pts, const float* times, std::size_t n,
+                                        float lo, float hi, double q, std::size_t bins,
+                                        const Eigen::Vector3d& w, const Eigen::Vector3d& v) {
+  std::vector<MotionF> table(bins);
+  std::vector<std::uint8_t> ready(bins, 0);
+  MotionF* const tab = table.data();
+  std::uint8_t* const rdy = ready.data();
+  const float inv_q = static_cast<float>(1.0 / q);
+  const std::int32_t last_bin = static_cast<std::int32_t>(bins) - 1;
+  float max_sq = 0.0f;
+  std::size_t non_finite = 0, evaluations = 0;
+  // A run of equal times (a spinning LiDAR's column) reuses its bin without looking it up.
+  float last = std::numeric_limits<float>::quiet_NaN();
+  const MotionF* m = tab;
+  for (std::size_t i = 0; i < n; ++i) {
+    const float tau = times[i];
+    if (!(tau >= lo && tau <= hi)) continue;  // not finite
+    if (tau != last) {
+      // 0 ≤ (tau − lo)·inv_q ≤ span/q + rounding < 2^21: the index is in [0, bins] before the
+      // min.
+      const std::int32_t k = std::min(static_cast<std::int32_t>((tau - lo) * inv_q), last_bin);
+      if (!rdy[k]) {
+        tab[k] = motionAt(w, v, static_cast<double>(lo) + (static_cast<double>(k) + 0.5) * q);
+        rdy[k] = 1;
+        ++evaluations;
+      }
+      m = tab + k;
+      last = tau;
+    }
+    movePoint(*m, pts[i].data(), &max_sq, &non_finite);
+  }
+  return {max_sq, non_finite, evaluations};
+}
+
+// The same with T at every point's own time, evaluated again only when the time changes.
+[[gnu::noinline]] MoveResult moveExact(Eigen::Vector3f* pts, const float* times, std::size_t n,
+                                       float lo, float hi, const Eigen::Vector3d& w,
+                                       const Eigen::Vector3d& v) {
+  float last = lo;
+  MotionF m = motionAt(w, v, lo);
+  float max_sq = 0.0f;
+  std::size_t non_finite = 0, evaluations = 1;
+  for (std::size_t i = 0; i < n; ++i) {
+    const float tau = times[i];
+    if (!(tau >= lo && tau <= hi)) continue;  // not finite
+    if (tau != last) {
       m = motionAt(w, v, tau);
       last = tau;
       ++evaluations;
     }
-    return m;
+    movePoint(m, pts[i].data(), &max_sq, &non_finite);
   }
-};
-
-// Moves every point whose time is in [lo, hi] (finite) by motion(time). Returns the largest
-// finite squared norm of the points moved and the number of non-finite ones among them.
-struct MoveResult {
-  float max_sq = 0.0f;
-  std::size_t non_finite = 0;
-};
-template <class Motion>
-MoveResult moveAll(Eigen::Vector3f* pts, const float* times, std::size_t n, float lo, float hi,
-                   Motion& motion) {
-  float max_sq = 0.0f;
-  std::size_t non_finite = 0;
-  for (std::size_t i = 0; i < n; ++i) {
-    const float tau = times[i];
-    if (!(tau >= lo && tau <= hi)) continue;  // not finite
-    const MotionF& m = motion(tau);
-    // (Written out: at -O2 GCC called Eigen's assignment loop out of line for each point.)
-    float* p = pts[i].data();
-    const float x = p[0], y = p[1], z = p[2];
-    const float sq = x * x + y * y + z * z;
-    if (!(sq <= kBig)) {
-      ++non_finite;
-    } else {
-      max_sq = sq > max_sq ? sq : max_sq;
-    }
-    const float* R = m.R.data();  // column-major
-    const float* t = m.t.data();
-    p[0] = R[0] * x + R[3] * y + R[6] * z + t[0];
-    p[1] = R[1] * x + R[4] * y + R[7] * z + t[1];
-    p[2] = R[2] * x + R[5] * y + R[8] * z + t[2];
-  }
-  return {max_sq, non_finite};
+  return {max_sq, non_finite, evaluations};
 }
 
 }  // namespace
@@ -151,7 +163,7 @@ bool deskew(PointVector* points, const std::vector<float>& times, const Vector6d
   const std::size_t n = pts.size();
   const Eigen::Vector3d w = twist.head<3>(), v = twist.tail<3>();
 
-  const TimeRange range = finiteRange(times);
+  const TimeRange range = finiteRange(times.data(), n);
   const float t_min = range.lo, t_max = range.hi;
   const std::size_t finite_times = range.count;
   DeskewStats s;
@@ -170,9 +182,7 @@ bool deskew(PointVector* points, const std::vector<float>& times, const Vector6d
   const double span = static_cast<double>(t_max) - static_cast<double>(t_min);
   if (options.time_quantum == 0.0 || span == 0.0) {
     // Exact: T at every point's own time, evaluated once per run of equal times.
-    ExactMotion motion(w, v, t_min);
-    moved = moveAll(pts.data(), times.data(), n, t_min, t_max, motion);
-    s.transforms = motion.evaluations;
+    moved = moveExact(pts.data(), times.data(), n, t_min, t_max, w, v);
     s.time_quantum = 0.0;
   } else {
     // Bins of width q over [t_min, t_max], T at each used bin's centre, evaluated on first use.
@@ -182,11 +192,10 @@ bool deskew(PointVector* points, const std::vector<float>& times, const Vector6d
     if (span / q + 1.0 > max_bins) q = span / (max_bins - 1.0 > 0.0 ? max_bins - 1.0 : 1.0);
     const std::size_t bins =
         std::min<std::size_t>(bin_cap, static_cast<std::size_t>(std::floor(span / q)) + 1);
-    BinnedMotion motion(w, v, t_min, q, bins);
-    moved = moveAll(pts.data(), times.data(), n, t_min, t_max, motion);
-    s.transforms = motion.evaluations;
+    moved = moveBinned(pts.data(), times.data(), n, t_min, t_max, q, bins, w, v);
     s.time_quantum = q;
   }
+  s.transforms = moved.evaluations;
   s.non_finite_points = moved.non_finite;
   s.moved = finite_times - moved.non_finite;
   s.max_range = std::sqrt(static_cast<double>(moved.max_sq));

@@ -27,8 +27,6 @@ constexpr double kUnknownHintScale = 10.0;
 // Sweeps over which the odometry hint's noise is averaged (Tracker::learnHintNoise).
 constexpr double kHintNoiseWindow = 50.0;
 
-bool between(double v, double lo, double hi) { return v >= lo && v <= hi; }
-
 // The sweep's structure: the points of its own voxels (a grid of the sweep alone, in its own
 // frame) that are not ground: voxels whose plane is within 30° of level, and voxels too sparse to
 // tell (far ground rings), are left out; walls, poles, cars and clutter stay. Every `stride`-th
@@ -55,61 +53,6 @@ PointVector structureOf(const PointVector& points, const Eigen::Vector3d& up,
 }
 
 }  // namespace
-
-std::string validate(const TrackerParams& p) {
-  std::ostringstream e;
-  auto bad = [&](const char* name, double v, const char* range) {
-    e << name << " must be " << range << " (got " << v << ")";
-  };
-  if (!between(p.acceleration_noise, 1e-3, 100.0)) {
-    bad("acceleration_noise", p.acceleration_noise, "in [0.001, 100] m/s^2");
-  } else if (!between(p.lateral_acceleration_noise, 1e-3, 100.0)) {
-    bad("lateral_acceleration_noise", p.lateral_acceleration_noise, "in [0.001, 100] m/s^2");
-  } else if (!between(p.angular_acceleration_noise, 1e-4, 100.0)) {
-    bad("angular_acceleration_noise", p.angular_acceleration_noise, "in [0.0001, 100] rad/s^2");
-  } else if (!between(p.acceleration_sigma, 0.0, 100.0)) {
-    bad("acceleration_sigma", p.acceleration_sigma, "in [0, 100] m/s^2");
-  } else if (!between(p.acceleration_time, 0.01, 1000.0)) {
-    bad("acceleration_time", p.acceleration_time, "in [0.01, 1000] s");
-  } else if (!between(p.lateral_velocity_sigma, 0.0, 100.0)) {
-    bad("lateral_velocity_sigma", p.lateral_velocity_sigma, "in [0, 100] m/s (0 = off)");
-  } else if (!between(p.max_speed, 0.0, 100.0)) {
-    bad("max_speed", p.max_speed, "in [0, 100] m/s");
-  } else if (!between(p.alignment_effective_points, 1.0, 1e7)) {
-    bad("alignment_effective_points", p.alignment_effective_points, "in [1, 1e7]");
-  } else if (!between(p.alignment_bias, 0.0, 1.0)) {
-    bad("alignment_bias", p.alignment_bias, "in [0, 1] m");
-  } else if (!between(p.alignment_min_sigma, 1e-4, 1.0)) {
-    bad("alignment_min_sigma", p.alignment_min_sigma, "in [0.0001, 1] m");
-  } else if (!between(p.odom_velocity_sigma, 1e-4, 100.0)) {
-    bad("odom_velocity_sigma", p.odom_velocity_sigma, "in [0.0001, 100] m/s");
-  } else if (!between(p.odom_angular_velocity_sigma, 1e-5, 10.0)) {
-    bad("odom_angular_velocity_sigma", p.odom_angular_velocity_sigma, "in [0.00001, 10] rad/s");
-  } else if (!between(p.fine_search_sigma, 0.0, 100.0)) {
-    bad("fine_search_sigma", p.fine_search_sigma, "in [0, 100] m");
-  } else if (p.coarse_levels < 0 || p.coarse_levels > 4) {
-    bad("coarse_levels", p.coarse_levels, "in [0, 4]");
-  } else if (!between(p.innovation_gate, 1.0, 1e6)) {
-    bad("innovation_gate", p.innovation_gate, "in [1, 1e6]");
-  } else if (!between(p.maneuver_factor, 1.0, 100.0)) {
-    bad("maneuver_factor", p.maneuver_factor, "in [1, 100] (1 = off)");
-  } else if (!between(p.min_inlier_fraction, 0.0, 1.0)) {
-    bad("min_inlier_fraction", p.min_inlier_fraction, "in [0, 1]");
-  } else if (!between(p.min_relative_inlier_fraction, 0.0, 1.0)) {
-    bad("min_relative_inlier_fraction", p.min_relative_inlier_fraction, "in [0, 1]");
-  } else if (!(p.max_residual_rms > 0.0) || !std::isfinite(p.max_residual_rms)) {
-    bad("max_residual_rms", p.max_residual_rms, "finite and > 0 m");
-  } else if (!between(p.max_gravity_angle, 0.0, M_PI)) {
-    bad("max_gravity_angle", p.max_gravity_angle, "in [0, pi] rad");
-  } else if (p.max_consecutive_failures < 1 || p.max_consecutive_failures > 100000) {
-    bad("max_consecutive_failures", p.max_consecutive_failures, "in [1, 100000]");
-  } else if (!between(p.max_stamp_gap, 0.0, 3600.0)) {
-    bad("max_stamp_gap", p.max_stamp_gap, "in [0, 3600] s (0 = every forward gap is believed)");
-  } else if (p.restart_sweeps < 1 || p.restart_sweeps > 1000) {
-    bad("restart_sweeps", p.restart_sweeps, "in [1, 1000]");
-  }
-  return e.str();
-}
 
 Tracker::Tracker(const GridParams& grid, const AlignerParams& aligner, const TrackerParams& tracker)
     : grid_params_(grid),

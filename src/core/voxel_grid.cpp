@@ -18,42 +18,7 @@ int floorMod(int a, int n) {
   return m < 0 ? m + n : m;
 }
 
-constexpr double kMaxSlots = 256.0 * 1024.0 * 1024.0;  // 1 GiB of int32 index
-
 }  // namespace
-
-std::string validate(const GridParams& p) {
-  std::ostringstream e;
-  if (!(p.voxel_size > 0.0) || !std::isfinite(p.voxel_size)) {
-    e << "voxel_size must be finite and > 0 m (got " << p.voxel_size << ")";
-  } else if (!(p.half_extent_xy >= p.voxel_size) || !std::isfinite(p.half_extent_xy)) {
-    e << "half_extent_xy must be finite and >= voxel_size (" << p.voxel_size << " m) (got "
-      << p.half_extent_xy << ")";
-  } else if (!std::isfinite(p.z_min) || !std::isfinite(p.z_max) ||
-             !(p.z_max - p.z_min >= p.voxel_size)) {
-    e << "z_min/z_max must be finite with z_max - z_min >= voxel_size (got z_min " << p.z_min
-      << ", z_max " << p.z_max << ")";
-  } else if (p.min_points < 3) {
-    e << "min_points must be >= 3 (a plane needs three points) (got " << p.min_points << ")";
-  } else if (!(p.max_planarity_ratio > 0.0 && p.max_planarity_ratio <= 1.0)) {
-    e << "max_planarity_ratio must be in (0, 1] (got " << p.max_planarity_ratio << ")";
-  } else if (!(p.surfel_refresh_fraction >= 0.0 && p.surfel_refresh_fraction <= 1.0)) {
-    e << "surfel_refresh_fraction must be in [0, 1] (got " << p.surfel_refresh_fraction << ")";
-  } else if (p.confirm_sweeps < 0 || p.confirm_sweeps > 1000) {
-    e << "confirm_sweeps must be in [0, 1000] (got " << p.confirm_sweeps << ")";
-  } else if (p.max_points_per_voxel < p.min_points) {
-    e << "max_points_per_voxel must be >= min_points (" << p.min_points << ") (got "
-      << p.max_points_per_voxel << ")";
-  } else {
-    const double n = 2.0 * std::ceil(p.half_extent_xy / p.voxel_size);
-    const double nz = std::ceil(p.z_max / p.voxel_size) - std::floor(p.z_min / p.voxel_size);
-    if (n * n * nz > kMaxSlots) {
-      e << "the volume holds " << n * n * nz << " voxels, more than the " << kMaxSlots
-        << " allowed: raise voxel_size or shrink half_extent_xy / z_min..z_max";
-    }
-  }
-  return e.str();
-}
 
 VoxelGrid::VoxelGrid(const GridParams& params) : params_(params), s_(params.voxel_size) {
   inv_s_ = static_cast<float>(1.0 / s_);
@@ -573,6 +538,7 @@ std::optional<VoxelMoments> VoxelGrid::moments(const Eigen::Vector3i& key) const
   const float* c = vox.cov;
   m.covariance << c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5];
   m.has_surfel = vox.has_surfel;
+  m.confirmed = vox.confirmed;
   return m;
 }
 

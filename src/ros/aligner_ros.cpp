@@ -23,48 +23,7 @@ namespace ll3d_aligner {
 
 namespace {
 
-const char* typeName(bool) { return "a boolean"; }
-const char* typeName(double) { return "a number"; }
-const char* typeName(const std::string&) { return "a string"; }
-
-// Reads ~name into *value when it is set; *value keeps its (in-class) default otherwise. A value
-// of the wrong type is an error, not a silent fallback to the default.
-template <typename T>
-void readParam(const ros::NodeHandle& pnh, const std::string& name, T* value) {
-  if (!pnh.hasParam(name)) return;
-  if (!pnh.getParam(name, *value)) {
-    throw std::invalid_argument("parameter " + pnh.resolveName(name) + " must be " +
-                                typeName(*value));
-  }
-}
-
-// roscpp rounds a double to an int parameter silently: insist on an XML-RPC integer.
-template <>
-void readParam<int>(const ros::NodeHandle& pnh, const std::string& name, int* value) {
-  XmlRpc::XmlRpcValue v;
-  if (!pnh.getParam(name, v)) return;
-  if (v.getType() != XmlRpc::XmlRpcValue::TypeInt) {
-    throw std::invalid_argument("parameter " + pnh.resolveName(name) + " must be an integer");
-  }
-  *value = static_cast<int>(v);
-}
-
-void check(bool ok, const ros::NodeHandle& pnh, const std::string& name, const std::string& range) {
-  if (!ok) throw std::invalid_argument("parameter " + pnh.resolveName(name) + " must be " + range);
-}
-
 bool validFrame(const std::string& f) { return !f.empty() && f[0] != '/'; }
-
-// The directory a file would be written in exists (a typo is found at start, not at the first
-// save, possibly on shutdown).
-bool parentDirectoryExists(const std::string& path) {
-  const std::size_t slash = path.rfind('/');
-  if (slash != std::string::npos && slash + 1 == path.size()) return false;  // "dir/"
-  const std::string dir =
-      slash == std::string::npos ? "." : (slash == 0 ? "/" : path.substr(0, slash));
-  struct stat sb;
-  return stat(dir.c_str(), &sb) == 0 && S_ISDIR(sb.st_mode);
-}
 
 double msBetween(const ros::WallTime& a, const ros::WallTime& b) { return (b - a).toSec() * 1e3; }
 
@@ -86,118 +45,34 @@ std::string describe(SweepResult::Status s) {
 
 AlignerRosParams loadParams(const ros::NodeHandle& pnh) {
   AlignerRosParams p;
-  // Core parameters: names are the struct field names; defaults are the structs' values.
-  GridParams& g = p.grid;
-  readParam(pnh, "voxel_size", &g.voxel_size);
-  readParam(pnh, "half_extent_xy", &g.half_extent_xy);
-  readParam(pnh, "z_min", &g.z_min);
-  readParam(pnh, "z_max", &g.z_max);
-  readParam(pnh, "min_points", &g.min_points);
-  readParam(pnh, "max_planarity_ratio", &g.max_planarity_ratio);
-  readParam(pnh, "max_points_per_voxel", &g.max_points_per_voxel);
-  readParam(pnh, "surfel_refresh_fraction", &g.surfel_refresh_fraction);
-  readParam(pnh, "confirm_sweeps", &g.confirm_sweeps);
-  AlignerParams& a = p.aligner;
-  readParam(pnh, "max_iterations", &a.max_iterations);
-  readParam(pnh, "translation_tolerance", &a.translation_tolerance);
-  readParam(pnh, "rotation_tolerance", &a.rotation_tolerance);
-  readParam(pnh, "pitch_roll_weight", &a.pitch_roll_weight);
-  readParam(pnh, "max_alignment_points", &a.max_alignment_points);
-  readParam(pnh, "coarse_alignment_points", &a.coarse_alignment_points);
-  readParam(pnh, "coarse_tolerance_factor", &a.coarse_tolerance_factor);
-  readParam(pnh, "gate_distance", &a.gate_distance);
-  readParam(pnh, "accelerate", &a.accelerate);
-  int seed = static_cast<int>(a.subsample_seed);
-  readParam(pnh, "subsample_seed", &seed);
-  check(seed >= 0, pnh, "subsample_seed", "an integer >= 0");
-  a.subsample_seed = static_cast<std::uint32_t>(seed);
-  readParam(pnh, "threads", &a.threads);
-  TrackerParams& t = p.tracker;
-  readParam(pnh, "acceleration_noise", &t.acceleration_noise);
-  readParam(pnh, "acceleration_sigma", &t.acceleration_sigma);
-  readParam(pnh, "acceleration_time", &t.acceleration_time);
-  readParam(pnh, "angular_velocity_time", &t.angular_velocity_time);
-  readParam(pnh, "lateral_acceleration_noise", &t.lateral_acceleration_noise);
-  readParam(pnh, "angular_acceleration_noise", &t.angular_acceleration_noise);
-  readParam(pnh, "lateral_velocity_sigma", &t.lateral_velocity_sigma);
-  readParam(pnh, "max_speed", &t.max_speed);
-  readParam(pnh, "alignment_effective_points", &t.alignment_effective_points);
-  readParam(pnh, "alignment_bias", &t.alignment_bias);
-  readParam(pnh, "alignment_min_sigma", &t.alignment_min_sigma);
-  readParam(pnh, "odom_velocity_sigma", &t.odom_velocity_sigma);
-  readParam(pnh, "odom_angular_velocity_sigma", &t.odom_angular_velocity_sigma);
-  readParam(pnh, "fine_search_sigma", &t.fine_search_sigma);
-  readParam(pnh, "coarse_levels", &t.coarse_levels);
-  readParam(pnh, "innovation_gate", &t.innovation_gate);
-  readParam(pnh, "min_inlier_fraction", &t.min_inlier_fraction);
-  readParam(pnh, "min_relative_inlier_fraction", &t.min_relative_inlier_fraction);
-  readParam(pnh, "max_residual_rms", &t.max_residual_rms);
-  readParam(pnh, "max_gravity_angle", &t.max_gravity_angle);
-  readParam(pnh, "max_consecutive_failures", &t.max_consecutive_failures);
-  readParam(pnh, "max_stamp_gap", &t.max_stamp_gap);
-  readParam(pnh, "restart_sweeps", &t.restart_sweeps);
-  for (const std::string& err : {validate(g), validate(a), validate(t)}) {
-    if (err.empty()) continue;
-    // The core's messages start with the field name, which is the parameter name; the others
-    // (the volume's size) name the parameters inside.
-    const bool named = std::find(parameterNames().begin(), parameterNames().end(),
-                                 err.substr(0, err.find_first_of(" /"))) != parameterNames().end();
-    throw std::invalid_argument((named ? "parameter " + pnh.getNamespace() + "/"
-                                       : "parameters of " + pnh.getNamespace() + ": ") +
-                                err);
+  for (const ParamSpec& spec : paramTable()) {
+    XmlRpc::XmlRpcValue v;
+    if (!pnh.getParam(spec.name, v)) continue;
+    ParamValue value;
+    switch (v.getType()) {
+      case XmlRpc::XmlRpcValue::TypeBoolean:
+        value = static_cast<bool>(v);
+        break;
+      case XmlRpc::XmlRpcValue::TypeInt:
+        value = static_cast<long long>(static_cast<int>(v));
+        break;
+      case XmlRpc::XmlRpcValue::TypeDouble:
+        value = static_cast<double>(v);
+        break;
+      case XmlRpc::XmlRpcValue::TypeString:
+        value = static_cast<std::string>(v);
+        break;
+      default:
+        throw std::invalid_argument("parameter " + pnh.resolveName(spec.name) +
+                                    " must be a scalar (a boolean, a number or a string)");
+    }
+    const std::string err = setParam(&p, spec.name, value);
+    if (!err.empty()) throw std::invalid_argument(pnh.getNamespace() + ": " + err);
   }
-  // Beyond the core's checks: voxel keys are ints (a z bound beyond 1e9 voxels cannot be
-  // indexed), and the coarse-to-fine grids count up to max_points_per_voxel·8^coarse_levels.
-  check(std::fabs(g.z_min / g.voxel_size) <= 1e9, pnh, "z_min", "within 1e9 voxel sizes of 0");
-  check(std::fabs(g.z_max / g.voxel_size) <= 1e9, pnh, "z_max", "within 1e9 voxel sizes of 0");
-  check(g.max_points_per_voxel <= 100000, pnh, "max_points_per_voxel", "in [min_points, 100000]");
-
-  RosSettings& r = p.ros;
-  readParam(pnh, "grid_frame", &r.grid_frame);
-  readParam(pnh, "gravity_frame", &r.gravity_frame);
-  readParam(pnh, "publish_tf", &r.publish_tf);
-  readParam(pnh, "publish_child_frame", &r.publish_child_frame);
-  readParam(pnh, "odom_frame", &r.odom_frame);
-  readParam(pnh, "tf_timeout", &r.tf_timeout);
-  readParam(pnh, "path_length", &r.path_length);
-  readParam(pnh, "surfels_rate", &r.surfels_rate);
-  readParam(pnh, "queue_size", &r.queue_size);
-  readParam(pnh, "map_file", &r.map_file);
-  readParam(pnh, "save_map_on_shutdown", &r.save_map_on_shutdown);
-  readParam(pnh, "map_pcd_file", &r.map_pcd_file);
-  // A frame id with whitespace is a typo in a launch file, never a frame of the tree.
-  const auto frameOk = [](const std::string& f) {
-    return validFrame(f) &&
-           std::none_of(f.begin(), f.end(), [](unsigned char c) { return std::isspace(c); });
-  };
-  check(frameOk(r.grid_frame), pnh, "grid_frame",
-        "a non-empty frame id without leading '/' or whitespace");
-  check(r.gravity_frame.empty() || frameOk(r.gravity_frame), pnh, "gravity_frame",
-        "\"\" (no gravity) or a frame id without leading '/' or whitespace");
-  check(r.gravity_frame != r.grid_frame, pnh, "gravity_frame", "different from grid_frame");
-  check(r.publish_child_frame.empty() || frameOk(r.publish_child_frame), pnh, "publish_child_frame",
-        "\"\" (the cloud frame) or a frame id without leading '/' or whitespace");
-  check(r.publish_child_frame != r.grid_frame, pnh, "publish_child_frame",
-        "different from grid_frame");
-  check(r.odom_frame.empty() || frameOk(r.odom_frame), pnh, "odom_frame",
-        "\"\" (constant velocity) or a frame id without leading '/' or whitespace");
-  check(r.odom_frame != r.grid_frame, pnh, "odom_frame", "different from grid_frame");
-  check(std::isfinite(r.tf_timeout) && r.tf_timeout >= 0.0 && r.tf_timeout <= 10.0, pnh,
-        "tf_timeout", "in [0, 10] s");
-  check(r.path_length >= 1 && r.path_length <= 1000000, pnh, "path_length", "in [1, 1000000]");
-  check(std::isfinite(r.surfels_rate) && r.surfels_rate >= 0.0 && r.surfels_rate <= 100.0, pnh,
-        "surfels_rate", "in [0, 100] Hz (0 = off)");
-  check(r.queue_size >= 1 && r.queue_size <= 100, pnh, "queue_size", "in [1, 100]");
-  check(r.map_file.empty() || parentDirectoryExists(r.map_file), pnh, "map_file",
-        "\"\" (no map persistence) or a file path in an existing directory");
-  check(!r.save_map_on_shutdown || !r.map_file.empty(), pnh, "save_map_on_shutdown",
-        "false when map_file is \"\"");
-  check(r.map_pcd_file.empty() || (!r.map_file.empty() && r.map_pcd_file != r.map_file &&
-                                   parentDirectoryExists(r.map_pcd_file)),
-        pnh, "map_pcd_file",
-        "\"\" (no export) or, with map_file set, another file path in an existing directory");
-
-  // A misspelt parameter would silently keep its default: name the ones nobody reads.
+  if (const std::string err = validate(p); !err.empty()) {
+    throw std::invalid_argument("parameter " + pnh.getNamespace() + "/" + err);
+  }
+  // A misspelt parameter would silently keep its default.
   std::vector<std::string> all;
   const std::string prefix = pnh.getNamespace() + "/";
   const std::vector<std::string>& known = parameterNames();
@@ -206,9 +81,9 @@ AlignerRosParams loadParams(const ros::NodeHandle& pnh) {
       if (name.compare(0, prefix.size(), prefix) != 0) continue;
       const std::string key =
           name.substr(prefix.size(), name.find('/', prefix.size()) - prefix.size());
-      if (std::find(known.begin(), known.end(), key) == known.end() &&
-          std::find(p.unknown.begin(), p.unknown.end(), key) == p.unknown.end()) {
-        p.unknown.push_back(key);
+      if (std::find(known.begin(), known.end(), key) == known.end()) {
+        throw std::invalid_argument("unknown parameter " + prefix + key + " (did you mean '" +
+                                    closestParamName(key) + "'?)");
       }
     }
   }
@@ -216,39 +91,21 @@ AlignerRosParams loadParams(const ros::NodeHandle& pnh) {
 }
 
 const std::vector<std::string>& parameterNames() {
-  static const std::vector<std::string> names = {
-      // GridParams
-      "voxel_size", "half_extent_xy", "z_min", "z_max", "min_points", "max_planarity_ratio",
-      "max_points_per_voxel", "surfel_refresh_fraction", "confirm_sweeps",
-      // AlignerParams
-      "max_iterations", "translation_tolerance", "rotation_tolerance", "pitch_roll_weight",
-      "max_alignment_points", "coarse_alignment_points", "coarse_tolerance_factor", "gate_distance",
-      "accelerate", "subsample_seed", "threads",
-      // TrackerParams
-      "acceleration_noise", "acceleration_sigma", "acceleration_time", "angular_velocity_time",
-      "lateral_acceleration_noise", "angular_acceleration_noise", "lateral_velocity_sigma",
-      "max_speed", "alignment_effective_points", "alignment_bias", "alignment_min_sigma",
-      "odom_velocity_sigma", "odom_angular_velocity_sigma", "fine_search_sigma", "coarse_levels",
-      "innovation_gate", "min_inlier_fraction", "min_relative_inlier_fraction", "max_residual_rms",
-      "max_gravity_angle", "max_consecutive_failures", "max_stamp_gap", "restart_sweeps",
-      // RosSettings
-      "grid_frame", "gravity_frame", "publish_tf", "publish_child_frame", "odom_frame",
-      "tf_timeout", "path_length", "surfels_rate", "queue_size", "map_file", "save_map_on_shutdown",
-      "map_pcd_file",
-      // read by others in the same private namespace
-      "diagnostic_period", "num_worker_threads"};
+  static const std::vector<std::string> names = [] {
+    std::vector<std::string> n;
+    for (const ParamSpec& s : paramTable()) n.push_back(s.name);
+    // read by others in the same private namespace
+    n.push_back("diagnostic_period");
+    n.push_back("num_worker_threads");
+    return n;
+  }();
   return names;
 }
 
 namespace {
 AlignerRosParams loadParamsOrFatal(const ros::NodeHandle& pnh) {
   try {
-    AlignerRosParams p = loadParams(pnh);
-    for (const std::string& key : p.unknown) {
-      ROS_WARN("%s: unknown parameter ~%s is ignored (misspelt?)", pnh.getNamespace().c_str(),
-               key.c_str());
-    }
-    return p;
+    return loadParams(pnh);
   } catch (const std::invalid_argument& e) {
     ROS_FATAL("%s: %s; refusing to start", pnh.getNamespace().c_str(), e.what());
     throw;
@@ -260,7 +117,7 @@ AlignerRos::AlignerRos(ros::NodeHandle nh, ros::NodeHandle pnh)
     : nh_(nh),
       pnh_(pnh),
       params_(loadParamsOrFatal(pnh)),
-      settings_(params_.ros),
+      settings_(params_.node),
       updater_(nh, pnh, pnh.getNamespace()),
       tracker_(params_.grid, params_.aligner, params_.tracker) {
   tf_listener_ = std::make_unique<tf2_ros::TransformListener>(tf_buffer_, nh_, true);

@@ -1,5 +1,6 @@
 #include "ll3d_aligner/ros/conversions.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -127,6 +128,415 @@ std::string readPointCloud2(const sensor_msgs::PointCloud2& msg, PointVector* ou
     }
   }
   if (skipped_non_finite) *skipped_non_finite = skipped;
+  return "";
+}
+
+namespace {
+
+// readPointCloud2's layout checks, in its order and with its messages (readPointCloud2 itself is
+// kept as it was): "" with the x/y/z fields and the number of points, else the error. A cloud
+// without points passes with *num_points = 0 (whatever its fields).
+std::string checkXyzLayout(const sensor_msgs::PointCloud2& msg, CoordField* fx, CoordField* fy,
+                           CoordField* fz, std::uint64_t* num_points) {
+  std::ostringstream e;
+  *num_points = 0;
+  std::uint64_t n = 0;
+  if (!multiplyChecked(msg.width, msg.height, &n) ||
+      n > std::numeric_limits<std::size_t>::max() / sizeof(Eigen::Vector3f)) {
+    e << "width*height overflows (width " << msg.width << ", height " << msg.height << ")";
+    return e.str();
+  }
+  if (n == 0) return "";
+  if (msg.is_bigendian) return "is_bigendian is set: big-endian clouds are not supported";
+  if (msg.point_step == 0) {
+    e << "point_step is 0 with width*height = " << n << " points";
+    return e.str();
+  }
+  for (const auto& [name, field] :
+       {std::make_pair("x", fx), std::make_pair("y", fy), std::make_pair("z", fz)}) {
+    const std::string err = findField(msg, name, field);
+    if (!err.empty()) return err;
+  }
+  std::uint64_t min_row_step = 0, needed = 0;
+  if (!multiplyChecked(msg.width, msg.point_step, &min_row_step) || msg.row_step < min_row_step) {
+    e << "row_step " << msg.row_step << " < width*point_step (" << msg.width << "*"
+      << msg.point_step << ")";
+    return e.str();
+  }
+  if (!multiplyChecked(msg.row_step, msg.height, &needed) || msg.data.size() < needed) {
+    e << "data holds " << msg.data.size() << " bytes, less than row_step*height (" << msg.row_step
+      << "*" << msg.height << ")";
+    return e.str();
+  }
+  *num_points = n;
+  return "";
+}
+
+// The time fields the drivers publish, in the order they are looked for.
+struct TimeFieldKind {
+  const char* name;
+  const char* driver;
+  std::uint8_t datatypes[2];  // accepted (0 = none)
+};
+constexpr TimeFieldKind kTimeFields[] = {
+    {"t", "ouster", {sensor_msgs::PointField::UINT32, 0}},
+    {"offset_time", "livox (CustomMsg)", {sensor_msgs::PointField::UINT32, 0}},
+    {"time", "velodyne", {sensor_msgs::PointField::FLOAT32, sensor_msgs::PointField::FLOAT64}},
+    {"timestamp", "", {sensor_msgs::PointField::FLOAT64, 0}},
+};
+
+const char* datatypeName(std::uint8_t d) {
+  switch (d) {
+    case sensor_msgs::PointField::INT8:
+      return "INT8";
+    case sensor_msgs::PointField::UINT8:
+      return "UINT8";
+    case sensor_msgs::PointField::INT16:
+      return "INT16";
+    case sensor_msgs::PointField::UINT16:
+      return "UINT16";
+    case sensor_msgs::PointField::INT32:
+      return "INT32";
+    case sensor_msgs::PointField::UINT32:
+      return "UINT32";
+    case sensor_msgs::PointField::FLOAT32:
+      return "FLOAT32";
+    case sensor_msgs::PointField::FLOAT64:
+      return "FLOAT64";
+    default:
+      return "unknown";
+  }
+}
+
+std::uint32_t datatypeSize(std::uint8_t d) {
+  switch (d) {
+    case sensor_msgs::PointField::UINT32:
+    case sensor_msgs::PointField::FLOAT32:
+      return 4;
+    case sensor_msgs::PointField::FLOAT64:
+      return 8;
+    default:
+      return 0;
+  }
+}
+
+// The first field named `name` (as findField), checked against the accepted datatypes: "" with
+// *found false when absent, "" with the field when valid, else the error.
+std::string findTimeField(const sensor_msgs::PointCloud2& msg, const std::string& name,
+                          const std::uint8_t* accepted, std::size_t n_accepted, bool* found,
+                          CoordField* out) {
+  *found = false;
+  for (const sensor_msgs::PointField& f : msg.fields) {
+    if (f.name != name) continue;
+    std::ostringstream e;
+    bool ok = false;
+    for (std::size_t i = 0; i < n_accepted; ++i)
+      ok = ok || (accepted[i] != 0 && f.datatype == accepted[i]);
+    if (!ok) {
+      e << "time field '" << name << "' has datatype " << static_cast<int>(f.datatype) << " ("
+        << datatypeName(f.datatype) << "); expected ";
+      bool first = true;
+      for (std::size_t i = 0; i < n_accepted; ++i) {
+        if (accepted[i] == 0) continue;
+        e << (first ? "" : " or ") << datatypeName(accepted[i]) << " ("
+          << static_cast<int>(accepted[i]) << ")";
+        first = false;
+      }
+      return e.str();
+    }
+    if (f.count != 1) {
+      e << "time field '" << name << "' has count " << f.count << "; expected 1";
+      return e.str();
+    }
+    const std::uint32_t size = datatypeSize(f.datatype);
+    if (static_cast<std::uint64_t>(f.offset) + size > msg.point_step) {
+      e << "time field '" << name << "' (offset " << f.offset << ", " << size
+        << " bytes) extends beyond point_step " << msg.point_step;
+      return e.str();
+    }
+    out->offset = f.offset;
+    out->datatype = f.datatype;
+    out->size = size;
+    *found = true;
+    return "";
+  }
+  return "";
+}
+
+// Bounds-checked read of a time value as a double (integers exactly).
+inline bool readTime(const std::vector<std::uint8_t>& data, std::uint64_t pos, const CoordField& f,
+                     double* value) {
+  if (pos > data.size() || data.size() - pos < f.size) return false;
+  if (f.datatype == sensor_msgs::PointField::FLOAT32) {
+    float v;
+    std::memcpy(&v, data.data() + pos, sizeof(float));
+    *value = v;
+  } else if (f.datatype == sensor_msgs::PointField::FLOAT64) {
+    std::memcpy(value, data.data() + pos, sizeof(double));
+  } else {
+    std::uint32_t v;
+    std::memcpy(&v, data.data() + pos, sizeof(std::uint32_t));
+    *value = static_cast<double>(v);
+  }
+  return true;
+}
+
+std::string formatSeconds(double t) {
+  std::ostringstream o;
+  o.precision(6);
+  o << t;
+  return o.str();
+}
+
+}  // namespace
+
+bool parseStampAt(const std::string& s, StampAt* out) {
+  if (s == "auto") {
+    *out = StampAt::kAuto;
+  } else if (s == "start") {
+    *out = StampAt::kStart;
+  } else if (s == "end") {
+    *out = StampAt::kEnd;
+  } else {
+    return false;
+  }
+  return true;
+}
+
+std::string describe(const PointTimeInfo& info) {
+  if (info.field.empty()) return "no per-point time field";
+  std::ostringstream o;
+  o << "field '" << info.field << "' (" << info.driver << ", " << datatypeName(info.datatype) << " "
+    << (info.unit == PointTimeInfo::Unit::kNanoseconds ? "ns" : "s") << " "
+    << (info.origin == PointTimeInfo::Origin::kAbsolute ? "absolute" : "relative") << ")";
+  switch (info.stamp) {
+    case PointTimeInfo::Instant::kStart:
+      o << ", stamp at the start";
+      break;
+    case PointTimeInfo::Instant::kEnd:
+      o << ", stamp at the end";
+      break;
+    case PointTimeInfo::Instant::kWithin:
+      o << ", stamp within the sweep";
+      break;
+    case PointTimeInfo::Instant::kUnknown:
+      break;
+  }
+  if (info.shift != 0.0) o << ", shifted by " << formatSeconds(info.shift) << " s";
+  o << ", times " << formatSeconds(info.min) << ".." << formatSeconds(info.max) << " s";
+  if (!info.warning.empty()) o << " (" << info.warning << ")";
+  return o.str();
+}
+
+std::string readPointTimes(const sensor_msgs::PointCloud2& msg, const PointTimeOptions& options,
+                           std::vector<float>* times, PointTimeInfo* info) {
+  times->clear();
+  *info = PointTimeInfo();
+  info->driver = "none";
+  if (!(options.max_sweep_duration > 0.0) || !std::isfinite(options.max_sweep_duration) ||
+      !(options.absolute_window > 0.0) || !std::isfinite(options.absolute_window) ||
+      !(options.stamp_tolerance >= 0.0) || !std::isfinite(options.stamp_tolerance)) {
+    return "invalid point time options (max_sweep_duration and absolute_window must be > 0, "
+           "stamp_tolerance ≥ 0, all finite)";
+  }
+  CoordField fx, fy, fz;
+  std::uint64_t num_points = 0;
+  const std::string layout = checkXyzLayout(msg, &fx, &fy, &fz, &num_points);
+  if (!layout.empty()) return layout;
+  if (num_points == 0) return "";  // no point: no time to read (as readPointCloud2)
+
+  // The time field.
+  CoordField ft;
+  bool found = false;
+  const char* driver = "";
+  if (!options.field.empty()) {
+    const std::uint8_t any[3] = {sensor_msgs::PointField::FLOAT32, sensor_msgs::PointField::FLOAT64,
+                                 sensor_msgs::PointField::UINT32};
+    const std::string err = findTimeField(msg, options.field, any, 3, &found, &ft);
+    if (!err.empty()) return err;
+    if (!found) return "time field '" + options.field + "' (set by the options) is missing";
+    info->field = options.field;
+    driver = "custom";
+  } else {
+    // Every field named like a time field is checked, the first valid one in the order used.
+    for (const TimeFieldKind& kind : kTimeFields) {
+      CoordField f;
+      bool here = false;
+      const std::string err = findTimeField(msg, kind.name, kind.datatypes, 2, &here, &f);
+      if (!err.empty()) return err;
+      if (here && !found) {
+        found = true;
+        ft = f;
+        info->field = kind.name;
+        driver = kind.driver;
+      }
+    }
+    if (!found) return "";  // no time field: not an error
+  }
+  info->datatype = ft.datatype;
+  info->driver = driver;
+
+  // The raw values of the points readPointCloud2 keeps, in its order.
+  std::vector<double> raw;
+  raw.reserve(static_cast<std::size_t>(num_points));
+  for (std::uint64_t r = 0; r < msg.height; ++r) {
+    std::uint64_t pos = r * msg.row_step;
+    for (std::uint64_t c = 0; c < msg.width; ++c, pos += msg.point_step) {
+      Eigen::Vector3f p;
+      double t = 0.0;
+      if (!readCoord(msg.data, pos + fx.offset, fx, &p.x()) ||
+          !readCoord(msg.data, pos + fy.offset, fy, &p.y()) ||
+          !readCoord(msg.data, pos + fz.offset, fz, &p.z()) ||
+          !readTime(msg.data, pos + ft.offset, ft, &t)) {
+        return "internal: a read fell outside the data (layout check missed it)";
+      }
+      if (!p.allFinite()) continue;  // skipped by readPointCloud2: its time is not used
+      if (!std::isfinite(t)) {
+        std::ostringstream e;
+        e << "time field '" << info->field << "' holds a non-finite value (" << t << ") at point "
+          << raw.size() << " (row " << r << ", column " << c << ")";
+        return e.str();
+      }
+      raw.push_back(t);
+    }
+  }
+  if (raw.empty()) return "";  // every point skipped
+  const auto [lo_it, hi_it] = std::minmax_element(raw.begin(), raw.end());
+  const double lo = *lo_it, hi = *hi_it, mid = 0.5 * (lo + hi);
+
+  // The values' unit and origin.
+  const std::int64_t stamp_sec = static_cast<std::int64_t>(msg.header.stamp.sec);
+  const std::int64_t stamp_nsec = static_cast<std::int64_t>(msg.header.stamp.nsec);
+  const double stamp = static_cast<double>(stamp_sec) + 1e-9 * static_cast<double>(stamp_nsec);
+  enum class Reading { kRelSeconds, kRelNanoseconds, kAbsSeconds, kAbsNanoseconds };
+  Reading reading = Reading::kRelSeconds;
+  if (ft.datatype == sensor_msgs::PointField::UINT32) {
+    reading = Reading::kRelNanoseconds;
+  } else if (ft.datatype == sensor_msgs::PointField::FLOAT64) {
+    // The candidate whose mid-range lies nearest its reference instant, within the window.
+    const double w = options.absolute_window;
+    struct Candidate {
+      Reading reading;
+      double offset;  // of the mid-range from the candidate's reference [s]
+    };
+    const Candidate candidates[] = {
+        {Reading::kAbsSeconds, mid - stamp},
+        {Reading::kAbsNanoseconds, 1e-9 * mid - stamp},
+        {Reading::kRelSeconds, mid},
+    };
+    bool chosen = false;
+    double best = 0.0;
+    for (const Candidate& cand : candidates) {
+      const double off = std::fabs(cand.offset);
+      if (off <= w && (!chosen || off < best)) {
+        chosen = true;
+        best = off;
+        reading = cand.reading;
+      }
+    }
+    if (!chosen) {
+      std::ostringstream e;
+      e.precision(17);
+      e << "time field '" << info->field << "' (FLOAT64) holds values around " << mid
+        << ", near neither the header stamp " << stamp << " s (as s or ns) nor 0 s (within " << w
+        << " s)";
+      return e.str();
+    }
+  }
+  const bool absolute = reading == Reading::kAbsSeconds || reading == Reading::kAbsNanoseconds;
+  const bool nanoseconds =
+      reading == Reading::kRelNanoseconds || reading == Reading::kAbsNanoseconds;
+  info->unit = nanoseconds ? PointTimeInfo::Unit::kNanoseconds : PointTimeInfo::Unit::kSeconds;
+  info->origin = absolute ? PointTimeInfo::Origin::kAbsolute : PointTimeInfo::Origin::kRelative;
+  if (info->field == "timestamp" && ft.datatype == sensor_msgs::PointField::FLOAT64) {
+    driver = reading == Reading::kAbsSeconds       ? "hesai/robosense"
+             : reading == Reading::kAbsNanoseconds ? "livox_ros_driver2"
+                                                   : "relative float64";
+  } else if (info->field == "time" && ft.datatype == sensor_msgs::PointField::FLOAT64) {
+    driver = "float64 time";
+  }
+  info->driver = driver;
+
+  // Seconds relative to the stamp (before any shift). Absolute seconds: (v − sec) − nsec, exact
+  // for v near the stamp; absolute nanoseconds: in integers when they fit.
+  const std::int64_t stamp_ns = stamp_sec * 1000000000LL + stamp_nsec;  // < 2^63 for uint32 sec
+  auto relative = [&](double v) -> double {
+    switch (reading) {
+      case Reading::kRelSeconds:
+        return v;
+      case Reading::kRelNanoseconds:
+        return 1e-9 * v;
+      case Reading::kAbsSeconds:
+        return (v - static_cast<double>(stamp_sec)) - 1e-9 * static_cast<double>(stamp_nsec);
+      case Reading::kAbsNanoseconds:
+        if (std::fabs(v) < 9.0e18) {
+          return 1e-9 * static_cast<double>(static_cast<std::int64_t>(std::llround(v)) - stamp_ns);
+        }
+        return 1e-9 * v - stamp;
+    }
+    return v;
+  };
+  double rel_lo = relative(lo), rel_hi = relative(hi);
+
+  // The stamp's instant: shift relative values measured from the other end of the sweep.
+  const double tol = options.stamp_tolerance;
+  const bool before = rel_lo < -tol;  // (a point clearly before the stamp)
+  const bool after = rel_hi > tol;    // (a point clearly after it)
+  double shift = 0.0;
+  if (options.stamp_at == StampAt::kStart && before) {
+    if (!absolute && !after) {
+      shift = -rel_lo;
+    } else {
+      info->warning = std::string("stamp_at start, but ") +
+                      (absolute ? "the absolute times start " : "the times start ") +
+                      formatSeconds(-rel_lo) + " s before the stamp" +
+                      (absolute ? "" : " and end after it: kept");
+    }
+  } else if (options.stamp_at == StampAt::kEnd && after) {
+    if (!absolute && !before) {
+      shift = -rel_hi;
+    } else {
+      info->warning = std::string("stamp_at end, but ") +
+                      (absolute ? "the absolute times end " : "the times end ") +
+                      formatSeconds(rel_hi) + " s after the stamp" +
+                      (absolute ? "" : " and start before it: kept");
+    }
+  }
+  rel_lo += shift;
+  rel_hi += shift;
+  info->shift = shift;
+  info->min = rel_lo;
+  info->max = rel_hi;
+  info->span = rel_hi - rel_lo;
+  const bool now_before = rel_lo < -tol;
+  const bool now_after = rel_hi > tol;
+  info->stamp = now_before && now_after ? PointTimeInfo::Instant::kWithin
+                : now_before            ? PointTimeInfo::Instant::kEnd
+                                        : PointTimeInfo::Instant::kStart;
+
+  // Validation.
+  const double max_d = options.max_sweep_duration;
+  if (!(info->span <= max_d)) {
+    std::ostringstream e;
+    e << "time field '" << info->field << "' spans " << info->span << " s (" << rel_lo << ".."
+      << rel_hi << " s from the stamp), more than max_sweep_duration " << max_d << " s";
+    return e.str();
+  }
+  if (!(std::fabs(rel_lo) <= max_d && std::fabs(rel_hi) <= max_d)) {
+    std::ostringstream e;
+    e << "time field '" << info->field << "' holds times " << rel_lo << ".." << rel_hi
+      << " s from the header stamp, farther than max_sweep_duration " << max_d << " s"
+      << (absolute ? " (absolute times of another clock?)" : "");
+    return e.str();
+  }
+  if (info->span == 0.0 && raw.size() > 1) {
+    info->warning = "all " + std::to_string(raw.size()) +
+                    " times are equal: the field carries no per-point timing";
+  }
+  times->resize(raw.size());
+  for (std::size_t i = 0; i < raw.size(); ++i) {
+    (*times)[i] = static_cast<float>(relative(raw[i]) + shift);
+  }
   return "";
 }
 

@@ -14,6 +14,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -70,8 +71,9 @@ long rssKiB() {
 }  // namespace
 
 int main(int argc, char** argv) {
-  std::string in, out, out_bag, topic = "/metaspin", params_file, gravity_frame = "local_utm",
-                                odom_frame, grid_frame = "grid", trace_path;
+  std::string in, out, out_bag, topic = "/metaspin", params_file, trace_path;
+  // Frames given on the command line win over the parameters file's (NodeSettings).
+  std::optional<std::string> gravity_flag, odom_flag, grid_flag;
   bool quiet = false;
   long loops = 1, rss_every = 0;
   CoreParams params;
@@ -94,15 +96,15 @@ int main(int argc, char** argv) {
     else if (a == "--set")
       sets.push_back(next());
     else if (a == "--gravity-frame")
-      gravity_frame = next();
+      gravity_flag = next();
     else if (a == "--no-gravity")
-      gravity_frame.clear();
+      gravity_flag = std::string();
     else if (a == "--odom-frame")
-      odom_frame = next();
+      odom_flag = next();
     else if (a == "--out-bag")
       out_bag = next();
     else if (a == "--grid-frame")
-      grid_frame = next();
+      grid_flag = next();
     else if (a == "--quiet")
       quiet = true;
     else if (a == "--loop")
@@ -132,10 +134,16 @@ int main(int argc, char** argv) {
   for (const std::string& s : sets) {
     const auto eq = s.find('=');
     if (eq == std::string::npos) return fail("--set expects NAME=VALUE, got '" + s + "'");
-    const std::string e = setParam(&params, s.substr(0, eq), s.substr(eq + 1));
+    const std::string e = setParamText(&params, s.substr(0, eq), s.substr(eq + 1));
     if (!e.empty()) return fail(e);
   }
+  if (gravity_flag) params.node.gravity_frame = *gravity_flag;
+  if (odom_flag) params.node.odom_frame = *odom_flag;
+  if (grid_flag) params.node.grid_frame = *grid_flag;
   if (const std::string e = validate(params); !e.empty()) return fail("invalid parameter: " + e);
+  const std::string& gravity_frame = params.node.gravity_frame;
+  const std::string& odom_frame = params.node.odom_frame;
+  const std::string& grid_frame = params.node.grid_frame;
 
   rosbag::Bag bag;
   try {

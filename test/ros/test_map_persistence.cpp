@@ -369,10 +369,9 @@ TEST(MapParams, BadMapParametersAreRefusedNamingThem) {
   nh.setParam("save_map_on_shutdown", true);
   nh.setParam("map_pcd_file", "/tmp/x.pcd");
   const AlignerRosParams p = loadParams(nh);
-  EXPECT_EQ(p.ros.map_file, "/tmp/x.ll3dmap");
-  EXPECT_TRUE(p.ros.save_map_on_shutdown);
-  EXPECT_EQ(p.ros.map_pcd_file, "/tmp/x.pcd");
-  EXPECT_TRUE(p.unknown.empty());
+  EXPECT_EQ(p.node.map_file, "/tmp/x.ll3dmap");
+  EXPECT_TRUE(p.node.save_map_on_shutdown);
+  EXPECT_EQ(p.node.map_pcd_file, "/tmp/x.pcd");
   nh.deleteParam("");
   const RosSettings defaults;
   EXPECT_EQ(defaults.map_file, "");

@@ -31,8 +31,8 @@ struct DeskewOptions {
   /// bin is moved by it. A point at τ is then off its exact position T(τ)·p by at most
   ///   (q/2) · (|ω| |p| + |v| (1 + |ω| τ_max / 2)),  τ_max = max(|t_min|, |t_max|) + q/2
   /// (plus float rounding, ~1e-7·|p|; DeskewStats::error_bound evaluates the bound for the
-  /// sweep): with the default 50 µs, 1 rad/s,
-  /// 20 m/s and points out to 100 m, ≤ 3 mm; at 0.3 rad/s, 10 m/s and 30 m, ≤ 0.5 mm.
+  /// sweep): with the default 50 µs, 1 rad/s, 20 m/s and points out to 100 m, 3 mm; at
+  /// 0.3 rad/s, 10 m/s and 30 m, 0.5 mm.
   /// 0: exact, T evaluated at every point's own time (once per run of equal times: a spinning
   /// LiDAR's column shares one time).
   double time_quantum = 5e-5;

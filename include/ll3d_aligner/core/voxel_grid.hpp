@@ -40,8 +40,11 @@ struct GridParams {
   int confirm_sweeps = 10;
 };
 
-/// Returns an empty string when `p` is valid, else a message naming the bad field and its range.
+/// Returns an empty string when `p` is valid, else a message naming the bad field and its range
+/// (the ranges of core/params.hpp's table).
 std::string validate(const GridParams& p);
+/// Most slots the dense index of a grid may have (1 GiB of int32).
+constexpr double kMaxGridSlots = 256.0 * 1024.0 * 1024.0;
 
 /// The plane of a voxel's covariance C (symmetric positive semi-definite; xx xy xz yy yz zz):
 /// its smallest eigenvalue λ0, the middle one λ1 and the unit eigenvector of λ0 (Theorem 1: the
@@ -68,6 +71,7 @@ struct VoxelMoments {
   Eigen::Vector3d mean = Eigen::Vector3d::Zero();
   Eigen::Matrix3d covariance = Eigen::Matrix3d::Zero();
   bool has_surfel = false;
+  bool confirmed = true;  ///< part of the map (GridParams::confirm_sweeps), not tentative
 };
 
 /// A voxel grid over a box of (2·half_extent_xy)² × (z_max − z_min) that follows the vehicle.

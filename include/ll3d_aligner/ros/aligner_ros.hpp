@@ -31,44 +31,22 @@
 #include <tf2_ros/transform_broadcaster.h>
 #include <tf2_ros/transform_listener.h>
 
-#include "ll3d_aligner/core/tracker.hpp"
+#include "ll3d_aligner/core/params.hpp"
 
 namespace ll3d_aligner {
 
-/// ROS-side settings (the core's settings live in GridParams, AlignerParams, TrackerParams).
-struct RosSettings {
-  std::string grid_frame = "grid";          ///< frame of the voxel grid (tf parent we publish)
-  std::string gravity_frame = "local_utm";  ///< z opposite to gravity; "" = no regularizer
-  bool publish_tf = true;                   ///< broadcast grid → cloud frame (or child)
-  std::string publish_child_frame;          ///< "" = the cloud frame; else grid → this frame
-  std::string odom_frame;                   ///< "" = constant-velocity prediction
-  double tf_timeout = 0.05;                 ///< wait for each tf lookup at most this [s]
-  int path_length = 1000;                   ///< poses kept in ~path
-  double surfels_rate = 1.0;                ///< ~surfels publication rate [Hz]; 0 = off
-  int queue_size = 2;                       ///< subscriber queue of metaspin
-  /// Map persistence (core/map_io): "" = off. Loaded at start when the file exists; written by
-  /// ~save_map (and at shutdown when save_map_on_shutdown).
-  std::string map_file;
-  bool save_map_on_shutdown = false;  ///< save to map_file when the nodelet is unloaded
-  std::string map_pcd_file;           ///< "" = off; else each save also exports the surfels here
-};
+/// Every setting of the node: the core's and the node's (core/params.hpp's table).
+using RosSettings = NodeSettings;
+using AlignerRosParams = Params;
 
-/// Every setting of the node.
-struct AlignerRosParams {
-  GridParams grid;
-  AlignerParams aligner;
-  TrackerParams tracker;
-  RosSettings ros;
-  std::vector<std::string> unknown;  ///< private parameters set but not read by loadParams
-};
-
-/// Reads every parameter from `pnh` (the structs' in-class values are the defaults; parameter
-/// names are the field names) and validates them. Throws std::invalid_argument naming the
-/// parameter and its allowed range.
+/// Reads every parameter of core/params.hpp's table from `pnh` (the structs' in-class values are
+/// the defaults) and validates them. Throws std::invalid_argument naming the parameter and its
+/// allowed range; a private parameter nobody reads (a misspelt name) is refused too, naming the
+/// closest real one.
 AlignerRosParams loadParams(const ros::NodeHandle& pnh);
 
-/// The private parameter names loadParams reads (plus those of the diagnostic updater and the
-/// nodelet loader that share the namespace).
+/// The private parameter names loadParams reads (the table's) plus those of the diagnostic
+/// updater and the nodelet loader that share the namespace.
 const std::vector<std::string>& parameterNames();
 
 class AlignerRos {
