@@ -34,6 +34,8 @@ add_library(ll3d_aligner_core STATIC
   src/core/aligner.cpp
   src/core/motion_model.cpp
   src/core/tracker.cpp
+  src/core/session.cpp
+  src/core/deskew.cpp
   src/core/params.cpp
   src/core/map_io.cpp)
 target_include_directories(ll3d_aligner_core PUBLIC
@@ -71,6 +73,7 @@ install(DIRECTORY include/ DESTINATION ${CATKIN_GLOBAL_INCLUDE_DESTINATION})
 add_library(ll3d_aligner_nodelet SHARED
   src/ros/conversions.cpp
   src/ros/aligner_ros.cpp
+  src/ros/aligner_ros_diagnostics.cpp
   src/ros/aligner_nodelet.cpp)
 target_include_directories(ll3d_aligner_nodelet SYSTEM PUBLIC ${catkin_INCLUDE_DIRS})
 target_link_libraries(ll3d_aligner_nodelet ll3d_aligner_core ${catkin_LIBRARIES})
@@ -101,6 +104,7 @@ if(CATKIN_ENABLE_TESTING)
   ll3d_add_gtest(test_map_io ll3d_aligner_core ll3d_aligner_sim ${LL3D_PCL_LIBS})
   target_include_directories(test_map_io SYSTEM PRIVATE ${PCL_INCLUDE_DIR})
   ll3d_add_gtest(test_sim ll3d_aligner_sim)
+  ll3d_add_gtest(test_deskew ll3d_aligner_core ll3d_aligner_sim)
 
   ll3d_add_gtest(test_kitti ll3d_aligner_sim ${LL3D_PCL_LIBS})
   target_include_directories(test_kitti SYSTEM PRIVATE ${PCL_INCLUDE_DIR})
@@ -155,12 +159,25 @@ if(CATKIN_ENABLE_TESTING)
   target_include_directories(test_hostile_conversions PRIVATE include)
   target_include_directories(test_hostile_conversions SYSTEM PRIVATE
     ${catkin_INCLUDE_DIRS} ${EIGEN3_INCLUDE_DIRS})
-  target_link_libraries(test_hostile_conversions ${catkin_LIBRARIES} GTest::gtest_main)
+  target_link_libraries(test_hostile_conversions ll3d_aligner_core ${catkin_LIBRARIES}
+    GTest::gtest_main)
   option(LL3D_SANITIZE_HOSTILE_TEST "build test_hostile_conversions with ASan/UBSan" ON)
   if(LL3D_SANITIZE_HOSTILE_TEST)
     target_compile_options(test_hostile_conversions PRIVATE
       -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer)
     target_link_options(test_hostile_conversions PRIVATE -fsanitize=address,undefined)
+  endif()
+  # Every driver's per-point time convention read right, malformed time fields refused (the
+  # conversions compiled in under ASan/UBSan, as test_hostile_conversions).
+  catkin_add_gtest(test_point_times test/ros/test_point_times.cpp src/ros/conversions.cpp)
+  target_include_directories(test_point_times PRIVATE include)
+  target_include_directories(test_point_times SYSTEM PRIVATE
+    ${catkin_INCLUDE_DIRS} ${EIGEN3_INCLUDE_DIRS})
+  target_link_libraries(test_point_times ll3d_aligner_core ${catkin_LIBRARIES} GTest::gtest_main)
+  if(LL3D_SANITIZE_HOSTILE_TEST)
+    target_compile_options(test_point_times PRIVATE
+      -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer)
+    target_link_options(test_point_times PRIVATE -fsanitize=address,undefined)
   endif()
 
   # The nodelet under rostest: tf values on a synthetic drive, hostile messages, parameters.

@@ -17,7 +17,7 @@ surfel_refresh_fraction: 0.1     # refit a voxel's plane once the points since i
 # ---- ICP (AlignerParams) ----
 max_iterations: 50               # closed-form steps per alignment, both stages [count] ([1, 10000])
 translation_tolerance: 0.0001    # stop when a step moves T by less than this ... [m] ((0, 1])
-rotation_tolerance: 1e-05        # ... and rotates it by less than this [rad] ((0, 1])
+rotation_tolerance: 1.0e-05      # ... and rotates it by less than this [rad] ((0, 1])
 pitch_roll_weight: 10.0          # lambda of eq. 13; 0 = no regularizer [m^2 per point] ([0, 1000000])
 max_alignment_points: 10000      # points used for alignment (all are inserted); 0 = all [count] ([0, 100000000])
 coarse_alignment_points: 2500    # ICP starts on this many of them, then continues on all; 0 = off [count] ([0, 100000000])
@@ -54,6 +54,7 @@ max_gravity_angle: 0.5236        # refuse a gravity direction further than this 
 max_consecutive_failures: 10     # rejected sweeps in a row before the grid is rebuilt at the dead-reckoned pose [count] ([1, 100000])
 max_stamp_gap: 1.0               # a longer forward stamp gap is believed once the next sweep follows it; 0 = always [s] ([0, 3600])
 restart_sweeps: 3                # this many sweeps in a row stamped before the last one restart the grid [count] ([1, 1000])
+redeskew: true                   # a raw sweep deskewed with the predicted motion is deskewed again with the aligned one and aligned once more (true|false)
 
 # ---- the node and the tools (NodeSettings) ----
 grid_frame: grid                 # frame of the grid; the tf parent this node publishes [frame id] (string)
@@ -68,7 +69,8 @@ queue_size: 2                    # subscriber queue of metaspin [messages] ([1, 
 map_file: ""                     # "" = off; else loaded at start when it exists (refused if corrupt or made with other grid parameters) and written by ~save_map; in an existing directory [path] (string)
 save_map_on_shutdown: false      # also save to map_file when the nodelet is unloaded (needs map_file) (true|false)
 map_pcd_file: ""                 # "" = off; else every save also exports the surfels here as PCD (needs map_file) [path] (string)
-deskew: auto                     # raw sweeps: auto = when the cloud has a per-point time field of a known driver, on = also from the azimuth without one, off = never (auto|on|off)
+deskew: off                      # raw sweeps (a driver's output as it comes): auto = deskew when the cloud has a per-point time field of a known driver, on = also from the azimuth without one, off = never (a cloud deskewed upstream may keep its time field) (auto|on|off)
 stamp_at: auto                   # the instant the header stamp is: the sweep's start or end, auto = the driver's (auto|start|end)
 max_sweep_duration: 0.2          # a per-point time field spanning more is refused (the sweep is not deskewed) [s] ((0, 10])
 sweep_period: 0.1                # spin period, for times from the azimuth (deskew on) [s] ((0, 10])
+spin_direction: clockwise        # seen from above, for times from the azimuth: clockwise for Velodyne, Ouster, Hesai in their ROS frames (clockwise|counter_clockwise)

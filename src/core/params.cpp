@@ -142,6 +142,9 @@ std::vector<ParamSpec> makeTable() {
                  "always"),
       LL3D_PARAM(tracker, "tracker", restart_sweeps, kInt, "count", 1, false, 1000, false, "",
                  "this many sweeps in a row stamped before the last one restart the grid"),
+      LL3D_PARAM(tracker, "tracker", redeskew, kBool, "bool", kNone, false, kNone, false, "",
+                 "a raw sweep deskewed with the predicted motion is deskewed again with the "
+                 "aligned one and aligned once more"),
       // ---- the node and the tools (NodeSettings) ----
       LL3D_PARAM(node, "node", grid_frame, kString, "frame id", kNone, false, kNone, false, "",
                  "frame of the grid; the tf parent this node publishes"),
@@ -170,14 +173,19 @@ std::vector<ParamSpec> makeTable() {
                  "\"\" = off; else every save also exports the surfels here as PCD (needs "
                  "map_file)"),
       LL3D_PARAM(node, "node", deskew, kString, "", kNone, false, kNone, false, "auto|on|off",
-                 "raw sweeps: auto = when the cloud has a per-point time field of a known "
-                 "driver, on = also from the azimuth without one, off = never"),
+                 "raw sweeps (a driver's output as it comes): auto = deskew when the cloud has a "
+                 "per-point time field of a known driver, on = also from the azimuth without one, "
+                 "off = never (a cloud deskewed upstream may keep its time field)"),
       LL3D_PARAM(node, "node", stamp_at, kString, "", kNone, false, kNone, false, "auto|start|end",
                  "the instant the header stamp is: the sweep's start or end, auto = the driver's"),
       LL3D_PARAM(node, "node", max_sweep_duration, kDouble, "s", 0.0, true, 10.0, false, "",
                  "a per-point time field spanning more is refused (the sweep is not deskewed)"),
       LL3D_PARAM(node, "node", sweep_period, kDouble, "s", 0.0, true, 10.0, false, "",
                  "spin period, for times from the azimuth (deskew on)"),
+      LL3D_PARAM(node, "node", spin_direction, kString, "", kNone, false, kNone, false,
+                 "clockwise|counter_clockwise",
+                 "seen from above, for times from the azimuth: clockwise for Velodyne, Ouster, "
+                 "Hesai in their ROS frames"),
   };
 }
 
@@ -426,7 +434,11 @@ std::string paramText(const Params& p, const ParamSpec& s) {
     case Type::kDouble: {
       const double v = numberOf(s, p);
       std::string t = number(v);
-      if (s.type == Type::kDouble && t.find_first_of(".e") == std::string::npos) t += ".0";
+      if (s.type == Type::kDouble) {
+        // YAML 1.1 (rosparam's reader) takes "1e-05" for a string: a float needs its dot.
+        const std::size_t e = t.find('e');
+        if (t.find('.') == std::string::npos) t.insert(e == std::string::npos ? t.size() : e, ".0");
+      }
       return t;
     }
     case Type::kString: {

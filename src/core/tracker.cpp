@@ -1,5 +1,7 @@
 #include "ll3d_aligner/core/tracker.hpp"
 
+#include "ll3d_aligner/core/deskew.hpp"
+
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 #include <algorithm>
@@ -194,7 +196,8 @@ Tracker::Candidate Tracker::align(const PointVector& points, const Eigen::Isomet
 }
 
 void Tracker::start(const PointVector& points, double stamp,
-                    const std::optional<Eigen::Vector3d>& up, SweepResult* out) {
+                    const std::optional<Eigen::Vector3d>& up, SweepResult* out,
+                    const std::vector<float>* times) {
   // A new grid at the anchor: the identity at the very first start, else where the vehicle is
   // now by dead reckoning (a reset keeps grid_from_cloud continuous). Level when gravity is
   // known and the grid is new.
@@ -221,15 +224,21 @@ void Tracker::start(const PointVector& points, double stamp,
   if (!continue_at_anchor_) twist.setZero();
   model_.reset(T, Matrix6d::Zero(), twist, unknownTwistCovariance());
   if (!continue_at_anchor_) drift_.setZero();
+  (void)times;  // a raw first sweep goes into the map as it is: its motion is not known yet
   last_stamp_ = stamp;
   out->status = SweepResult::Status::kStarted;
   out->grid_from_cloud = out->prediction = T;
 }
 
-SweepResult Tracker::process(const PointVector& points, double stamp,
+SweepResult Tracker::process(const PointVector& raw_points, double stamp,
                              const std::optional<Eigen::Vector3d>& up,
-                             const std::optional<Eigen::Isometry3d>& hint) {
+                             const std::optional<Eigen::Isometry3d>& hint,
+                             const std::vector<float>* times) {
   SweepResult out;
+  // A raw sweep is deskewed with the predicted twist once the prediction is made (below); until
+  // then, and without times, the points are used as they are.
+  const bool raw = times != nullptr && !times->empty() && times->size() == raw_points.size();
+  const PointVector* use = &raw_points;
   auto finish = [&]() {
     out.grid_from_cloud = model_.pose();
     out.twist = model_.twist();
@@ -243,7 +252,7 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     return finish();
   }
   if (!started_) {
-    start(points, stamp, up, &out);
+    start(raw_points, stamp, up, &out, times);
     return finish();
   }
   const double dt = stamp - last_stamp_;  // NaN after a resume
@@ -269,7 +278,7 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
       reset();
       last_stamp_ = std::numeric_limits<double>::quiet_NaN();
       out.reset = out.restarted = true;
-      start(points, stamp, up, &out);
+      start(raw_points, stamp, up, &out, times);
       out.message = m.str();
       return finish();
     }
@@ -345,6 +354,14 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   };
   predict(1.0);
   out.prediction = model_.pose();
+  // A raw sweep: every point moved to the stamp's instant with the predicted twist (the motion
+  // model's law, core/deskew.hpp).
+  if (raw) {
+    deskewed_ = raw_points;
+    out.deskewed = deskew(&deskewed_, *times, model_.twist());
+    if (out.deskewed) use = &deskewed_;
+  }
+  const PointVector& points = *use;
 
   // ---- gravity, as untrusted as the rest ----
   std::optional<Eigen::Vector3d> gravity;
@@ -480,6 +497,27 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
       if (u.dot(R * u) > u.dot(P * u)) out.weak_directions.push_back(v);
     }
     const bool was_known = motion_known_;
+    if (out.deskewed && params_.redeskew) {
+      // The motion this alignment says, over the sweep: the points deskewed again with it and
+      // aligned once more from the result (what is fused and inserted).
+      MotionModel trial = model_;
+      trial.updatePose(best.a.grid_from_cloud, R);
+      deskewed_ = raw_points;
+      if (deskew(&deskewed_, *times, trial.twist())) {
+        Candidate again = align(deskewed_, best.a.grid_from_cloud, 0, gravity, P);
+        if (again.why.empty()) {
+          again.a.iterations += best.a.iterations;
+          best = again;
+          R = measurementCovariance(best.a);
+          out.alignment = best.a;
+          out.mahalanobis2 = best.d2;
+          out.redeskewed = true;
+        } else {
+          deskewed_ = raw_points;
+          deskew(&deskewed_, *times, model_.twist());
+        }
+      }
+    }
     model_.updatePose(best.a.grid_from_cloud, R);
     if (std::isfinite(dt)) motion_known_ = true;
     // The hint's noise as seen so far: its disagreement with where the alignment put the sweep,

@@ -1,5 +1,6 @@
 #include "ll3d_aligner/ros/aligner_ros.hpp"
 
+#include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <cctype>
 #include <cerrno>
@@ -11,6 +12,7 @@
 
 #include <sys/stat.h>
 
+#include <nav_msgs/Odometry.h>
 #include <nav_msgs/Path.h>
 #include <tf2/exceptions.h>
 #include <visualization_msgs/MarkerArray.h>
@@ -67,7 +69,12 @@ AlignerRosParams loadParams(const ros::NodeHandle& pnh) {
                                     " must be a scalar (a boolean, a number or a string)");
     }
     const std::string err = setParam(&p, spec.name, value);
-    if (!err.empty()) throw std::invalid_argument(pnh.getNamespace() + ": " + err);
+    if (!err.empty()) {
+      // "parameter 'NAME' must be …" with the parameter's full name.
+      const std::size_t must = err.find(" must be ");
+      throw std::invalid_argument("parameter " + pnh.resolveName(spec.name) +
+                                  (must == std::string::npos ? ": " + err : err.substr(must)));
+    }
   }
   if (const std::string err = validate(p); !err.empty()) {
     throw std::invalid_argument("parameter " + pnh.getNamespace() + "/" + err);
@@ -119,12 +126,13 @@ AlignerRos::AlignerRos(ros::NodeHandle nh, ros::NodeHandle pnh)
       params_(loadParamsOrFatal(pnh)),
       settings_(params_.node),
       updater_(nh, pnh, pnh.getNamespace()),
-      tracker_(params_.grid, params_.aligner, params_.tracker) {
+      session_(params_) {
   tf_listener_ = std::make_unique<tf2_ros::TransformListener>(tf_buffer_, nh_, true);
   pose_pub_ = pnh_.advertise<geometry_msgs::PoseStamped>("pose", 10);
   cloud_pub_ = pnh_.advertise<sensor_msgs::PointCloud2>("aligned_cloud", 2);
   surfels_pub_ = pnh_.advertise<visualization_msgs::MarkerArray>("surfels", 1);
   path_pub_ = pnh_.advertise<nav_msgs::Path>("path", 1);
+  odom_pub_ = pnh_.advertise<nav_msgs::Odometry>("odom", 10);
   // The map is in place before any service can touch the tracker.
   if (!settings_.map_file.empty()) loadMapAtStart();
   reset_srv_ = pnh_.advertiseService("reset", &AlignerRos::resetService, this);
@@ -133,8 +141,13 @@ AlignerRos::AlignerRos(ros::NodeHandle nh, ros::NodeHandle pnh)
   updater_.setHardwareID("none");
   updater_.add("aligner", this, &AlignerRos::diagnose);
   stats_.last_diag = ros::WallTime::now();
-  diag_timer_ =
-      nh_.createTimer(ros::Duration(0.1), [this](const ros::TimerEvent&) { updater_.update(); });
+  // In wall time: under `rosbag play --clock` the ROS clock stops with the bag, and the final
+  // counts must still go out.
+  double period = 1.0;
+  pnh_.param("diagnostic_period", period, period);
+  if (!(period > 0.0) || !std::isfinite(period)) period = 1.0;
+  diag_timer_ = nh_.createWallTimer(
+      ros::WallDuration(period), [this](const ros::WallTimerEvent&) { updater_.force_update(); });
 
   worker_ = std::thread(&AlignerRos::workerLoop, this);
   cloud_sub_ = nh_.subscribe("metaspin", static_cast<std::uint32_t>(settings_.queue_size),
@@ -229,35 +242,33 @@ std::optional<Eigen::Vector3d> AlignerRos::lookupGravity(const std::string& clou
     // u = (R_C^L)ᵀ ẑ: the gravity frame's up axis in cloud coordinates (eq. 9; frames.md).
     const Eigen::Vector3d u = toEigen(t.transform).linear().row(2).transpose();
     if (u.allFinite()) return u;
-  } catch (const tf2::TransformException& e) {
+  } catch (const std::exception& e) {  // tf2's, and ros::Time's for stamps beyond its range
     ROS_WARN_THROTTLE(5.0,
                       "%s: no gravity reference %s -> %s at %.3f (%s): aligning without the "
                       "pitch/roll regularizer",
                       pnh_.getNamespace().c_str(), settings_.gravity_frame.c_str(),
                       cloud_frame.c_str(), stamp.toSec(), e.what());
+    std::lock_guard<std::mutex> lock(stats_mutex_);
+    ++stats_.lookup_failures;
   }
   return std::nullopt;
 }
 
-std::optional<Eigen::Isometry3d> AlignerRos::lookupMotionHint(const std::string& cloud_frame,
-                                                              const ros::Time& stamp) {
-  // No previous stamp after resuming on a loaded map: tf2 would read time 0 as "latest".
-  if (settings_.odom_frame.empty() || !tracker_.started() || prev_stamp_.isZero()) {
-    return std::nullopt;
-  }
+std::optional<Eigen::Isometry3d> AlignerRos::lookupOdomPose(const std::string& cloud_frame,
+                                                            const ros::Time& stamp) {
+  if (settings_.odom_frame.empty()) return std::nullopt;
   try {
-    // cloud_prev_from_cloud through the odometry frame (tf2's time-travel lookup).
-    waitWall([&] {
-      return tf_buffer_.canTransform(cloud_frame, prev_stamp_, cloud_frame, stamp,
-                                     settings_.odom_frame);
-    });
-    const geometry_msgs::TransformStamped t = tf_buffer_.lookupTransform(
-        cloud_frame, prev_stamp_, cloud_frame, stamp, settings_.odom_frame);
-    return toEigen(t.transform);
-  } catch (const tf2::TransformException& e) {
-    ROS_WARN_THROTTLE(5.0, "%s: no odometry %s -> %s (%s): constant-velocity prediction",
+    waitWall([&] { return tf_buffer_.canTransform(settings_.odom_frame, cloud_frame, stamp); });
+    const geometry_msgs::TransformStamped t =
+        tf_buffer_.lookupTransform(settings_.odom_frame, cloud_frame, stamp);
+    const Eigen::Isometry3d T = toEigen(t.transform);
+    if (T.matrix().allFinite()) return T;
+  } catch (const std::exception& e) {  // tf2's, and ros::Time's for stamps beyond its range
+    ROS_WARN_THROTTLE(5.0, "%s: no odometry %s -> %s at %.3f (%s): no motion hint",
                       pnh_.getNamespace().c_str(), settings_.odom_frame.c_str(),
-                      cloud_frame.c_str(), e.what());
+                      cloud_frame.c_str(), stamp.toSec(), e.what());
+    std::lock_guard<std::mutex> lock(stats_mutex_);
+    ++stats_.lookup_failures;
   }
   return std::nullopt;
 }
@@ -282,89 +293,66 @@ std::string describeDirections(const std::vector<Vector6d>& directions) {
   return out.str();
 }
 
-// The q-quantile (nearest rank) of `v` (not empty).
-double quantile(std::vector<double> v, double q) {
-  const std::size_t k = std::min(
-      v.size() - 1, static_cast<std::size_t>(std::ceil(q * static_cast<double>(v.size()))) - 1);
-  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(k), v.end());
-  return v[k];
-}
-
 }  // namespace
 
 void AlignerRos::processCloud(const sensor_msgs::PointCloud2& msg) {
   const ros::WallTime t0 = ros::WallTime::now();
   const std::string& frame = msg.header.frame_id;
   const ros::Time stamp = msg.header.stamp;
+  const char* ns = pnh_.getNamespace().c_str();
   PointVector points;
   std::size_t non_finite = 0;
-  std::string error = readPointCloud2(msg, &points, &non_finite);
-  if (error.empty() && !validFrame(frame)) {
-    error = "header.frame_id '" + frame + "' is not a valid frame id";
-  } else if (error.empty() && (frame == settings_.grid_frame)) {
-    error = "header.frame_id is the grid frame '" + frame + "'";
-  } else if (error.empty() && points.empty()) {
-    // A valid but empty (or all non-finite) cloud: nothing to align or insert; it is not given
-    // to the Tracker, so that it neither publishes a dead-reckoned pose nor counts a failure.
-    error = "no finite point (" + std::to_string(non_finite) + " non-finite skipped)";
-  }
-  if (!error.empty()) {
-    ROS_ERROR_THROTTLE(1.0, "%s: metaspin rejected (frame '%s', stamp %.3f): %s",
-                       pnh_.getNamespace().c_str(), frame.c_str(), stamp.toSec(), error.c_str());
-    std::lock_guard<std::mutex> lock(stats_mutex_);
-    ++stats_.rejected_messages;
-    stats_.last_error = error;
-    stats_.error_since_diag = true;
-    return;
+  SweepInput in;
+  in.refused = readPointCloud2(msg, &points, &non_finite);
+  in.points = &points;
+  in.stamp = stamp.toSec();
+  in.frame = frame;
+  std::vector<float> times;
+  std::string time_source, time_problem;
+  if (in.refused.empty() && validFrame(frame) && frame != settings_.grid_frame) {
+    // (The session checks the frame again; no lookup is made for a frame it refuses.)
+    sweepTimes(msg, points, settings_, &times, &time_source, &time_problem);
+    if (!time_problem.empty()) {
+      ROS_WARN_THROTTLE(5.0, "%s: per-point times refused, the sweep is aligned without deskew: %s",
+                        ns, time_problem.c_str());
+    }
+    in.times = &times;
+    in.gravity_up = lookupGravity(frame, stamp);
+    in.odom_pose = lookupOdomPose(frame, stamp);
   }
 
   std::lock_guard<std::mutex> tracker_lock(tracker_mutex_);
-  bool frame_changed = false;
-  // (A map loaded without a sensor frame takes the first sweep's.)
-  if (tracker_.started() && !cloud_frame_.empty() && frame != cloud_frame_) {
-    ROS_WARN("%s: metaspin frame changed from '%s' to '%s': grid reset",
-             pnh_.getNamespace().c_str(), cloud_frame_.c_str(), frame.c_str());
-    tracker_.clear();
-    path_.clear();
-    resumed_ = false;
-    frame_changed = true;
+  const SessionResult res = session_.process(in);
+  const SweepResult& result = res.sweep;
+  using Outcome = SessionResult::Outcome;
+  if (res.outcome == Outcome::kRefused) {
+    ROS_ERROR_THROTTLE(1.0, "%s: metaspin rejected (frame '%s', stamp %.3f): %s", ns, frame.c_str(),
+                       stamp.toSec(), res.message.c_str());
+  } else if (res.outcome == Outcome::kSkipped) {
+    ROS_WARN_THROTTLE(5.0, "%s: metaspin skipped: %s", ns, res.message.c_str());
+  } else if (res.outcome == Outcome::kPredicted) {
+    ROS_WARN_THROTTLE(1.0, "%s: sweep not inserted (quality gate): %s", ns, res.message.c_str());
   }
-  cloud_frame_ = frame;
-  const std::optional<Eigen::Vector3d> up = lookupGravity(frame, stamp);
-  const std::optional<Eigen::Isometry3d> hint = lookupMotionHint(frame, stamp);
-  const SweepResult result = tracker_.process(points, stamp.toSec(), up, hint);
-  if (result.reset) {
-    ROS_WARN("%s: %s", pnh_.getNamespace().c_str(), result.message.c_str());
-    path_.clear();
-    resumed_ = false;
-  } else if (resumed_ && result.status == SweepResult::Status::kAligned) {
-    // The motion since the map was saved is unknown: no velocity from this first sweep, so the
-    // next one is aligned coarse-to-fine too (as the second sweep after a start).
-    resumed_ = false;
+  if (res.cleared) {
+    ROS_WARN("%s: metaspin frame changed to '%s': grid reset", ns, frame.c_str());
   }
-  const bool published = result.status != SweepResult::Status::kSkipped &&
-                         !(result.status == SweepResult::Status::kRejected && result.reset);
-  if (result.status == SweepResult::Status::kSkipped) {
-    ROS_WARN_THROTTLE(5.0, "%s: metaspin skipped: %s", pnh_.getNamespace().c_str(),
-                      result.message.c_str());
-  } else if (result.status == SweepResult::Status::kRejected) {
-    ROS_WARN_THROTTLE(1.0, "%s: sweep not inserted (quality gate): %s", pnh_.getNamespace().c_str(),
-                      result.message.c_str());
-  }
-  if (tracker_.started()) prev_stamp_ = stamp;
+  if (result.reset) ROS_WARN("%s: %s", ns, result.message.c_str());
   bool tf_ok = true;
-  if (published) {
-    path_.emplace_back();
-    path_.back().header.stamp = stamp;
-    path_.back().header.frame_id = settings_.grid_frame;
-    path_.back().pose = toPoseMsg(result.grid_from_cloud);
-    while (path_.size() > static_cast<std::size_t>(settings_.path_length)) path_.pop_front();
-    tf_ok = publishOutputs(msg, points, result);
-  }
+  if (res.publish) tf_ok = publishOutputs(msg, points, result);
 
   std::lock_guard<std::mutex> lock(stats_mutex_);
   Stats& s = stats_;
-  ++s.processed;
+  s.counts = session_.counters();
+  if (!time_problem.empty()) {
+    ++s.time_field_errors;
+    s.last_time_problem = time_problem;
+  }
+  if (res.outcome == Outcome::kRefused) {
+    s.last_error = res.message;
+    s.error_since_diag = true;
+    return;
+  }
+  s.time_source = time_source.empty() ? "none" : time_source;
   s.have_sweep = true;
   // In doubles: a ros::Duration of a stamp far from now would throw (found by fuzz_sweep).
   s.latency = ros::Time::now().toSec() - stamp.toSec();
@@ -373,29 +361,24 @@ void AlignerRos::processCloud(const sensor_msgs::PointCloud2& msg) {
   s.inlier_fraction = result.alignment.inlier_fraction;
   s.cost = result.alignment.cost;
   s.regularized = result.alignment.regularized;
-  s.gravity_ok = up.has_value();
+  s.gravity_ok = in.gravity_up.has_value();
   s.points = points.size();
   s.non_finite = non_finite;
-  s.aligned = tracker_.sweepsAligned();
-  s.rejected_sweeps = tracker_.sweepsRejected();
-  s.resets = tracker_.resets();
   if (!tf_ok) ++s.tf_failures;
-  s.voxels = tracker_.grid().numVoxels();
-  s.surfels = tracker_.grid().numSurfels();
-  s.memory_bytes = tracker_.grid().memoryBytes();
+  const VoxelGrid& grid = session_.tracker().grid();
+  s.voxels = grid.numVoxels();
+  s.surfels = grid.numSurfels();
+  s.memory_bytes = grid.memoryBytes();
+  s.speed = result.twist.tail<3>().norm();
+  s.position_sigma = std::sqrt(std::max(0.0, result.pose_covariance.bottomRightCorner<3, 3>()
+                                                 .selfadjointView<Eigen::Upper>()
+                                                 .eigenvalues()
+                                                 .maxCoeff()));
   s.last_status = describe(result.status) + (result.message.empty() ? "" : ": " + result.message);
-  // Faults (issue 6).
-  const bool skipped = result.status == SweepResult::Status::kSkipped;
-  if (!skipped && !up) ++s.no_gravity;
-  if (skipped && result.message.rfind("duplicate stamp", 0) == 0) ++s.duplicates;
-  if (result.reset && result.message.rfind("stamp went backwards", 0) == 0) ++s.time_jump_resets;
-  if (result.time_gap > 0.0) ++s.time_gaps;
-  if (frame_changed) ++s.frame_change_resets;
-  if (!skipped) {
-    if (!result.weak_directions.empty()) ++s.degenerate_sweeps;
-    s.degenerate_directions = describeDirections(result.weak_directions);
+  if (result.status != SweepResult::Status::kSkipped) {
+    s.weak_directions = describeDirections(result.weak_directions);
   }
-  if (published && tf_ok && settings_.publish_tf) {
+  if (res.publish && tf_ok && settings_.publish_tf) {
     s.latencies[s.latency_next] = s.latency;
     s.latency_next = (s.latency_next + 1) % Stats::kLatencyWindow;
     s.latency_count = std::min(s.latency_count + 1, Stats::kLatencyWindow);
@@ -446,6 +429,7 @@ bool AlignerRos::publishOutputs(const sensor_msgs::PointCloud2& msg, const Point
   std_msgs::Header header;
   header.stamp = stamp;
   header.frame_id = settings_.grid_frame;
+  publishOdometry(header, frame, result);
   if (pose_pub_.getNumSubscribers() > 0) {
     auto pose = boost::make_shared<geometry_msgs::PoseStamped>();
     pose->header = header;
@@ -460,7 +444,12 @@ bool AlignerRos::publishOutputs(const sensor_msgs::PointCloud2& msg, const Point
   if (path_pub_.getNumSubscribers() > 0) {
     auto path = boost::make_shared<nav_msgs::Path>();
     path->header = header;
-    path->poses.assign(path_.begin(), path_.end());
+    for (const auto& [t, T] : session_.path()) {
+      path->poses.emplace_back();
+      path->poses.back().header.stamp.fromSec(std::max(0.0, std::min(t, 4294967295.0)));
+      path->poses.back().header.frame_id = settings_.grid_frame;
+      path->poses.back().pose = toPoseMsg(T);
+    }
     path_pub_.publish(path);
   }
   if (settings_.surfels_rate > 0.0 && surfels_pub_.getNumSubscribers() > 0 &&
@@ -472,10 +461,38 @@ bool AlignerRos::publishOutputs(const sensor_msgs::PointCloud2& msg, const Point
   return tf_ok;
 }
 
+void AlignerRos::publishOdometry(const std_msgs::Header& header, const std::string& child,
+                                 const SweepResult& result) {
+  // nav_msgs/Odometry (REP-105): the pose of the cloud frame in the grid frame and its twist in
+  // the cloud frame, with the motion model's covariances, in ROS's order (x y z, then rotation
+  // about x y z; the model's is rotation first): pose_covariance is the drift against the world
+  // accumulated since the grid started, twist_covariance the twist's.
+  auto odom = boost::make_shared<nav_msgs::Odometry>();
+  odom->header = header;
+  odom->child_frame_id = child;
+  odom->pose.pose = toPoseMsg(result.grid_from_cloud);
+  odom->twist.twist.angular.x = result.twist(0);
+  odom->twist.twist.angular.y = result.twist(1);
+  odom->twist.twist.angular.z = result.twist(2);
+  odom->twist.twist.linear.x = result.twist(3);
+  odom->twist.twist.linear.y = result.twist(4);
+  odom->twist.twist.linear.z = result.twist(5);
+  const int order[6] = {3, 4, 5, 0, 1, 2};  // ROS index -> the model's
+  for (int r = 0; r < 6; ++r) {
+    for (int c = 0; c < 6; ++c) {
+      odom->pose.covariance[static_cast<std::size_t>(6 * r + c)] =
+          result.pose_covariance(order[r], order[c]);
+      odom->twist.covariance[static_cast<std::size_t>(6 * r + c)] =
+          result.twist_covariance(order[r], order[c]);
+    }
+  }
+  odom_pub_.publish(odom);
+}
+
 void AlignerRos::publishSurfels(const ros::Time& stamp) {
   // One TRIANGLE_LIST marker: each surfel is a square of 0.8·s in its plane, centred on the
   // voxel's mean projected onto the plane, coloured by |normal| (x red, y green, z blue).
-  const VoxelGrid& grid = tracker_.grid();
+  const VoxelGrid& grid = session_.tracker().grid();
   auto array = boost::make_shared<visualization_msgs::MarkerArray>();
   array->markers.resize(1);
   visualization_msgs::Marker& m = array->markers[0];
@@ -523,11 +540,9 @@ void AlignerRos::publishSurfels(const ros::Time& stamp) {
 bool AlignerRos::resetService(std_srvs::Trigger::Request&, std_srvs::Trigger::Response& res) {
   {
     std::lock_guard<std::mutex> lock(tracker_mutex_);
-    tracker_.reset();
-    path_.clear();
-    resumed_ = false;
+    session_.reset();
     std::lock_guard<std::mutex> stats_lock(stats_mutex_);
-    stats_.resets = tracker_.resets();
+    stats_.counts = session_.counters();
     stats_.voxels = stats_.surfels = 0;
   }
   ROS_INFO("%s: grid reset on request", pnh_.getNamespace().c_str());
@@ -561,16 +576,16 @@ bool AlignerRos::saveMap(std::string* message) {
     // the file system (fsync can take long) happen after it is released.
     std::lock_guard<std::mutex> lock(tracker_mutex_);
     locked = ros::WallTime::now();
-    if (!tracker_.started()) {
+    if (!session_.tracker().started()) {
       *message = "no map to save yet (no sweep since the start or the last reset); " +
                  settings_.map_file + " left as it is";
       return false;
     }
-    snapshot = snapshotOf(tracker_.grid());
+    snapshot = snapshotOf(session_.tracker().grid());
     info.frame_id = settings_.grid_frame;
-    info.sensor_frame = cloud_frame_;
+    info.sensor_frame = session_.cloudFrame();
     info.has_pose = true;
-    info.grid_from_sensor = tracker_.lastPose();
+    info.grid_from_sensor = session_.tracker().lastPose();
   }
   const ros::WallTime t1 = ros::WallTime::now();
   std::vector<std::uint8_t> bytes;
@@ -644,10 +659,9 @@ void AlignerRos::loadMapAtStart() {
       const std::size_t voxels = grid.numVoxels(), surfels = grid.numSurfels();
       const std::size_t memory = grid.memoryBytes();
       // Continue where the map was saved: the next sweep is aligned from the saved pose.
-      tracker_.resume(std::move(grid),
-                      info.has_pose ? info.grid_from_sensor : Eigen::Isometry3d::Identity());
-      cloud_frame_ = info.sensor_frame;
-      resumed_ = true;
+      session_.resume(std::move(grid),
+                      info.has_pose ? info.grid_from_sensor : Eigen::Isometry3d::Identity(),
+                      info.sensor_frame);
       std::ostringstream m;
       m << "loaded " << voxels << " voxels (" << surfels << " surfels, " << st.bytes
         << " bytes) from " << path << " in " << std::fixed << std::setprecision(1)
@@ -664,76 +678,6 @@ void AlignerRos::loadMapAtStart() {
   std::lock_guard<std::mutex> lock(stats_mutex_);
   stats_.map_status = status;
   stats_.map_warning = warning;
-}
-
-void AlignerRos::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
-  std::lock_guard<std::mutex> lock(stats_mutex_);
-  Stats& s = stats_;
-  const ros::WallTime now = ros::WallTime::now();
-  const double dt = (now - s.last_diag).toSec();
-  const double rate =
-      dt > 0.0 ? static_cast<double>(s.processed - s.processed_at_last_diag) / dt : 0.0;
-  s.processed_at_last_diag = s.processed;
-  s.last_diag = now;
-
-  using diagnostic_msgs::DiagnosticStatus;
-  if (s.error_since_diag) {
-    stat.summaryf(DiagnosticStatus::WARN, "metaspin rejected: %s", s.last_error.c_str());
-  } else if (s.map_warning) {
-    stat.summaryf(DiagnosticStatus::WARN, "map file: %s", s.map_status.c_str());
-  } else if (!s.have_sweep) {
-    stat.summary(DiagnosticStatus::WARN, "no metaspin processed yet");
-  } else if (s.last_status.rfind("aligned", 0) != 0 && s.last_status.rfind("started", 0) != 0) {
-    stat.summaryf(DiagnosticStatus::WARN, "last sweep %s", s.last_status.c_str());
-  } else if (!s.gravity_ok && !settings_.gravity_frame.empty()) {
-    stat.summary(DiagnosticStatus::WARN, "no gravity reference: pitch/roll regularizer off");
-  } else {
-    stat.summary(DiagnosticStatus::OK, "aligning");
-  }
-  s.error_since_diag = false;
-
-  stat.add("rate [Hz]", rate);
-  stat.add("latency [s]", s.latency);
-  stat.add("processing time [s]", s.process_seconds);
-  stat.add("iterations", s.iterations);
-  stat.add("inlier fraction |I|/N", s.inlier_fraction);
-  stat.add("cost [m^2]", s.cost);
-  stat.add("regularizer", s.regularized ? "on" : "off");
-  stat.add("gravity reference", s.gravity_ok ? "available" : "unavailable");
-  stat.add("points", s.points);
-  stat.add("non-finite points skipped", s.non_finite);
-  stat.add("last sweep", s.last_status);
-  stat.add("metaspins received", s.received);
-  stat.add("sweeps processed", s.processed);
-  stat.add("sweeps aligned", s.aligned);
-  stat.add("sweeps rejected", s.rejected_sweeps);
-  stat.add("frames dropped (aligner busy)", s.dropped);
-  stat.add("messages rejected", s.rejected_messages);
-  stat.add("last message error", s.last_error);
-  stat.add("tf publish failures", s.tf_failures);
-  stat.add("grid voxels", s.voxels);
-  stat.add("grid surfels", s.surfels);
-  stat.add("grid memory [bytes]", s.memory_bytes);
-  stat.add("resets", s.resets);
-  stat.add("map file", settings_.map_file.empty() ? std::string("off") : settings_.map_file);
-  stat.add("map status", s.map_status);
-  stat.add("sweeps without gravity reference (regularizer off)", s.no_gravity);
-  stat.add("sweeps with degenerate directions", s.degenerate_sweeps);
-  stat.add("degenerate directions", s.degenerate_directions);
-  stat.add("duplicate stamps skipped", s.duplicates);
-  stat.add("resets (time jump)", s.time_jump_resets);
-  stat.add("time gaps bridged", s.time_gaps);
-  stat.add("resets (cloud frame changed)", s.frame_change_resets);
-  if (s.latency_count > 0) {
-    const std::vector<double> window(
-        s.latencies.begin(), s.latencies.begin() + static_cast<std::ptrdiff_t>(s.latency_count));
-    stat.add("latency p50 [s]", quantile(window, 0.5));
-    stat.add("latency p99 [s]", quantile(window, 0.99));
-  } else {
-    stat.add("latency p50 [s]", "n/a");
-    stat.add("latency p99 [s]", "n/a");
-  }
-  stat.add("latency window [sweeps]", s.latency_count);
 }
 
 }  // namespace ll3d_aligner

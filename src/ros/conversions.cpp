@@ -1,5 +1,7 @@
 #include "ll3d_aligner/ros/conversions.hpp"
 
+#include "ll3d_aligner/core/deskew.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
@@ -604,5 +606,40 @@ geometry_msgs::Transform toTransformMsg(const Eigen::Isometry3d& T) {
 }
 
 geometry_msgs::Pose toPoseMsg(const Eigen::Isometry3d& T) { return tf2::toMsg(T); }
+
+void sweepTimes(const sensor_msgs::PointCloud2& msg, const PointVector& points,
+                const NodeSettings& settings, std::vector<float>* times, std::string* source,
+                std::string* problem) {
+  times->clear();
+  source->clear();
+  problem->clear();
+  if (settings.deskew == "off") return;
+  PointTimeOptions options;
+  if (!parseStampAt(settings.stamp_at, &options.stamp_at)) {
+    *problem = "stamp_at '" + settings.stamp_at + "' is not auto, start or end";
+    return;
+  }
+  options.max_sweep_duration = settings.max_sweep_duration;
+  PointTimeInfo info;
+  const std::string error = readPointTimes(msg, options, times, &info);
+  if (!error.empty()) {
+    times->clear();
+    *problem = error;
+    return;
+  }
+  if (!times->empty()) {
+    *source = describe(info);
+    return;
+  }
+  if (settings.deskew != "on") return;  // auto: no field, no deskew
+  timesFromAzimuth(points, settings.sweep_period,
+                   settings.spin_direction == "counter_clockwise" ? SpinDirection::kCounterClockwise
+                                                                  : SpinDirection::kClockwise,
+                   times);
+  if (settings.stamp_at == "end") {
+    for (float& t : *times) t -= static_cast<float>(settings.sweep_period);
+  }
+  *source = "the azimuth (no time field)";
+}
 
 }  // namespace ll3d_aligner

@@ -21,6 +21,7 @@
 #include <unistd.h>
 
 #include "ll3d_aligner/core/params.hpp"
+#include "ll3d_aligner/core/session.hpp"
 #include "ll3d_aligner/ros/conversions.hpp"
 
 using namespace ll3d_aligner;
@@ -202,21 +203,19 @@ int main(int argc, char** argv) {
   }
   rosbag::View clouds(bag, rosbag::TopicQuery(topic));
   const std::size_t total = clouds.size() * static_cast<std::size_t>(loops);
-  Tracker tracker(params.grid, params.aligner, params.tracker);
+  Session session(params);
   PointVector points;
+  std::vector<float> times;
   std::vector<double> ms;
-  std::size_t done = 0, rejected_msgs = 0, no_gravity = 0;
-  std::optional<Eigen::Isometry3d> prev_odom;
+  std::size_t done = 0, no_gravity = 0, time_errors = 0;
   const auto t_start = Clock::now();
   try {
     for (long pass = 0; pass < loops; ++pass) {
       // --loop: this pass's stamps are shifted; tf is looked up at the bag's own stamps.
       const ros::Duration shift(static_cast<double>(pass) * (duration + 2.0));
-      prev_odom.reset();  // no odometry hint across the seam between two passes
-      if (pass > 0 && tracker.started()) {
-        // The vehicle jumps back to the bag's start: a forward gap without a hint is bridged by
-        // the constant-velocity prediction (TrackerParams::max_stamp_gap), which cannot see this.
-        tracker.reset();
+      if (pass > 0 && session.tracker().started()) {
+        // The vehicle jumps back to the bag's start: no motion a prediction could bridge.
+        session.reset();
         if (!quiet) std::fprintf(stderr, "\nll3d_align_bag: pass %ld: grid reset\n", pass + 1);
       }
       for (const rosbag::MessageInstance& m : clouds) {
@@ -226,32 +225,41 @@ int main(int argc, char** argv) {
           std::fprintf(stderr, "rss %zu %ld\n", done, rssKiB());
         }
         if (!cloud) continue;
+        // As the nodelet does (AlignerRos::processCloud): the points, their times, the gravity
+        // reference and the odometry pose at the stamp, then one session step.
         std::size_t skipped = 0;
-        const std::string err = readPointCloud2(*cloud, &points, &skipped);
-        if (!err.empty()) {
-          ++rejected_msgs;
-          std::fprintf(stderr, "\nll3d_align_bag: message %zu rejected: %s\n", done, err.c_str());
-          continue;
-        }
+        SweepInput in;
+        in.refused = readPointCloud2(*cloud, &points, &skipped);
+        in.points = &points;
         const ros::Time bag_stamp = cloud->header.stamp;
         const ros::Time stamp = bag_stamp + shift;
-        std::optional<Eigen::Vector3d> up;
-        if (!gravity_frame.empty()) {
-          if (const auto T = lookup(tf, gravity_frame, cloud->header.frame_id, bag_stamp)) {
-            up = T->linear().transpose() * Eigen::Vector3d::UnitZ();  // u = R_L^C ẑ (eq. 9)
-          } else {
-            ++no_gravity;
+        in.stamp = stamp.toSec();
+        in.frame = cloud->header.frame_id;
+        std::string time_source, time_problem;
+        if (in.refused.empty()) {
+          sweepTimes(*cloud, points, params.node, &times, &time_source, &time_problem);
+          if (!time_problem.empty()) ++time_errors;
+          in.times = &times;
+          if (!gravity_frame.empty()) {
+            if (const auto T = lookup(tf, gravity_frame, cloud->header.frame_id, bag_stamp)) {
+              in.gravity_up = T->linear().transpose() * Eigen::Vector3d::UnitZ();  // eq. 9
+            } else {
+              ++no_gravity;
+            }
+          }
+          if (!odom_frame.empty()) {
+            in.odom_pose = lookup(tf, odom_frame, cloud->header.frame_id, bag_stamp);
           }
         }
-        std::optional<Eigen::Isometry3d> hint;
-        if (!odom_frame.empty()) {
-          const auto odom = lookup(tf, odom_frame, cloud->header.frame_id, bag_stamp);
-          if (odom && prev_odom) hint = prev_odom->inverse() * *odom;
-          prev_odom = odom;
-        }
         const auto t0 = Clock::now();
-        const SweepResult r = tracker.process(points, stamp.toSec(), up, hint);
+        const SessionResult res = session.process(in);
+        if (res.outcome == SessionResult::Outcome::kRefused) {
+          std::fprintf(stderr, "\nll3d_align_bag: message %zu rejected: %s\n", done,
+                       res.message.c_str());
+          continue;
+        }
         ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
+        const SweepResult& r = res.sweep;
         if (r.reset && !quiet) std::fprintf(stderr, "\nll3d_align_bag: %s\n", r.message.c_str());
         if (trace.is_open()) {
           std::string msg = r.message;
@@ -277,7 +285,7 @@ int main(int argc, char** argv) {
               trace << (i + j ? " " : "") << r.alignment.information(i, j);
           trace << ',' << msg << '\n';
         }
-        if (r.status == SweepResult::Status::kSkipped) continue;
+        if (!res.publish) continue;
         const Eigen::Isometry3d& T = r.grid_from_cloud;
         const Eigen::Quaterniond q(T.linear());
         traj << stamp.toSec() << ' ' << T.translation().x() << ' ' << T.translation().y() << ' '
@@ -308,7 +316,7 @@ int main(int argc, char** argv) {
                        tty ? "\r[%-30s] %zu/%zu sweeps  %.1f sweeps/s  rejected %llu"
                            : "[%-30s] %zu/%zu sweeps  %.1f sweeps/s  rejected %llu\n",
                        std::string(bar, '#').c_str(), done, total, done / std::max(1e-9, el),
-                       static_cast<unsigned long long>(tracker.sweepsRejected()));
+                       static_cast<unsigned long long>(session.counters().predicted));
         }
       }
     }
@@ -323,12 +331,17 @@ int main(int argc, char** argv) {
   std::fprintf(
       stderr,
       "\nll3d_align_bag: %zu sweeps in %.1f s (%.1f sweeps/s); per sweep median %.2f ms, "
-      "p95 %.2f ms; aligned %llu, rejected by the quality gate %llu, messages rejected %zu, "
-      "without gravity %zu, grid resets %llu; %zu tf messages -> %s\n",
+      "p95 %.2f ms; aligned %llu, rejected by the quality gate %llu, messages rejected %llu, "
+      "without gravity %zu, grid resets %llu, skipped %llu, deskewed %llu, time fields refused "
+      "%zu; %zu tf messages -> %s\n",
       done, el, done / std::max(1e-9, el), ms.empty() ? 0.0 : ms[ms.size() / 2],
       ms.empty() ? 0.0 : ms[std::min(ms.size() - 1, ms.size() * 95 / 100)],
-      static_cast<unsigned long long>(tracker.sweepsAligned()),
-      static_cast<unsigned long long>(tracker.sweepsRejected()), rejected_msgs, no_gravity,
-      static_cast<unsigned long long>(tracker.resets()), tf_msgs, out.c_str());
+      static_cast<unsigned long long>(session.counters().aligned),
+      static_cast<unsigned long long>(session.counters().predicted),
+      static_cast<unsigned long long>(session.counters().refused), no_gravity,
+      static_cast<unsigned long long>(session.counters().resets),
+      static_cast<unsigned long long>(session.counters().skipped),
+      static_cast<unsigned long long>(session.counters().deskewed), time_errors, tf_msgs,
+      out.c_str());
   return 0;
 }

@@ -28,13 +28,18 @@ struct NodeSettings {
   bool save_map_on_shutdown = false;        ///< save to map_file when the nodelet is unloaded
   std::string map_pcd_file;                 ///< "" = off; else each save also exports the surfels
   /// Raw sweeps: "auto" deskews when the cloud carries a per-point time field a driver is known
-  /// for, "on" also from the azimuth when it has none, "off" never.
-  std::string deskew = "auto";
+  /// for, "on" also from the azimuth when it has none, "off" never. Off by default: a cloud that
+  /// was deskewed upstream often keeps its driver's time field (the built-in drives do), and
+  /// deskewing it again costs more than not deskewing a raw one (docs/results.md).
+  std::string deskew = "off";
   /// Which instant the header stamp is: "start" or "end" of the sweep, or "auto" (the driver's
   /// convention: start, or end when a Velodyne time field is ≤ 0).
   std::string stamp_at = "auto";
   double max_sweep_duration = 0.2;  ///< a time field spanning more is refused [s]
   double sweep_period = 0.1;        ///< spin period, for times from the azimuth (deskew "on") [s]
+  /// Spin direction seen from above (+z), for times from the azimuth: "clockwise" (Velodyne,
+  /// Ouster, Hesai in their ROS frames) or "counter_clockwise".
+  std::string spin_direction = "clockwise";
 };
 
 /// All parameters.

@@ -82,6 +82,9 @@ struct TrackerParams {
   /// Sweeps stamped earlier than the last one are skipped; this many in a row that follow each
   /// other (a bag looping, a restarted driver) restart the grid [count].
   int restart_sweeps = 3;
+  /// A raw sweep deskewed with the predicted twist is deskewed again with the motion its
+  /// alignment gives, and aligned once more.
+  bool redeskew = true;
 };
 
 std::string validate(const TrackerParams& p);
@@ -107,6 +110,8 @@ struct SweepResult {
   bool wide_search = false;      ///< aligned coarse-to-fine / from several hypotheses
   bool maneuver = false;         ///< accepted against the maneuvering motion model
   bool down_weighted = false;    ///< accepted, down-weighted along an unsure innovation
+  bool deskewed = false;         ///< a raw sweep, deskewed with the predicted twist
+  bool redeskewed = false;       ///< ... and again with the aligned one
   int hypotheses = 0;            ///< alignments tried
   double mahalanobis2 = 0.0;     ///< of the kept alignment against the prediction
   double time_gap = 0.0;         ///< > 0: predicted over a gap of this many seconds
@@ -125,9 +130,13 @@ class Tracker {
   /// `gravity_up_in_cloud`: u = R_L^C ẑ (eq. 9) when the gravity reference is available.
   /// `motion_hint`: cloud_prev_from_cloud from an odometry source since the previous sweep given
   /// to process() (a measurement of the twist with odom_*_sigma).
+  /// `times`: a raw sweep's per-point times relative to `stamp` [s], one per point: the points
+  /// are deskewed to the stamp's instant with the predicted twist, aligned, deskewed again with
+  /// the aligned motion (TrackerParams::redeskew) and inserted deskewed (core/deskew.hpp).
   SweepResult process(const PointVector& points_in_cloud, double stamp,
                       const std::optional<Eigen::Vector3d>& gravity_up_in_cloud = std::nullopt,
-                      const std::optional<Eigen::Isometry3d>& motion_hint = std::nullopt);
+                      const std::optional<Eigen::Isometry3d>& motion_hint = std::nullopt,
+                      const std::vector<float>* times = nullptr);
 
   /// Drops the grid; the next sweep starts a new one at the current pose (grid_from_cloud stays
   /// continuous), with the motion unknown.
@@ -162,7 +171,7 @@ class Tracker {
   std::string gates(const AlignResult& a, double d2) const;
   Matrix6d measurementCovariance(const AlignResult& a) const;
   void start(const PointVector& points, double stamp, const std::optional<Eigen::Vector3d>& up,
-             SweepResult* out);
+             SweepResult* out, const std::vector<float>* times);
   void applyKinematics();
   // The hint's covariance for the motion over `dt`, rotated by R (the previous sweep's frame).
   Matrix6d hintCovariance(const Eigen::Matrix3d& R, double dt) const;
@@ -175,6 +184,8 @@ class Tracker {
   VoxelGrid grid_;
   Aligner aligner_;
   MotionModel model_;
+  PointVector deskewed_;  // the sweep in progress, deskewed (scratch)
+
   Matrix6d drift_ = Matrix6d::Zero();  // accumulated uncertainty of the pose against the world
   bool started_ = false;
   bool motion_known_ = false;  // the twist has been measured since the start / reset

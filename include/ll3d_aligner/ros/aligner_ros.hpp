@@ -32,6 +32,7 @@
 #include <tf2_ros/transform_listener.h>
 
 #include "ll3d_aligner/core/params.hpp"
+#include "ll3d_aligner/core/session.hpp"
 
 namespace ll3d_aligner {
 
@@ -66,10 +67,13 @@ class AlignerRos {
   bool waitWall(const std::function<bool()>& available) const;
   std::optional<Eigen::Vector3d> lookupGravity(const std::string& cloud_frame,
                                                const ros::Time& stamp);
-  std::optional<Eigen::Isometry3d> lookupMotionHint(const std::string& cloud_frame,
-                                                    const ros::Time& stamp);
+  // odom_from_cloud at `stamp` in odom_frame (the session differences consecutive ones).
+  std::optional<Eigen::Isometry3d> lookupOdomPose(const std::string& cloud_frame,
+                                                  const ros::Time& stamp);
   bool publishOutputs(const sensor_msgs::PointCloud2& msg, const PointVector& points,
                       const SweepResult& result);
+  void publishOdometry(const std_msgs::Header& header, const std::string& child,
+                       const SweepResult& result);
   void publishSurfels(const ros::Time& stamp);
   bool resetService(std_srvs::Trigger::Request& req, std_srvs::Trigger::Response& res);
   bool saveMapService(std_srvs::Trigger::Request& req, std_srvs::Trigger::Response& res);
@@ -88,10 +92,10 @@ class AlignerRos {
   std::unique_ptr<tf2_ros::TransformListener> tf_listener_;
   tf2_ros::TransformBroadcaster tf_broadcaster_;
   ros::Subscriber cloud_sub_;
-  ros::Publisher pose_pub_, cloud_pub_, surfels_pub_, path_pub_;
+  ros::Publisher pose_pub_, cloud_pub_, surfels_pub_, path_pub_, odom_pub_;
   ros::ServiceServer reset_srv_, save_map_srv_;
   diagnostic_updater::Updater updater_;
-  ros::Timer diag_timer_;
+  ros::WallTimer diag_timer_;
 
   // Mailbox between the callback and the worker.
   std::mutex mailbox_mutex_;
@@ -100,23 +104,22 @@ class AlignerRos {
   bool stop_ = false;
   std::thread worker_;
 
-  // Tracker state: touched by the worker and by the reset service.
+  // The session (tracker, frame, path): touched by the worker and by the services.
   std::mutex tracker_mutex_;
-  Tracker tracker_;
-  std::string cloud_frame_;  // frame of the sweeps the grid was built from
-  ros::Time prev_stamp_;     // stamp of the tracker's last sweep (for the odometry hint)
-  std::deque<geometry_msgs::PoseStamped> path_;
+  Session session_;
   ros::Time last_surfels_;
 
-  bool resumed_ = false;      // on a loaded map, before its first aligned sweep
   std::mutex save_mutex_;     // one save at a time (the service and the shutdown save)
   bool map_refused_ = false;  // map_file existed but was refused at start: kept from the
                               // shutdown save (an explicit ~save_map replaces it)
 
-  // Figures for /diagnostics (guarded by stats_mutex_).
+  // Figures for /diagnostics (guarded by stats_mutex_): the session's counters and the last
+  // sweep's figures, copied after each sweep.
   struct Stats {
-    std::uint64_t received = 0, processed = 0, dropped = 0, rejected_messages = 0;
-    std::uint64_t aligned = 0, rejected_sweeps = 0, resets = 0, tf_failures = 0;
+    SessionCounters counts;
+    std::uint64_t received = 0, dropped = 0, tf_failures = 0, lookup_failures = 0;
+    std::uint64_t time_field_errors = 0;
+    std::string time_source = "none", last_time_problem;
     std::uint64_t processed_at_last_diag = 0;
     ros::WallTime last_diag;
     double latency = 0.0;
@@ -127,16 +130,10 @@ class AlignerRos {
     std::size_t voxels = 0, surfels = 0, memory_bytes = 0;
     std::string last_status, last_error;
     bool error_since_diag = false;
-    std::string map_status = "off";  // what happened to map_file last (load, save, refusal)
-    bool map_warning = false;        // the last map operation failed
-    // Faults (issue 6): sweeps given to the tracker without a gravity reference, sweeps with
-    // directions kept at the prediction (and those of the last sweep, readable), duplicate
-    // stamps skipped, resets on a time jump (a stamp going backwards) and on a change of the
-    // cloud frame, forward gaps > max_stamp_gap without odometry carried over without a reset
-    // (SweepResult::time_gap: the sweep aligned coarse-to-fine, or rejected by the gate).
-    std::uint64_t no_gravity = 0, degenerate_sweeps = 0, duplicates = 0;
-    std::uint64_t time_jump_resets = 0, frame_change_resets = 0, time_gaps = 0;
-    std::string degenerate_directions = "none";
+    std::string map_status = "off";        // what happened to map_file last (load, save, refusal)
+    bool map_warning = false;              // the last map operation failed
+    std::string weak_directions = "none";  // of the last sweep, readable
+    double speed = 0.0, position_sigma = 0.0;
     // Latency stamp -> tf published [s] of the last kLatencyWindow published sweeps (ring).
     static constexpr std::size_t kLatencyWindow = 500;
     std::array<double, kLatencyWindow> latencies{};

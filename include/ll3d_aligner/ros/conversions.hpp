@@ -12,6 +12,7 @@
 #include <sensor_msgs/PointCloud2.h>
 #include <std_msgs/Header.h>
 
+#include "ll3d_aligner/core/params.hpp"
 #include "ll3d_aligner/core/types.hpp"
 
 namespace ll3d_aligner {
@@ -126,5 +127,16 @@ Eigen::Isometry3d toEigen(const geometry_msgs::Transform& msg);
 Eigen::Isometry3d toEigen(const geometry_msgs::Pose& msg);
 geometry_msgs::Transform toTransformMsg(const Eigen::Isometry3d& T);
 geometry_msgs::Pose toPoseMsg(const Eigen::Isometry3d& T);
+
+/// The per-point times a raw sweep is deskewed with, as the node settings ask (NodeSettings::
+/// deskew, stamp_at, max_sweep_duration, sweep_period, spin_direction): "off" gives none; "auto"
+/// the cloud's time field (readPointTimes); "on" that, or without a field times from the azimuth
+/// (timesFromAzimuth; the stamp at the sweep's start unless stamp_at is "end"). `points` are
+/// readPointCloud2's of `msg`. A time field that is present but inconsistent gives no times and
+/// a message in `*problem` (the sweep is aligned undeskewed); `*source` says where the times came
+/// from ("" = none).
+void sweepTimes(const sensor_msgs::PointCloud2& msg, const PointVector& points,
+                const NodeSettings& settings, std::vector<float>* times, std::string* source,
+                std::string* problem);
 
 }  // namespace ll3d_aligner
