@@ -57,8 +57,8 @@ restart_sweeps: 3                # this many sweeps in a row stamped before the 
 redeskew: true                   # a raw sweep deskewed with the predicted motion is deskewed again with the aligned one and aligned once more (true|false)
 
 # ---- the node and the tools (NodeSettings) ----
-grid_frame: grid                 # frame of the grid; the tf parent this node publishes [frame id] (string)
-gravity_frame: local_utm         # frame whose z is opposite to gravity; "" = no regularizer [frame id] (string)
+grid_frame: "grid"               # frame of the grid; the tf parent this node publishes [frame id] (string)
+gravity_frame: "local_utm"       # frame whose z is opposite to gravity; "" = no regularizer [frame id] (string)
 publish_tf: true                 # broadcast grid -> cloud frame (or publish_child_frame) (true|false)
 publish_child_frame: ""          # "" = cloud frame; else grid -> this frame (the root of the cloud's tree) [frame id] (string)
 odom_frame: ""                   # "" = no hint; else the cloud's motion in this frame is an odometry hint [frame id] (string)
@@ -69,8 +69,8 @@ queue_size: 2                    # subscriber queue of metaspin [messages] ([1, 
 map_file: ""                     # "" = off; else loaded at start when it exists (refused if corrupt or made with other grid parameters) and written by ~save_map; in an existing directory [path] (string)
 save_map_on_shutdown: false      # also save to map_file when the nodelet is unloaded (needs map_file) (true|false)
 map_pcd_file: ""                 # "" = off; else every save also exports the surfels here as PCD (needs map_file) [path] (string)
-deskew: off                      # raw sweeps (a driver's output as it comes): auto = deskew when the cloud has a per-point time field of a known driver, on = also from the azimuth without one, off = never (a cloud deskewed upstream may keep its time field) (auto|on|off)
-stamp_at: auto                   # the instant the header stamp is: the sweep's start or end, auto = the driver's (auto|start|end)
+deskew: "off"                    # raw sweeps (a driver's output as it comes): auto = deskew when the cloud has a per-point time field of a known driver, on = also from the azimuth without one, off = never (a cloud deskewed upstream may keep its time field) (auto|on|off)
+stamp_at: "auto"                 # the instant the header stamp is: the sweep's start or end, auto = the driver's (auto|start|end)
 max_sweep_duration: 0.2          # a per-point time field spanning more is refused (the sweep is not deskewed) [s] ((0, 10])
 sweep_period: 0.1                # spin period, for times from the azimuth (deskew on) [s] ((0, 10])
-spin_direction: clockwise        # seen from above, for times from the azimuth: clockwise for Velodyne, Ouster, Hesai in their ROS frames (clockwise|counter_clockwise)
+spin_direction: "clockwise"      # seen from above, for times from the azimuth: clockwise for Velodyne, Ouster, Hesai in their ROS frames (clockwise|counter_clockwise)

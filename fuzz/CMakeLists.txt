@@ -1,7 +1,7 @@
 # libFuzzer targets (clang only: the normal GCC build adds nothing here). ./run test configures
 # the package with clang into a build directory of its own and builds just these targets:
 #   fuzz_conversions  arbitrary PointCloud2 messages into the reader (src/ros/conversions.cpp)
-#   fuzz_sweep        the nodelet's per-sweep path: conversion, Tracker, outputs
+#   fuzz_sweep        the nodelet's per-sweep path: conversion, Session (Tracker, deskew), outputs
 #   ll3d_make_seeds   writes the seed corpus (fuzz/corpus/, kept in git)
 # The entry functions live in fuzz_targets.hpp; test/test_fuzz_regressions.cpp runs them over the
 # corpus and the crash reproducers (fuzz/regressions/) in the normal build.
@@ -21,7 +21,12 @@ add_library(ll3d_fuzz_code STATIC
   ${PROJECT_SOURCE_DIR}/src/core/closed_form.cpp
   ${PROJECT_SOURCE_DIR}/src/core/voxel_grid.cpp
   ${PROJECT_SOURCE_DIR}/src/core/aligner.cpp
+  ${PROJECT_SOURCE_DIR}/src/core/motion_model.cpp
   ${PROJECT_SOURCE_DIR}/src/core/tracker.cpp
+  ${PROJECT_SOURCE_DIR}/src/core/session.cpp
+  ${PROJECT_SOURCE_DIR}/src/core/deskew.cpp
+  ${PROJECT_SOURCE_DIR}/src/core/params.cpp
+  ${PROJECT_SOURCE_DIR}/src/core/map_io.cpp
   ${PROJECT_SOURCE_DIR}/src/ros/conversions.cpp)
 target_include_directories(ll3d_fuzz_code PUBLIC ${PROJECT_SOURCE_DIR}/include)
 target_include_directories(ll3d_fuzz_code SYSTEM PUBLIC ${catkin_INCLUDE_DIRS} ${EIGEN3_INCLUDE_DIRS})

@@ -46,7 +46,7 @@
 #include <sensor_msgs/PointCloud2.h>
 #include <sensor_msgs/PointField.h>
 
-#include "ll3d_aligner/core/tracker.hpp"
+#include "ll3d_aligner/core/session.hpp"
 #include "ll3d_aligner/ros/conversions.hpp"
 
 namespace ll3d_aligner {
@@ -295,11 +295,11 @@ inline void requireRigid(const Eigen::Isometry3d& T, const char* what) {
   require((T.linear() * T.linear().transpose() - Eigen::Matrix3d::Identity()).norm() < 1e-9, what);
 }
 
-/// The nodelet's per-sweep path (AlignerRos::processCloud and publishOutputs, src/ros/
-/// aligner_ros.cpp) mirrored without a master: the same conversion, frame checks, Tracker call
-/// and output conversions in the same order. tf2 lookups are replaced by the fuzzed transforms
-/// they would return (gravity: the third row of gravity_frame ← cloud, as lookupGravity; hint:
-/// cloud_prev ← cloud, as lookupMotionHint); publishing is replaced by building the messages.
+/// The nodelet's per-sweep path without a master: the same conversion, the core Session the
+/// nodelet calls (AlignerRos::processCloud), and the output conversions (publishOutputs). tf2
+/// lookups are replaced by the fuzzed transforms they would return (gravity: the third row of
+/// gravity_frame ← cloud, as lookupGravity; hint: cloud_prev ← cloud, as lookupMotionHint);
+/// publishing is replaced by building the messages.
 class SweepHarness {
  public:
   explicit SweepHarness(std::uint8_t config) {
@@ -312,14 +312,18 @@ class SweepHarness {
     t.coarse_levels = (config >> 5) & 3;
     t.maneuver_factor = (config & 128) != 0 ? 8.0 : 1.0;
     t.max_consecutive_failures = 3;
-    tracker_.emplace(fuzzGridParams(), a, t);
+    Params p;
+    p.grid = fuzzGridParams();
+    p.aligner = a;
+    p.tracker = t;
+    p.node.path_length = 4;
+    session_.emplace(p);
   }
 
   void sweep(Input& in) {
     const int kind = in.take<std::uint8_t>() % 4;
     if (kind == 2) {  // the ~reset service (AlignerRos::resetService)
-      tracker_->reset();
-      path_.clear();
+      session_->reset();
       return;
     }
     sensor_msgs::PointCloud2 msg;
@@ -381,45 +385,55 @@ class SweepHarness {
                     const std::optional<Eigen::Vector3d>& up,
                     const std::optional<geometry_msgs::Transform>& hint_msg,
                     const std::optional<geometry_msgs::Transform>& child_msg) {
-    const std::string& frame = msg.header.frame_id;
+    // As AlignerRos::processCloud: the conversion, the session step, the outputs.
     PointVector points;
     std::size_t non_finite = 0;
-    std::string error = checkedRead(msg, &points, &non_finite);
-    if (error.empty() && !fuzzValidFrame(frame)) {
-      error = "invalid frame";
-    } else if (error.empty() && frame == grid_frame_) {
-      error = "grid frame";
-    } else if (error.empty() && points.empty()) {
-      error = "no finite point";
+    SweepInput in;
+    in.refused = checkedRead(msg, &points, &non_finite);
+    in.points = &points;
+    in.stamp = stamp;
+    in.frame = msg.header.frame_id;
+    in.gravity_up = up;
+    if (hint_msg) {  // the odometry frame's pose of the cloud: the fuzzed motions chained
+      odom_ = odom_ * toEigen(*hint_msg);
+      if (odom_.matrix().allFinite())
+        in.odom_pose = odom_;
+      else
+        odom_ = Eigen::Isometry3d::Identity();
     }
-    if (!error.empty()) return;
-
-    if (tracker_->started() && frame != cloud_frame_) {
-      tracker_->clear();
-      path_.clear();
-    }
-    cloud_frame_ = frame;
-    std::optional<Eigen::Isometry3d> hint;
-    if (hint_msg && tracker_->started()) hint = toEigen(*hint_msg);  // as lookupMotionHint
-    const SweepResult result = tracker_->process(points, stamp, up, hint);
+    const std::vector<VoxelGrid::StoredVoxel> before = session_->tracker().grid().storedVoxels();
+    const SessionResult res = session_->process(in);
+    const SweepResult& result = res.sweep;
     if (std::isfinite(stamp)) prev_core_stamp_ = stamp;
-    if (result.reset) path_.clear();
-    const bool published = result.status != SweepResult::Status::kSkipped &&
-                           !(result.status == SweepResult::Status::kRejected && result.reset);
+    // A sweep that was refused, skipped or rejected leaves the map as it was (unless the grid
+    // was dropped: a new frame, a reset after failures).
+    const bool untouched = res.outcome == SessionResult::Outcome::kRefused ||
+                           res.outcome == SessionResult::Outcome::kSkipped ||
+                           res.outcome == SessionResult::Outcome::kPredicted;
+    if (untouched && !res.cleared && !result.reset) {
+      const std::vector<VoxelGrid::StoredVoxel> after = session_->tracker().grid().storedVoxels();
+      require(after.size() == before.size(), "a rejected sweep changed the map");
+      for (std::size_t i = 0; i < after.size(); ++i) {
+        require(after[i].key == before[i].key &&
+                    std::memcmp(&after[i].count, &before[i].count, sizeof(float)) == 0 &&
+                    std::memcmp(after[i].cov, before[i].cov, sizeof(after[i].cov)) == 0,
+                "a rejected sweep changed the map");
+      }
+    }
     if (result.status == SweepResult::Status::kStarted) {
       skip_rigidity_ = kTolerateKnownLevellingBug && nearlyDown(up);
     }
-    if (!published) return;
+    if (!res.publish) return;
     // What the nodelet publishes must be a rigid transform: tf2 refuses NaN, and a sheared
     // rotation would distort everything downstream.
     if (!skip_rigidity_) {
       requireRigid(result.grid_from_cloud,
                    "the published grid_from_cloud is not a finite rigid transform");
     }
-    path_.emplace_back();
-    path_.back().header.stamp = msg.header.stamp;
-    path_.back().pose = toPoseMsg(result.grid_from_cloud);
-    while (path_.size() > 4) path_.pop_front();
+    require(result.twist.allFinite() && result.pose_covariance.allFinite() &&
+                result.twist_covariance.allFinite(),
+            "the published odometry is not finite");
+    require(session_->path().size() <= 4, "the path is not bounded by path_length");
     publishOutputs(msg, points, result, child_msg);
     // The diagnostics' latency, (ros::Time::now() - stamp).toSec(), with "now" in 2023.
     latency_ = (ros::Time(1700000000, 0) - msg.header.stamp).toSec();
@@ -451,7 +465,7 @@ class SweepHarness {
     require(checkedRead(aligned, &again, &non_finite).empty(),
             "the aligned cloud does not read back");
     // ~surfels (AlignerRos::publishSurfels): every surfel of the grid as a square in its plane.
-    const VoxelGrid& grid = tracker_->grid();
+    const VoxelGrid& grid = session_->tracker().grid();
     const double half = 0.4 * grid.voxelSize();
     std::size_t corners = 0;
     for (const VoxelMoments& v : grid.allVoxels()) {
@@ -469,11 +483,10 @@ class SweepHarness {
     require(grid.numVoxels() <= kFuzzGridSlots, "more voxels than the bounded volume holds");
   }
 
-  std::optional<Tracker> tracker_;
+  std::optional<Session> session_;
   const std::string grid_frame_ = "grid";
-  std::string cloud_frame_;
+  Eigen::Isometry3d odom_ = Eigen::Isometry3d::Identity();
   double prev_core_stamp_ = 0.0;
-  std::deque<geometry_msgs::PoseStamped> path_;
   double latency_ = 0.0;
   bool skip_rigidity_ = false;  // kTolerateKnownLevellingBug
   int exceptions_ = 0;

@@ -68,7 +68,9 @@ TEST(ParamTable, EveryRangeIsEnforcedNamingTheParameter) {
         EXPECT_NE(refusal(s.name, s.max + 1e-6 * (1.0 + std::fabs(s.max))).find(s.name),
                   std::string::npos);
       }
-      if (s.min_open) EXPECT_NE(refusal(s.name, s.min).find(s.name), std::string::npos);
+      if (s.min_open) {
+        EXPECT_NE(refusal(s.name, s.min).find(s.name), std::string::npos);
+      }
       EXPECT_NE(refusal(s.name, std::numeric_limits<double>::quiet_NaN()).find(s.name),
                 std::string::npos);
       EXPECT_NE(refusal(s.name, std::numeric_limits<double>::infinity()).find(s.name),
@@ -107,6 +109,12 @@ TEST(ParamTable, TextValuesAreReadAsYamlScalars) {
   EXPECT_EQ(p.node.odom_frame, "");
   EXPECT_EQ(setParamText(&p, "odom_frame", "local_utm"), "");
   EXPECT_EQ(p.node.odom_frame, "local_utm");
+  // YAML 1.1 reads an unquoted off/on as a boolean: a choice of on/off takes it.
+  EXPECT_EQ(setParam(&p, "deskew", ParamValue(false)), "");
+  EXPECT_EQ(p.node.deskew, "off");
+  EXPECT_EQ(setParam(&p, "deskew", ParamValue(true)), "");
+  EXPECT_EQ(p.node.deskew, "on");
+  EXPECT_NE(setParam(&p, "grid_frame", ParamValue(true)).find("a string"), std::string::npos);
   EXPECT_NE(setParamText(&p, "max_iterations", "2.5").find("an integer"), std::string::npos);
   EXPECT_NE(setParamText(&p, "max_iterations", "99999999999999999999").find("out of range"),
             std::string::npos);

@@ -32,19 +32,6 @@ Eigen::Vector3d upInCloud(const Eigen::Isometry3d& world_from_cloud) {
   return world_from_cloud.linear().transpose() * Eigen::Vector3d::UnitZ();
 }
 
-// A vehicle at constant velocity on the same street: `speed` along its heading, yawing at
-// `yaw_rate` (an arc), slightly tilted; world_from_cloud at time t [s] (cvPose(0) = drivePose(0)).
-Eigen::Isometry3d cvPose(double t, double speed, double yaw_rate) {
-  const double yaw = yaw_rate * t;
-  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
-  T.translation() = Eigen::Vector3d(-20.0 + speed / yaw_rate * std::sin(yaw),
-                                    speed / yaw_rate * (1.0 - std::cos(yaw)), 1.8);
-  T.linear() = (Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()) *
-                Eigen::AngleAxisd(0.5 * kDeg, Eigen::Vector3d::UnitX()))
-                   .toRotationMatrix();
-  return T;
-}
-
 double rotationError(const Eigen::Isometry3d& a, const Eigen::Isometry3d& b) {
   return Eigen::AngleAxisd(a.linear() * b.linear().transpose()).angle();
 }

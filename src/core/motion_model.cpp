@@ -2,6 +2,7 @@
 
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
+#include <Eigen/SVD>
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -156,20 +157,15 @@ void MotionModel::anchorPose() {
 }
 
 void MotionModel::inflateTwist(const Matrix6d& twist_cov) {
-  // Keep the correlations; scale a component's row and column up to the target variance.
+  // A component widened is forgotten: uncorrelated with the rest (a correlation kept while its
+  // variance grows would let a later measurement of another component move it far).
   for (int i = 0; i < 6; ++i) {
     const int k = 6 + i;
     const double target = twist_cov(i, i);
     if (P_(k, k) >= target) continue;
-    if (P_(k, k) > 0.0) {
-      const double s = std::sqrt(target / P_(k, k));
-      P_.row(k) *= s;
-      P_.col(k) *= s;
-    } else {
-      P_.row(k).setZero();
-      P_.col(k).setZero();
-      P_(k, k) = target;
-    }
+    P_.row(k).setZero();
+    P_.col(k).setZero();
+    P_(k, k) = target;
   }
 }
 
@@ -182,19 +178,33 @@ double MotionModel::rotationSigma() const {
 
 Matrix6d alignmentCovariance(const Matrix6d& information, double sigma, double effective_points,
                              double bias, double length) {
-  const Eigen::SelfAdjointEigenSolver<Matrix6d> es(information);
+  // Positive semi-definite: its SVD is its eigen-decomposition.
+  const Eigen::JacobiSVD<Matrix6d> svd(information, Eigen::ComputeFullU);
   Vector6d var;
   for (int i = 0; i < 6; ++i) {
     // A direction no point constrains gets a variance far beyond any motion (its gain is 0).
-    const double l = std::max(es.eigenvalues()(i), 1e-9);
+    const double l = std::max(svd.singularValues()(i), 1e-9);
     var(i) = sigma * sigma / (effective_points * l) + bias * bias / (l * l);
   }
-  const Matrix6d cov_xi = es.eigenvectors() * var.asDiagonal() * es.eigenvectors().transpose();
+  const Matrix6d& U = svd.matrixU();
+  const Matrix6d cov_xi = U * var.asDiagonal() * U.transpose();
   // ξ = (ω·L, τ) → (ω, τ).
   Vector6d s;
   s << 1.0 / length, 1.0 / length, 1.0 / length, 1.0, 1.0, 1.0;
   Matrix6d cov = s.asDiagonal() * cov_xi * s.asDiagonal();
   return 0.5 * (cov + cov.transpose());
+}
+
+std::vector<Vector6d> weakDirections(const Matrix6d& information, double ratio) {
+  // For a positive semi-definite matrix the SVD is the eigen-decomposition (singular values in
+  // decreasing order).
+  const Eigen::JacobiSVD<Matrix6d> svd(information, Eigen::ComputeFullU);
+  const Vector6d l = svd.singularValues();
+  std::vector<Vector6d> out;
+  for (int i = 0; i < 6; ++i) {
+    if (l(i) < ratio * l(0)) out.push_back(svd.matrixU().col(i));
+  }
+  return out;
 }
 
 }  // namespace ll3d_aligner

@@ -394,6 +394,12 @@ std::string setParam(Params* p, const std::string& name, const ParamValue& value
       }
       return "";
     case Type::kString:
+      if (std::holds_alternative<bool>(value) &&
+          (std::string("|") + s->choices + "|").find("|off|") != std::string::npos) {
+        // YAML 1.1 (rosparam, roslaunch) reads an unquoted on/off as a boolean.
+        *static_cast<std::string*>(f) = std::get<bool>(value) ? "on" : "off";
+        return "";
+      }
       if (!std::holds_alternative<std::string>(value)) return what + "a string";
       *static_cast<std::string*>(f) = std::get<std::string>(value);
       return "";
@@ -442,8 +448,8 @@ std::string paramText(const Params& p, const ParamSpec& s) {
       return t;
     }
     case Type::kString: {
-      const std::string& v = *static_cast<const std::string*>(f);
-      return v.empty() ? "\"\"" : v;
+      // Quoted: YAML 1.1 would read an unquoted off/on as a boolean, a digit string as a number.
+      return "\"" + *static_cast<const std::string*>(f) + "\"";
     }
   }
   return "";

@@ -17,8 +17,10 @@ Session::Session(const Params& params)
     : params_(params), tracker_(params.grid, params.aligner, params.tracker) {}
 
 void Session::reset() {
-  tracker_.reset();
+  tracker_.clear();
+  path_.clear();
   last_odom_.reset();
+  cloud_frame_.clear();
   ++counters_.resets;
 }
 
@@ -110,11 +112,13 @@ SessionResult Session::process(const SweepInput& in) {
     default:
       break;
   }
+  if (r.status != SweepResult::Status::kSkipped) {
+    if (!in.gravity_up) ++counters_.no_gravity;
+    if (r.gravity_refused) ++counters_.gravity_refused;
+  }
   const bool used =
       r.status == SweepResult::Status::kAligned || r.status == SweepResult::Status::kRejected;
   if (used) {
-    if (!in.gravity_up) ++counters_.no_gravity;
-    if (r.gravity_refused) ++counters_.gravity_refused;
     if (r.hint_refused) ++counters_.hints_refused;
     if (r.wide_search) ++counters_.wide_searches;
     if (r.maneuver) ++counters_.maneuvers;

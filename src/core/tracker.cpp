@@ -14,6 +14,9 @@
 namespace ll3d_aligner {
 namespace {
 
+/// A direction whose information is below this fraction of the largest is degenerate (weak).
+constexpr double kDegenerateRatio = 0.02;
+
 constexpr double kInf = std::numeric_limits<double>::infinity();
 // A prediction over a gap extrapolates the twist over at most this many seconds (beyond, the
 // covariance says "anywhere" anyway, and a clock jump of hours would fly far off).
@@ -109,7 +112,7 @@ void Tracker::clear() {
   anchor_ = Eigen::Isometry3d::Identity();
   continue_at_anchor_ = false;
   model_.reset(anchor_, Matrix6d::Zero(), Vector6d::Zero(), unknownTwistCovariance());
-  last_stamp_ = std::numeric_limits<double>::quiet_NaN();
+  last_stamp_ = last_insert_stamp_ = interval_ = std::numeric_limits<double>::quiet_NaN();
 }
 
 void Tracker::resume(VoxelGrid&& grid, const Eigen::Isometry3d& grid_from_cloud) {
@@ -161,7 +164,7 @@ std::string Tracker::gates(const AlignResult& a, double d2) const {
   } else if (a.inlier_fraction < params_.min_inlier_fraction) {
     why << "|I|/N " << a.inlier_fraction << " < min_inlier_fraction "
         << params_.min_inlier_fraction;
-  } else if (mean_inlier_fraction_ > 0.0 &&
+  } else if (relative_gate_ && mean_inlier_fraction_ > 0.0 &&
              a.inlier_fraction < params_.min_relative_inlier_fraction * mean_inlier_fraction_) {
     why << "|I|/N " << a.inlier_fraction << " < " << params_.min_relative_inlier_fraction
         << " of the recent " << mean_inlier_fraction_;
@@ -225,7 +228,7 @@ void Tracker::start(const PointVector& points, double stamp,
   model_.reset(T, Matrix6d::Zero(), twist, unknownTwistCovariance());
   if (!continue_at_anchor_) drift_.setZero();
   (void)times;  // a raw first sweep goes into the map as it is: its motion is not known yet
-  last_stamp_ = stamp;
+  last_stamp_ = last_insert_stamp_ = stamp;
   out->status = SweepResult::Status::kStarted;
   out->grid_from_cloud = out->prediction = T;
 }
@@ -308,6 +311,11 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
     out.time_gap = dt;
   }
   jump_pending_ = false;
+  // The recent |I|/N is the overlap of a sweep with the map one sweep interval on: after a gap in
+  // the stream (sweeps dropped, a time gap) the vehicle has moved on from where the map ends, and
+  // only the absolute gates and the prediction's hold. (After a rejected sweep the gate stays: a
+  // run of sweeps from elsewhere must not get in one by one.)
+  relative_gate_ = std::isfinite(interval_) && dt <= 1.5 * interval_;
 
   // ---- prediction ----
   const MotionModel before = model_;
@@ -438,9 +446,31 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
       }
     } else if (std::isfinite(dt)) {
       starts.push_back(previous);  // the vehicle stopped
+      if (params_.angular_velocity_time > 0.0) {
+        // The turn went on: the prediction without the angular velocity's reversion to 0 (over
+        // a gap the two part by metres).
+        MotionModel turning = before;
+        ProcessNoise q = processNoise();
+        q.angular_velocity_time = 0.0;
+        turning.predict(dt_pred, q);
+        const Eigen::Isometry3d& T = turning.pose();
+        if ((T.translation() - out.prediction.translation()).norm() +
+                kInformationLength *
+                    Eigen::AngleAxisd(T.linear() * out.prediction.linear().transpose()).angle() >
+            0.5 * grid_.voxelSize()) {
+          starts.push_back(T);
+        }
+      }
     }
     std::vector<Candidate> candidates;
-    if (best.a.num_points > 0) candidates.push_back(best);
+    if (best.a.num_points > 0) {
+      candidates.push_back(best);
+    } else if (levels > 0) {
+      // Fine from the prediction as well: where it is right to within a voxel, the coarse
+      // levels can only lose it.
+      candidates.push_back(align(points, out.prediction, 0, gravity, P));
+      ++out.hypotheses;
+    }
     for (std::size_t i = 0; i < starts.size(); ++i) {
       candidates.push_back(align(points, starts[i], i == 0 ? levels : 0, gravity, P));
     }
@@ -487,12 +517,12 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
   out.alignment = best.a;
   out.mahalanobis2 = best.d2;
   if (best.why.empty()) {
-    // Directions the posterior takes mostly from the prediction.
-    const Eigen::SelfAdjointEigenSolver<Matrix6d> es(best.a.information);
+    // Degenerate directions: the geometry constrains them weakly (information, in (Lω, τ) with
+    // L = kInformationLength, below kDegenerateRatio of the best-constrained direction's) and
+    // the posterior takes them mostly from the prediction.
     Vector6d s;
     s << kInformationLength, kInformationLength, kInformationLength, 1.0, 1.0, 1.0;
-    for (int i = 0; i < 6; ++i) {
-      const Vector6d v = es.eigenvectors().col(i);
+    for (const Vector6d& v : weakDirections(best.a.information, kDegenerateRatio)) {
       const Vector6d u = s.cwiseInverse().cwiseProduct(v);  // in (ω, τ)
       if (u.dot(R * u) > u.dot(P * u)) out.weak_directions.push_back(v);
     }
@@ -520,6 +550,11 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
     }
     model_.updatePose(best.a.grid_from_cloud, R);
     if (std::isfinite(dt)) motion_known_ = true;
+    if (out.time_gap > 0.0) {
+      // The motion over a gap is its average over seconds, not the motion now: the next sweep
+      // searches as widely as that leaves it uncertain.
+      model_.inflateTwist(unknownTwistCovariance());
+    }
     // The hint's noise as seen so far: its disagreement with where the alignment put the sweep,
     // per component (body frame of the previous sweep), where the alignment is much surer than
     // the hint (so that the posterior is the alignment's, not the hint's own); a running mean of
@@ -543,6 +578,11 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
     out.status = SweepResult::Status::kAligned;
     consecutive_failures_ = 0;
     ++aligned_;
+    if (std::isfinite(dt) && dt == stamp - last_insert_stamp_ &&
+        (params_.max_stamp_gap <= 0.0 || dt <= params_.max_stamp_gap)) {
+      interval_ = std::isfinite(interval_) ? std::min(0.9 * interval_ + 0.1 * dt, dt) : dt;
+    }
+    last_insert_stamp_ = stamp;
     mean_inlier_fraction_ = mean_inlier_fraction_ > 0.0
                                 ? 0.9 * mean_inlier_fraction_ + 0.1 * best.a.inlier_fraction
                                 : best.a.inlier_fraction;

@@ -85,7 +85,7 @@ void AlignerRos::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
   stat.add("sweeps without gravity reference (regularizer off)", c.no_gravity);
   stat.add("gravity references refused", c.gravity_refused);
   stat.add("odometry hints refused", c.hints_refused);
-  stat.add("sweeps with weak directions", c.weak_sweeps);
+  stat.add("sweeps with degenerate directions", c.weak_sweeps);
   stat.add("degenerate directions", s.weak_directions);
   stat.add("wide searches", c.wide_searches);
   stat.add("maneuvers", c.maneuvers);

@@ -1,7 +1,7 @@
 // rostest: AlignerNodelet under faults (issue 6): the gravity tf missing from the start,
-// intermittent and stale; time jumps backwards and forwards; a duplicate stamp; a cloud in an
-// unexpected frame. Checks the tf *values* against the truth, which tf messages were published
-// (exact stamps, from a /tf recorder: a tf2 buffer would interpolate), and /diagnostics.
+// intermittent and stale; stamps going backwards and jumping forwards; a duplicate stamp; a cloud
+// in an unexpected frame. Checks the tf *values* against the truth, which tf messages were
+// published (exact stamps, from a /tf recorder: a tf2 buffer would interpolate), and /diagnostics.
 //
 // Frames: the nodelet publishes grid → cloud frame (publish_child_frame ""); the cloud frame has
 // no other parent. The gravity reference is a child of the cloud frame: the test publishes
@@ -87,11 +87,13 @@ class GridTfRecorder {
   std::size_t total_ = 0;
 };
 
-// The pose of sweep k of a drive: 1 m a sweep along x, yawing 0.5°/sweep, sensor tilted when
-// `tilted` (1° roll, -1.5° pitch: a levelled grid then differs from the first cloud frame).
-Eigen::Isometry3d drivePose(double k, bool tilted, double x0 = 0.0) {
-  return pose(x0 + 1.0 * k, 0.0, 1.8, tilted ? 1.0 * kDeg : 0.0, tilted ? -1.5 * kDeg : 0.0,
-              0.5 * kDeg * k);
+// The pose of sweep k of a drive: 1 m a sweep (10 m/s) on an arc along x, turning 0.2°/sweep
+// (a vehicle's motion: its heading follows the path), sensor tilted when `tilted` (1° roll,
+// -1.5° pitch: a levelled grid then differs from the first cloud frame).
+Eigen::Isometry3d drivePose(double k, bool tilted) {
+  const double turn = 0.2 * kDeg, radius = 1.0 / turn, yaw = turn * k;
+  return pose(radius * std::sin(yaw), radius * (1.0 - std::cos(yaw)), 1.8,
+              tilted ? 1.0 * kDeg : 0.0, tilted ? -1.5 * kDeg : 0.0, yaw);
 }
 
 // grid_from_world for a grid started by a sweep at W: level when gravity was available.
@@ -175,6 +177,8 @@ class FaultsTest : public ::testing::Test {
   static constexpr const char* kCounters[] = {"sweeps without gravity reference (regularizer off)",
                                               "sweeps with degenerate directions",
                                               "duplicate stamps skipped",
+                                              "earlier stamps skipped",
+                                              "forward stamp jumps skipped",
                                               "resets (time jump)",
                                               "time gaps bridged",
                                               "resets",
@@ -279,8 +283,11 @@ TEST_F(FaultsTest, GravityStaleThenBack) {
   EXPECT_LE(counter("latency window [sweeps]"), 500);
 }
 
-// A stamp going backwards resets the grid: the sweep starts a new one at its own origin.
-TEST_F(FaultsTest, TimeJumpBackwardsResets) {
+// A stamp going backwards is a fault: the sweep is skipped (no tf, the map untouched). Sweeps
+// that keep coming earlier than the last one, in order, are a restart (a bag looping, a driver
+// restarted): the third (restart_sweeps) starts a new grid where the vehicle was last (the tf
+// continues: no jump), and tracking goes on from there.
+TEST_F(FaultsTest, TimeJumpBackwardsIsSkippedThenRestarts) {
   const int kSweeps = 5;
   const Eigen::Isometry3d G = gridFromWorld(drivePose(0, true), true);
   ros::Time last;
@@ -289,30 +296,48 @@ TEST_F(FaultsTest, TimeJumpBackwardsResets) {
     last = nextStamp();
     sweepAndCheck(W, last, 500 + k, true, G * W, "sweep " + std::to_string(k));
   }
-  // 2.05 s back (not onto an earlier stamp), further along the street.
+  waitProcessed(kSweeps);
+  const std::string voxels = diag_.get("grid voxels");
+  Eigen::Isometry3d last_pose;  // as published
+  ASSERT_TRUE(recorder_.wait("velodyne", last, 5.0, &last_pose));
+  // 2.05 s back (not onto an earlier stamp), further along the street: skipped, twice.
   const ros::Time back = last - ros::Duration(2.05);
-  const Eigen::Isometry3d W = drivePose(kSweeps + 3, true);
-  sweepAndCheck(W, back, 510, true, gridFromWorld(W, true) * W, "the backward sweep", 1e-6, 1e-4);
-  waitProcessed(kSweeps + 1);
-  EXPECT_EQ(delta("resets (time jump)"), 1);
-  EXPECT_NE(diag_.get("last sweep").find("stamp went backwards"), std::string::npos)
-      << diag_.get("last sweep");
-  // Tracking continues on the new grid from there.
-  const Eigen::Isometry3d G2 = gridFromWorld(W, true);
-  for (int j = 1; j <= 3; ++j) {
-    const Eigen::Isometry3d Wj = drivePose(kSweeps + 3 + j, true);
-    sweepAndCheck(Wj, back + ros::Duration(0.1 * j), 520 + j, true, G2 * Wj,
-                  "after the jump " + std::to_string(j));
+  for (int j = 0; j < 2; ++j) {
+    const ros::Time t = back + ros::Duration(0.1 * j);
+    publishSweep(drivePose(kSweeps + 3 + j, true), t, 510 + j, true);
+    waitProcessed(kSweeps + 1 + j);
+    EXPECT_EQ(delta("earlier stamps skipped"), j + 1);
+    EXPECT_NE(diag_.get("last sweep").find("before the last sweep's: skipped"), std::string::npos)
+        << diag_.get("last sweep");
+    EXPECT_EQ(diag_.get("grid voxels"), voxels);
+    EXPECT_EQ(recorder_.count("velodyne", t), 0u);
   }
-  waitProcessed(kSweeps + 4);
+  EXPECT_EQ(delta("resets (time jump)"), 0);
+  // The third in a row: a restart at the last published pose.
+  const Eigen::Isometry3d W = drivePose(kSweeps + 5, true);
+  sweepAndCheck(W, back + ros::Duration(0.2), 512, true, last_pose, "the restarting sweep", 1e-6,
+                1e-4);
+  waitProcessed(kSweeps + 3);
+  EXPECT_EQ(delta("resets (time jump)"), 1);
+  EXPECT_NE(diag_.get("last sweep").find("restart, grid reset"), std::string::npos)
+      << diag_.get("last sweep");
+  // Tracking continues on the new grid.
+  const Eigen::Isometry3d G2 = last_pose * W.inverse();
+  for (int j = 1; j <= 3; ++j) {
+    const Eigen::Isometry3d Wj = drivePose(kSweeps + 5 + j, true);
+    sweepAndCheck(Wj, back + ros::Duration(0.2 + 0.1 * j), 520 + j, true, G2 * Wj,
+                  "after the restart " + std::to_string(j));
+  }
+  waitProcessed(kSweeps + 6);
   EXPECT_EQ(delta("resets (time jump)"), 1);
   EXPECT_EQ(delta("sweeps rejected"), 0);
 }
 
-// A forward gap > max_stamp_gap (1 s) without odometry keeps the grid: the sweep is aligned
-// coarse-to-fine on it from the constant-velocity prediction over the gap (25 m ahead), with the
-// jump gate widened for the gap. The tf stays in the old grid frame G; no reset.
-TEST_F(FaultsTest, TimeJumpForwardIsBridgedOnTheSameGrid) {
+// A forward jump > max_stamp_gap (1 s) is believed once the next sweep follows it: the first
+// sweep after it is skipped (one absurd stamp must not move the prediction hours ahead), the
+// next is aligned on the same grid from the prediction over the gap (26 m ahead at the same
+// velocity). The tf stays in the old grid frame G; no reset.
+TEST_F(FaultsTest, TimeJumpForwardIsConfirmedThenBridgedOnTheSameGrid) {
   const int kSweeps = 5;
   const Eigen::Isometry3d G = gridFromWorld(drivePose(0, true), true);
   for (int k = 0; k < kSweeps; ++k) {
@@ -321,42 +346,40 @@ TEST_F(FaultsTest, TimeJumpForwardIsBridgedOnTheSameGrid) {
   }
   waitProcessed(kSweeps);
   const double voxels = counter("grid voxels");
-  // 2.5 s later, 25 m further (the same velocity).
+  // 2.5 s later, 25 m further (the same velocity): skipped until confirmed.
   g_next_stamp += ros::Duration(2.4);
-  const Eigen::Isometry3d W = drivePose(kSweeps + 24, true);
-  sweepAndCheck(W, nextStamp(), 610, true, G * W, "the sweep after the gap");
+  const ros::Time jump = nextStamp();
+  publishSweep(drivePose(kSweeps + 24, true), jump, 610, true);
   waitProcessed(kSweeps + 1);
+  EXPECT_EQ(delta("forward stamp jumps skipped"), 1);
+  EXPECT_EQ(diag_.get("last sweep")
+                .rfind("skipped: stamp jumped forward by 2.5 s > max_stamp_gap 1 s: skipped "
+                       "until the next sweep confirms it",
+                       0),
+            0u)
+      << diag_.get("last sweep");
+  EXPECT_EQ(counter("grid voxels"), voxels);
+  EXPECT_EQ(recorder_.count("velodyne", jump), 0u);
+  // The next one confirms it: aligned over the 2.6 s gap.
+  const Eigen::Isometry3d W = drivePose(kSweeps + 25, true);
+  sweepAndCheck(W, nextStamp(), 611, true, G * W, "the sweep confirming the gap");
+  waitProcessed(kSweeps + 2);
   EXPECT_EQ(delta("time gaps bridged"), 1);
   EXPECT_EQ(delta("resets (time jump)"), 0);
   EXPECT_EQ(delta("resets"), 0);
-  EXPECT_EQ(
-      diag_.get("last sweep")
-          .rfind("aligned: stamp jumped forward by 2.5 s > max_stamp_gap 1 s without odometry: "
-                 "velocity unknown, aligned coarse-to-fine from the constant-velocity prediction",
-                 0),
-      0u)
+  EXPECT_EQ(diag_.get("last sweep").rfind("aligned: predicted over a gap of 2.6 s", 0), 0u)
       << diag_.get("last sweep");
   // The old map plus this sweep (a new grid would hold one sweep: fewer voxels than five).
   EXPECT_GT(counter("grid voxels"), voxels);
   for (int j = 1; j <= 3; ++j) {
-    const Eigen::Isometry3d Wj = drivePose(kSweeps + 24 + j, true);
+    const Eigen::Isometry3d Wj = drivePose(kSweeps + 25 + j, true);
     sweepAndCheck(Wj, nextStamp(), 620 + j, true, G * Wj, "after the gap " + std::to_string(j));
   }
-  // A gap below max_stamp_gap but longer than 3 sweep intervals (0.6 s, 6 m: capped at 3
-  // intervals the prediction would land 3 m short) is no time gap: predicted over the whole gap,
-  // aligned from there fine and coarse-to-fine (here coarse-to-fine diverges: the fine result,
-  // of lower cost, is kept; test_tracker's RostestStreet replays this), the gates as usual.
+  // A gap below max_stamp_gap (0.6 s, 6 m) is predicted over the whole gap at once.
   g_next_stamp += ros::Duration(0.5);
-  const Eigen::Isometry3d Wg = drivePose(kSweeps + 24 + 3 + 6, true);
+  const Eigen::Isometry3d Wg = drivePose(kSweeps + 25 + 3 + 6, true);
   sweepAndCheck(Wg, nextStamp(), 630, true, G * Wg, "after a 0.6 s gap");
-  waitProcessed(kSweeps + 5);
-  EXPECT_EQ(diag_.get("last sweep")
-                .rfind("aligned: stamp gap 0.6 s > 3 sweep intervals (3 x 0.1 s) without "
-                       "odometry: constant-velocity prediction over the whole gap: aligned from "
-                       "it fine and coarse-to-fine, kept the ",
-                       0),
-            0u)
-      << diag_.get("last sweep");
+  waitProcessed(kSweeps + 6);
   EXPECT_EQ(delta("time gaps bridged"), 1);
   EXPECT_EQ(delta("resets (time jump)"), 0);
   EXPECT_EQ(delta("resets"), 0);

@@ -9,6 +9,8 @@
 // and speeds up for seconds, which a constant velocity would follow only with a lag.
 #pragma once
 
+#include <vector>
+
 #include <Eigen/Core>
 #include <Eigen/Geometry>
 
@@ -78,8 +80,9 @@ class MotionModel {
   /// it is defined by that pose: what matters for the next alignment is the motion since.
   void anchorPose();
 
-  /// Widens the twist's uncertainty to at least `twist_cov` (its mean kept): after a stretch
-  /// where the twist was not observed, or to forget it.
+  /// Widens the twist's uncertainty to at least `twist_cov`'s diagonal (its mean kept; a widened
+  /// component loses its correlations): after a stretch where the twist was not observed, or to
+  /// forget it.
   void inflateTwist(const Matrix6d& twist_cov);
 
   const Eigen::Isometry3d& pose() const { return pose_; }
@@ -114,5 +117,9 @@ class MotionModel {
 /// constrained direction). `length` is L of ξ.
 Matrix6d alignmentCovariance(const Matrix6d& information, double sigma, double effective_points,
                              double bias, double length);
+
+/// The eigenvectors of a (symmetric, positive semi-definite) information matrix whose eigenvalue
+/// is below `ratio` times the largest: the directions the geometry constrains weakly.
+std::vector<Vector6d> weakDirections(const Matrix6d& information, double ratio);
 
 }  // namespace ll3d_aligner

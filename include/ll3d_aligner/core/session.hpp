@@ -66,7 +66,9 @@ class Session {
 
   SessionResult process(const SweepInput& in);
 
-  /// The ~reset service: a new grid from the next sweep, at the current pose (no jump).
+  /// The ~reset service: the grid, the pose and the motion dropped, as at start-up; the next
+  /// sweep starts a new grid at its own origin (level when gravity is known). The resets the
+  /// tracker does itself (failures, a restart of the stamps) keep the pose instead.
   void reset();
   /// Continues on a saved grid (core/map_io) at `grid_from_cloud` for sweeps of `sensor_frame`
   /// ("" = the first sweep's frame).

@@ -160,6 +160,9 @@ class Tracker {
   std::uint64_t resets() const { return resets_; }
 
  private:
+  bool relative_gate_ = true;  // min_relative_inlier_fraction applies to this sweep
+  double last_insert_stamp_ = std::numeric_limits<double>::quiet_NaN();
+  double interval_ = std::numeric_limits<double>::quiet_NaN();  // typical sweep interval [s]
   struct Candidate {
     AlignResult a;
     double d2 = 0.0;               // Mahalanobis against the prediction
