@@ -182,7 +182,8 @@ def run_rate(rate, bag, ws, env, monitor, workdir, n_bag):
         rss_before = rss_kib(mgr)
         load_before = os.getloadavg()
         t0 = time.time()
-        play = subprocess.run(["rosbag", "play", "--clock", "--hz", "1000", "--quiet", "--delay", "2", "-r",
+        play = subprocess.run(["rosbag", "play", "--clock", "--hz", "1000", "--quiet", "--wait-for-subscribers",
+                               "--delay", "2", "-r",
                                str(rate), bag], env=env, stdout=log, stderr=subprocess.STDOUT)
         t1 = time.time()
         # The monitor exits by itself after the bag (clock idle 5 s, then 3 s of its own clock).

@@ -10,9 +10,10 @@
   <arg name="rviz" default="false"/>
 
   <param name="use_sim_time" value="true"/>
-  <!-- The demo ends when the bag does. -->
+  <!-- The demo ends when the bag does; it starts once the aligner has subscribed
+       (ll3d_record_tf subscribes only after it). -->
   <node pkg="rosbag" type="play" name="player" required="true"
-        args="--clock --quiet --delay 2 --rate $(arg rate) $(arg bag)"/>
+        args="--clock --quiet --wait-for-subscribers --delay 2 --rate $(arg rate) $(arg bag)"/>
   <include file="$(find ll3d_aligner)/launch/aligner.launch">
     <arg name="input" value="/metaspin"/>
     <arg name="publish_child_frame" value="local_utm"/>

@@ -11,7 +11,7 @@
   <arg name="rviz" default="false"/>
 
   <param name="use_sim_time" value="true"/>
-  <node pkg="rosbag" type="play" name="player" args="--clock --rate $(arg rate) $(arg bag)"/>
+  <node pkg="rosbag" type="play" name="player" args="--clock --wait-for-subscribers --rate $(arg rate) $(arg bag)"/>
 
   <include file="$(find ll3d_aligner)/launch/aligner.launch">
     <arg name="input" value="$(arg input)"/>

@@ -17,6 +17,13 @@ const std::string kTmp = [] {
   return std::string(mkdtemp(tmpl));
 }();
 
+// The bags written here are ~200 MB: removed when the tests end.
+class RemoveTmp : public ::testing::Environment {
+ public:
+  void TearDown() override { std::system(("rm -rf " + kTmp).c_str()); }
+};
+const auto* const kRemoveTmp = ::testing::AddGlobalTestEnvironment(new RemoveTmp);
+
 int run(const std::string& cmd, std::string* output = nullptr) {
   const std::string full = cmd + " > " + kTmp + "/out.txt 2>&1";
   const int rc = std::system(full.c_str());
@@ -101,4 +108,44 @@ TEST(Tools, ClearErrorsForBadInput) {
           &out),
       1);
   EXPECT_NE(out.find("unknown parameter"), std::string::npos) << out;
+}
+
+// A failed run leaves no partial output (the tools write under a temporary name and rename), and
+// a truncated bag says how it may be repaired.
+TEST(Tools, FailedRunsLeaveNoPartialOutput) {
+  auto exists = [](const std::string& p) { return std::ifstream(p).good(); };
+  const std::string bag = kTmp + "/small.bag", truth = kTmp + "/small.tum";
+  std::string out;
+  ASSERT_EQ(
+      run(std::string(LL3D_SIMULATE_DRIVE) + " --bag " + bag + " --truth " + truth + " --sweeps 4",
+          &out),
+      0)
+      << out;
+  EXPECT_EQ(run("ls " + kTmp + " | grep -c partial", &out), 1) << out;  // none left
+  // --out-bag into a directory that does not exist: no trajectory either.
+  const std::string est = kTmp + "/est_small.tum";
+  EXPECT_EQ(run(std::string(LL3D_ALIGN_BAG) + " " + bag + " --out " + est + " --out-bag " + kTmp +
+                    "/no/such/dir/out.bag",
+                &out),
+            1);
+  EXPECT_NE(out.find("cannot write bag"), std::string::npos) << out;
+  EXPECT_FALSE(exists(est));
+  // The bag cut in half: an error naming `rosbag reindex`, no trajectory.
+  {
+    std::ifstream in(bag, std::ios::binary);
+    std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    std::ofstream cut(kTmp + "/cut.bag", std::ios::binary);
+    cut.write(bytes.data(), static_cast<std::streamsize>(bytes.size() / 2));
+  }
+  EXPECT_EQ(run(std::string(LL3D_ALIGN_BAG) + " " + kTmp + "/cut.bag --out " + est, &out), 1);
+  EXPECT_NE(out.find("rosbag reindex"), std::string::npos) << out;
+  EXPECT_FALSE(exists(est));
+  // A folder with a bad .bin: no bag.
+  ASSERT_EQ(run("mkdir -p " + kTmp + "/bins"), 0);
+  std::ofstream(kTmp + "/bins/000000.bin") << "abcde";  // not a whole number of points
+  EXPECT_EQ(run(std::string(LL3D_KITTI_TO_BAG) + " " + kTmp + "/bins " + kTmp + "/bins.bag", &out),
+            1);
+  EXPECT_NE(out.find("no bag written"), std::string::npos) << out;
+  EXPECT_FALSE(exists(kTmp + "/bins.bag"));
+  EXPECT_EQ(run("ls " + kTmp + " | grep -c partial", &out), 1) << out;
 }

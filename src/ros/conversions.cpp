@@ -28,6 +28,13 @@ bool multiplyChecked(std::uint64_t a, std::uint64_t b, std::uint64_t* out) {
 }
 
 std::string findField(const sensor_msgs::PointCloud2& msg, const char* name, CoordField* out) {
+  // Two fields of the same name: which one the publisher meant is unknowable.
+  const std::size_t same = static_cast<std::size_t>(
+      std::count_if(msg.fields.begin(), msg.fields.end(),
+                    [name](const sensor_msgs::PointField& f) { return f.name == name; }));
+  if (same > 1) {
+    return "field '" + std::string(name) + "' appears " + std::to_string(same) + " times";
+  }
   for (const sensor_msgs::PointField& f : msg.fields) {
     if (f.name != name) continue;
     std::ostringstream e;

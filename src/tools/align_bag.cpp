@@ -20,6 +20,7 @@
 
 #include <unistd.h>
 
+#include "cli.hpp"
 #include "ll3d_aligner/core/params.hpp"
 #include "ll3d_aligner/core/session.hpp"
 #include "ll3d_aligner/ros/conversions.hpp"
@@ -45,10 +46,7 @@ void usage() {
       "  --trace TRACE.csv: one line per sweep: what the tracker did (status, search, gates).\n");
 }
 
-int fail(const std::string& m) {
-  std::fprintf(stderr, "ll3d_align_bag: %s\n", m.c_str());
-  return 1;
-}
+int fail(const std::string& m) { return tools::fail("ll3d_align_bag", m); }
 
 std::optional<Eigen::Isometry3d> lookup(const tf2::BufferCore& tf, const std::string& target,
                                         const std::string& source, const ros::Time& t) {
@@ -79,15 +77,10 @@ int main(int argc, char** argv) {
   long loops = 1, rss_every = 0;
   CoreParams params;
   std::vector<std::string> sets;
-  for (int i = 1; i < argc; ++i) {
-    const std::string a = argv[i];
-    auto next = [&]() -> std::string {
-      if (i + 1 >= argc) {
-        usage();
-        std::exit(2);
-      }
-      return argv[++i];
-    };
+  tools::Args args(argc, argv, usage);
+  while (args.more()) {
+    const std::string a = args.next();
+    auto next = [&args]() { return args.value(); };
     if (a == "--out")
       out = next();
     else if (a == "--topic")
@@ -150,7 +143,8 @@ int main(int argc, char** argv) {
   try {
     bag.open(in, rosbag::bagmode::Read);
   } catch (const std::exception& e) {
-    return fail("cannot open bag '" + in + "': " + e.what());
+    return fail("cannot open bag '" + in + "': " + e.what() +
+                " (a bag cut short may need `rosbag reindex " + in + "`)");
   }
   // The topic must exist and carry sensor_msgs/PointCloud2.
   rosbag::View all(bag);
@@ -171,30 +165,42 @@ int main(int argc, char** argv) {
   const double duration = (all.getEndTime() - all.getBeginTime()).toSec();
   tf2::BufferCore tf(ros::Duration(std::max(10.0, duration + 10.0)));
   std::size_t tf_msgs = 0;
-  for (const rosbag::MessageInstance& m :
-       rosbag::View(bag, rosbag::TopicQuery(std::vector<std::string>{"/tf", "/tf_static"}))) {
-    const auto msg = m.instantiate<tf2_msgs::TFMessage>();
-    if (!msg) continue;
-    for (const auto& t : msg->transforms) tf.setTransform(t, "bag", m.getTopic() == "/tf_static");
-    ++tf_msgs;
+  try {
+    for (const rosbag::MessageInstance& m :
+         rosbag::View(bag, rosbag::TopicQuery(std::vector<std::string>{"/tf", "/tf_static"}))) {
+      const auto msg = m.instantiate<tf2_msgs::TFMessage>();
+      if (!msg) continue;
+      for (const auto& t : msg->transforms) {
+        tf.setTransform(t, "bag", m.getTopic() == "/tf_static");
+      }
+      ++tf_msgs;
+    }
+  } catch (const std::exception& e) {
+    return fail(tools::bagReadError(in, e) + " (reading its tf)");
   }
 
-  std::ofstream traj(out);
+  // Every output under a temporary name until the run has succeeded (tools::AtomicOutput).
+  tools::AtomicOutput traj_file(out);
+  std::ofstream traj(traj_file.temp());
   if (!traj) return fail("cannot write '" + out + "'");
   traj << "# stamp tx ty tz qx qy qz qw   (grid_from_cloud by ll3d_align_bag from " << in << ")\n";
   traj.precision(9);
   rosbag::Bag obag;
+  std::optional<tools::AtomicOutput> obag_file;
   if (!out_bag.empty()) {
+    obag_file.emplace(out_bag);
     try {
-      obag.open(out_bag, rosbag::bagmode::Write);
+      obag.open(obag_file->temp(), rosbag::bagmode::Write);
     } catch (const std::exception& e) {
       return fail("cannot write bag '" + out_bag + "': " + e.what());
     }
   }
 
   std::ofstream trace;
+  std::optional<tools::AtomicOutput> trace_file;
   if (!trace_path.empty()) {
-    trace.open(trace_path);
+    trace_file.emplace(trace_path);
+    trace.open(trace_file->temp());
     if (!trace) return fail("cannot write '" + trace_path + "'");
     trace << "stamp,status,skip,wide,hypotheses,mahalanobis2,inlier_fraction,residual_rms,"
              "iterations,position_sigma,rotation_sigma_deg,v_x,v_y,v_z,w_z,weak,gravity_refused,"
@@ -322,10 +328,20 @@ int main(int argc, char** argv) {
     }
   } catch (const std::exception& e) {  // a truncated or corrupted bag
     if (obag.isOpen()) obag.close();
-    return fail("reading '" + in + "' failed after " + std::to_string(done) +
-                " sweeps: " + e.what());
+    return fail(tools::bagReadError(in, e) + " after " + std::to_string(done) + " sweeps");
   }
   if (obag.isOpen()) obag.close();
+  traj.close();
+  if (!traj) return fail("writing '" + out + "' failed");
+  if (trace.is_open()) {
+    trace.close();
+    if (!trace) return fail("writing '" + trace_path + "' failed");
+  }
+  for (tools::AtomicOutput* f :
+       {&traj_file, obag_file ? &*obag_file : nullptr, trace_file ? &*trace_file : nullptr}) {
+    if (f == nullptr) continue;
+    if (const std::string e = f->commit(); !e.empty()) return fail(e);
+  }
   std::sort(ms.begin(), ms.end());
   const double el = std::chrono::duration<double>(Clock::now() - t_start).count();
   std::fprintf(

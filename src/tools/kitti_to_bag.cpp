@@ -10,62 +10,70 @@
 #include <vector>
 
 #include "bag_clouds.hpp"
+#include "cli.hpp"
 #include "ll3d_aligner/io/kitti_bin.hpp"
 
 using namespace ll3d_aligner;
 
+namespace {
+void usage() {
+  std::fprintf(
+      stderr,
+      "usage: ll3d_kitti_to_bag DIR OUT.bag [--frame velodyne] [--rate 10] [--start 1000]\n");
+}
+int fail(const std::string& m) { return tools::fail("ll3d_kitti_to_bag", m); }
+}  // namespace
+
 int main(int argc, char** argv) {
   std::string dir, out, frame = "velodyne";
   double rate = 10.0, start = 1000.0;
-  for (int i = 1; i < argc; ++i) {
-    const std::string a = argv[i];
-    if (a == "--frame" && i + 1 < argc)
-      frame = argv[++i];
-    else if (a == "--rate" && i + 1 < argc)
-      rate = std::atof(argv[++i]);
-    else if (a == "--start" && i + 1 < argc)
-      start = std::atof(argv[++i]);
-    else if (dir.empty())
+  tools::Args args(argc, argv, usage);
+  while (args.more()) {
+    const std::string a = args.next();
+    if (a == "--frame") {
+      frame = args.value();
+    } else if (a == "--rate") {
+      rate = std::atof(args.value().c_str());
+    } else if (a == "--start") {
+      start = std::atof(args.value().c_str());
+    } else if (a == "-h" || a == "--help") {
+      usage();
+      return 0;
+    } else if (!a.empty() && a[0] != '-' && dir.empty()) {
       dir = a;
-    else if (out.empty())
+    } else if (!a.empty() && a[0] != '-' && out.empty()) {
       out = a;
-    else
-      dir.clear(), i = argc;
+    } else {
+      usage();
+      return 2;
+    }
   }
   if (dir.empty() || out.empty() || !(rate > 0.0)) {
-    std::fprintf(
-        stderr,
-        "usage: ll3d_kitti_to_bag DIR OUT.bag [--frame velodyne] [--rate 10] [--start 1000]\n");
+    usage();
     return 2;
   }
   std::vector<std::string> files;
   std::error_code ec;
   for (const auto& e : std::filesystem::directory_iterator(dir, ec))
     if (e.path().extension() == ".bin") files.push_back(e.path().string());
-  if (ec) {
-    std::fprintf(stderr, "ll3d_kitti_to_bag: cannot read '%s': %s\n", dir.c_str(),
-                 ec.message().c_str());
-    return 1;
-  }
-  if (files.empty()) {
-    std::fprintf(stderr, "ll3d_kitti_to_bag: no .bin file in '%s'\n", dir.c_str());
-    return 1;
-  }
+  if (ec) return fail("cannot read '" + dir + "': " + ec.message());
+  if (files.empty()) return fail("no .bin file in '" + dir + "'");
   std::sort(files.begin(), files.end());
+  // Written under a temporary name: a bad .bin leaves no partial bag.
+  tools::AtomicOutput out_file(out);
   rosbag::Bag bag;
   try {
-    bag.open(out, rosbag::bagmode::Write);
+    bag.open(out_file.temp(), rosbag::bagmode::Write);
   } catch (const std::exception& e) {
-    std::fprintf(stderr, "ll3d_kitti_to_bag: cannot write '%s': %s\n", out.c_str(), e.what());
-    return 1;
+    return fail("cannot write '" + out + "': " + e.what());
   }
   PointVector xyz;
   std::vector<float> intensity;
   for (std::size_t k = 0; k < files.size(); ++k) {
     const std::string err = io::readKittiBin(files[k], &xyz, &intensity);
     if (!err.empty()) {
-      std::fprintf(stderr, "ll3d_kitti_to_bag: %s\n", err.c_str());
-      return 1;
+      bag.close();
+      return fail(err + " (no bag written)");
     }
     sensor_msgs::PointCloud2 msg;
     tools::xyziCloud(xyz, intensity, &msg);
@@ -75,6 +83,7 @@ int main(int argc, char** argv) {
     bag.write("/metaspin", msg.header.stamp, msg);
   }
   bag.close();
+  if (const std::string e = out_file.commit(); !e.empty()) return fail(e);
   std::fprintf(stderr, "ll3d_kitti_to_bag: %zu sweeps -> %s\n", files.size(), out.c_str());
   return 0;
 }

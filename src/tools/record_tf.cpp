@@ -1,6 +1,9 @@
 // ll3d_record_tf: records what a user of the running aligner sees: for every metaspin stamp, the
 // tf lookup `target_frame ← cloud frame` (grid_from_cloud), written as TUM. Used by the demo.
 //   rosrun ll3d_aligner ll3d_record_tf _out:=traj.tum [_target_frame:=grid] metaspin:=/metaspin
+// It subscribes only once another node (the aligner) has, so that `rosbag play
+// --wait-for-subscribers` waits for the aligner, not for the recorder.
+#include <ros/master.h>
 #include <ros/ros.h>
 #include <sensor_msgs/PointCloud2.h>
 #include <tf2_ros/buffer.h>
@@ -26,6 +29,26 @@ int main(int argc, char** argv) {
   f.precision(9);
   tf2_ros::Buffer buffer(ros::Duration(60.0));
   tf2_ros::TransformListener listener(buffer);
+  // Until a node other than this one subscribes to the topic (master's system state).
+  const std::string topic = nh.resolveName("metaspin");
+  auto othersSubscribe = [&]() {
+    XmlRpc::XmlRpcValue args, result, payload;
+    args[0] = ros::this_node::getName();
+    if (!ros::master::execute("getSystemState", args, result, payload, false)) return false;
+    if (payload.getType() != XmlRpc::XmlRpcValue::TypeArray || payload.size() < 2) return false;
+    XmlRpc::XmlRpcValue& subs = payload[1];
+    for (int i = 0; i < subs.size(); ++i) {
+      if (subs[i].size() < 2 || static_cast<std::string>(subs[i][0]) != topic) continue;
+      for (int j = 0; j < subs[i][1].size(); ++j) {
+        if (static_cast<std::string>(subs[i][1][j]) != ros::this_node::getName()) return true;
+      }
+    }
+    return false;
+  };
+  const ros::WallTime give_up = ros::WallTime::now() + ros::WallDuration(60.0);
+  while (ros::ok() && !othersSubscribe() && ros::WallTime::now() < give_up) {
+    ros::WallDuration(0.1).sleep();
+  }
   std::deque<std::pair<ros::Time, std::string>> pending;  // bounded below
   std::size_t written = 0, missed = 0;
   ros::Subscriber sub = nh.subscribe<sensor_msgs::PointCloud2>(

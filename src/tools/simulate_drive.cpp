@@ -9,10 +9,12 @@
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
+#include <optional>
 #include <string>
 #include <thread>
 
 #include "bag_clouds.hpp"
+#include "cli.hpp"
 #include "ll3d_aligner/ros/conversions.hpp"
 #include "ll3d_aligner/sim/drive.hpp"
 
@@ -59,6 +61,8 @@ Eigen::Isometry3d interpolate(const Eigen::Isometry3d& a, const Eigen::Isometry3
   return T;
 }
 
+int fail(const std::string& m) { return tools::fail("ll3d_simulate_drive", m); }
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -69,15 +73,10 @@ int main(int argc, char** argv) {
     *out = std::strtod(v.c_str(), &end);
     return end != v.c_str() && *end == '\0' && std::isfinite(*out);
   };
-  for (int i = 1; i < argc; ++i) {
-    const std::string a = argv[i];
-    auto next = [&]() -> std::string {
-      if (i + 1 >= argc) {
-        usage();
-        std::exit(2);
-      }
-      return argv[++i];
-    };
+  tools::Args args(argc, argv, usage);
+  while (args.more()) {
+    const std::string a = args.next();
+    auto next = [&args]() { return args.value(); };
     if (a == "--bag")
       bag_path = next();
     else if (a == "--truth")
@@ -150,29 +149,25 @@ int main(int argc, char** argv) {
   }
   const auto t0 = std::chrono::steady_clock::now();
   const sim::Drive d = sim::makeDrive(dp);
+  // Every output under a temporary name until all are complete (tools::AtomicOutput).
+  tools::AtomicOutput bag_file(bag_path), truth_file(truth_path);
+  std::optional<tools::AtomicOutput> labels_file;
   rosbag::Bag bag;
   try {
-    bag.open(bag_path, rosbag::bagmode::Write);
+    bag.open(bag_file.temp(), rosbag::bagmode::Write);
   } catch (const std::exception& e) {
-    std::fprintf(stderr, "ll3d_simulate_drive: cannot write '%s': %s\n", bag_path.c_str(),
-                 e.what());
-    return 1;
+    return fail("cannot write '" + bag_path + "': " + e.what());
   }
-  std::ofstream truth(truth_path);
-  if (!truth) {
-    std::fprintf(stderr, "ll3d_simulate_drive: cannot write '%s'\n", truth_path.c_str());
-    return 1;
-  }
+  std::ofstream truth(truth_file.temp());
+  if (!truth) return fail("cannot write '" + truth_path + "'");
   truth << "# stamp tx ty tz qx qy qz qw   (" << gravity_frame << "_from_" << frame
         << ", ground truth of the sample drive, seed " << dp.seed << ")\n";
   truth.precision(9);
   std::ofstream labels;
   if (!labels_path.empty()) {
-    labels.open(labels_path, std::ios::binary);
-    if (!labels) {
-      std::fprintf(stderr, "ll3d_simulate_drive: cannot write '%s'\n", labels_path.c_str());
-      return 1;
-    }
+    labels_file.emplace(labels_path);
+    labels.open(labels_file->temp(), std::ios::binary);
+    if (!labels) return fail("cannot write '" + labels_path + "'");
   }
   std::size_t counts[4] = {0, 0, 0, 0}, written = 0;
   // Sweeps are cast two at a time (2 cores) and written in order.
@@ -233,6 +228,16 @@ int main(int argc, char** argv) {
       std::fprintf(stderr, "ll3d_simulate_drive: %d/%d sweeps\n", std::min(k + 2, n), n);
   }
   bag.close();
+  truth.close();
+  if (!truth) return fail("writing '" + truth_path + "' failed");
+  if (labels.is_open()) {
+    labels.close();
+    if (!labels) return fail("writing '" + labels_path + "' failed");
+  }
+  for (tools::AtomicOutput* f : {&bag_file, &truth_file, labels_file ? &*labels_file : nullptr}) {
+    if (f == nullptr) continue;
+    if (const std::string e = f->commit(); !e.empty()) return fail(e);
+  }
   const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const double all = std::max<double>(1.0, counts[0] + counts[1] + counts[2] + counts[3]);
   std::fprintf(stderr,
@@ -241,9 +246,5 @@ int main(int argc, char** argv) {
                written, n, d.length, s, bag_path.c_str(), truth_path.c_str(),
                100.0 * counts[0] / all, 100.0 * counts[1] / all, 100.0 * counts[2] / all,
                100.0 * counts[3] / all);
-  if (labels.is_open() && !labels) {
-    std::fprintf(stderr, "ll3d_simulate_drive: writing '%s' failed\n", labels_path.c_str());
-    return 1;
-  }
   return 0;
 }

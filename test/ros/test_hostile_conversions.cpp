@@ -170,6 +170,15 @@ TEST(HostileCloud, AllNaN) {
   EXPECT_EQ(skipped, 100u);
 }
 
+TEST(HostileCloud, DuplicateCoordinateFieldIsRejected) {
+  for (int i = 0; i < 3; ++i) {
+    sensor_msgs::PointCloud2 msg = goodCloud();
+    sensor_msgs::PointField again = msg.fields[i];
+    msg.fields.push_back(again);
+    expectRejected(msg, "field '" + std::string(1, "xyz"[i]) + "' appears 2 times");
+  }
+}
+
 TEST(HostileCloud, OverlappingFieldsAreRead) {
   // x, y and z at the same offset: odd but within bounds, so it is read as-is.
   sensor_msgs::PointCloud2 msg = goodCloud(4, 1);
