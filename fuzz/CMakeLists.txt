@@ -2,6 +2,8 @@
 # the package with clang into a build directory of its own and builds just these targets:
 #   fuzz_conversions  arbitrary PointCloud2 messages into the reader (src/ros/conversions.cpp)
 #   fuzz_sweep        the nodelet's per-sweep path: conversion, Session (Tracker, deskew), outputs
+#   fuzz_params       parameters files (the table's text reader)
+#   fuzz_map          map files (the decoder), then a tracker resumed on what was loaded
 #   ll3d_make_seeds   writes the seed corpus (fuzz/corpus/, kept in git)
 # The entry functions live in fuzz_targets.hpp; test/test_fuzz_regressions.cpp runs them over the
 # corpus and the crash reproducers (fuzz/regressions/) in the normal build.
@@ -37,9 +39,11 @@ target_link_libraries(ll3d_fuzz_code PUBLIC ${catkin_LIBRARIES} Threads::Threads
 
 add_executable(fuzz_conversions fuzz_conversions.cpp ${PROJECT_SOURCE_DIR}/src/ros/conversions.cpp)
 target_compile_options(fuzz_conversions PRIVATE -fsanitize=fuzzer)
-add_executable(fuzz_sweep fuzz_sweep.cpp)
-target_compile_options(fuzz_sweep PRIVATE -fsanitize-coverage=inline-8bit-counters,pc-table)
-foreach(target fuzz_conversions fuzz_sweep)
+foreach(target fuzz_sweep fuzz_params fuzz_map)
+  add_executable(${target} ${target}.cpp)
+  target_compile_options(${target} PRIVATE -fsanitize-coverage=inline-8bit-counters,pc-table)
+endforeach()
+foreach(target fuzz_conversions fuzz_sweep fuzz_params fuzz_map)
   target_link_options(${target} PRIVATE -fsanitize=fuzzer)
   target_link_libraries(${target} ll3d_fuzz_code)
 endforeach()

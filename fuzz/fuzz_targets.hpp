@@ -14,6 +14,9 @@
 //
 //   fuzzConversions: cloud
 //   fuzzSweep:       u8 config, then up to kMaxSweeps × sweep
+//   fuzzParams:      the text of a parameters file (config/aligner.yaml's format)
+//   fuzzMap:         u8 flags (bit 0: the last 4 bytes are replaced by the CRC-32 of the rest, so
+//                    that the fuzzer gets past the checksum), then a map file's bytes
 //   sweep   := u8 kind (% 4: 0 raw cloud, 1 synthetic scene, 2 reset service, 3 synthetic
 //              scene with corrupted bytes), the cloud or the scene, u8 frame, stamp, gravity, hint,
 //              child
@@ -46,6 +49,8 @@
 #include <sensor_msgs/PointCloud2.h>
 #include <sensor_msgs/PointField.h>
 
+#include "ll3d_aligner/core/map_io.hpp"
+#include "ll3d_aligner/core/params.hpp"
 #include "ll3d_aligner/core/session.hpp"
 #include "ll3d_aligner/ros/conversions.hpp"
 
@@ -496,6 +501,91 @@ inline int fuzzSweep(const std::uint8_t* data, std::size_t size) {
   Input in(data, size);
   SweepHarness harness(in.take<std::uint8_t>());
   for (int i = 0; i < kMaxSweeps && in.left() > 0; ++i) harness.sweep(in);
+  return 0;
+}
+
+// ---- fuzz_params -----------------------------------------------------------------------------
+
+/// loadParamsText: an error leaves the parameters as they were; what it accepts is written back
+/// by paramText (config/aligner.yaml's writer) to text that reads as the same value.
+inline int fuzzParams(const std::uint8_t* data, std::size_t size) {
+  const std::string text(reinterpret_cast<const char*>(data), size);
+  Params p;
+  p.grid.voxel_size = 0.37;  // not a default: a partial read would show
+  p.node.grid_frame = "before";
+  const Params before = p;
+  const std::string err = loadParamsText(text, "fuzz", &p);
+  for (const ParamSpec& s : paramTable()) {
+    if (!err.empty()) {
+      require(paramText(p, s) == paramText(before, s), "a refused file changed a parameter");
+      continue;
+    }
+    Params q;
+    const std::string t = paramText(p, s);
+    require(setParamText(&q, s.name, t).empty(), "a value read does not read back from its text");
+    require(paramText(q, s) == t, "a value read reads back different from its text");
+  }
+  if (err.empty()) (void)validate(p);  // every range checked without a crash
+  return 0;
+}
+
+// ---- fuzz_map --------------------------------------------------------------------------------
+
+/// decodeMap: a refused file leaves the grid and the info as they were; an accepted one is a
+/// grid within the bounded volume that encodes and decodes to itself, and that a tracker can
+/// resume on.
+inline int fuzzMap(const std::uint8_t* data, std::size_t size) {
+  if (size == 0) return 0;
+  std::vector<std::uint8_t> bytes(data + 1, data + size);
+  if ((data[0] & 1) != 0 && bytes.size() >= 8) {
+    const std::uint32_t crc = crc32(bytes.data(), bytes.size() - 4);
+    std::memcpy(bytes.data() + bytes.size() - 4, &crc, 4);  // little-endian, as the format
+  }
+  const GridParams gp = fuzzGridParams();
+  VoxelGrid grid(gp);
+  grid.insert(syntheticScene(7, 0.0f, 0.0f, 0.0f), Eigen::Isometry3d::Identity());
+  MapInfo info;
+  info.frame_id = "unchanged";
+  const std::vector<VoxelGrid::StoredVoxel> before = grid.storedVoxels();
+  const MapStatus st = decodeMap(bytes.data(), bytes.size(), gp, &grid, &info);
+  auto same = [](const std::vector<VoxelGrid::StoredVoxel>& a,
+                 const std::vector<VoxelGrid::StoredVoxel>& b) {
+    if (a.size() != b.size()) return false;
+    for (std::size_t i = 0; i < a.size(); ++i) {
+      if (a[i].key != b[i].key || std::memcmp(&a[i].count, &b[i].count, sizeof(float)) != 0 ||
+          std::memcmp(a[i].mean.data(), b[i].mean.data(), 3 * sizeof(float)) != 0 ||
+          std::memcmp(a[i].cov, b[i].cov, sizeof(a[i].cov)) != 0)
+        return false;
+    }
+    return true;
+  };
+  if (!st.ok) {
+    require(!st.message.empty(), "a refused map gives no reason");
+    require(info.frame_id == "unchanged", "a refused map changed the info");
+    require(same(grid.storedVoxels(), before), "a refused map changed the grid");
+    return 0;
+  }
+  require(grid.numVoxels() <= kFuzzGridSlots, "a loaded map holds more voxels than the volume");
+  std::vector<std::uint8_t> again;
+  require(encodeMap(grid, info, &again).ok, "a loaded map does not encode");
+  VoxelGrid grid2(gp);
+  MapInfo info2;
+  require(decodeMap(again.data(), again.size(), gp, &grid2, &info2).ok,
+          "a loaded map, encoded again, does not decode");
+  require(same(grid2.storedVoxels(), grid.storedVoxels()), "a map does not round-trip");
+  // Resumed on: one sweep from the saved pose.
+  Params p;
+  p.grid = gp;
+  Tracker tracker(p.grid, p.aligner, p.tracker);
+  const Eigen::Isometry3d pose = info.has_pose && info.grid_from_sensor.matrix().allFinite()
+                                     ? info.grid_from_sensor
+                                     : Eigen::Isometry3d::Identity();
+  tracker.resume(std::move(grid), pose);
+  const SweepResult r =
+      tracker.process(syntheticScene(7, 0.5f, 0.0f, 0.0f), 1.0, Eigen::Vector3d::UnitZ());
+  if (r.status != SweepResult::Status::kSkipped) {
+    requireRigid(r.grid_from_cloud, "a pose on a loaded map is not a finite rigid transform");
+  }
   return 0;
 }
 

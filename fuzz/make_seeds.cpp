@@ -1,5 +1,6 @@
 // Writes the seed corpus of the fuzz targets in their input encoding (fuzz_targets.hpp):
-//   make_seeds DIR   ->  DIR/fuzz_conversions/seed_*, DIR/fuzz_sweep/seed_*
+//   make_seeds DIR   ->  DIR/fuzz_conversions/seed_*, DIR/fuzz_sweep/seed_*,
+//                        DIR/fuzz_params/seed_*, DIR/fuzz_map/seed_*
 // The seeds are valid clouds and plausible sweep sequences, so that the fuzzer starts from inputs
 // that reach deep into the reader and the Tracker. Deterministic; the output is kept in git.
 #include <sys/stat.h>
@@ -197,6 +198,41 @@ int main(int argc, char** argv) {
     o.put<std::uint8_t>(0);
     o.put<std::uint8_t>(0);
     write(sweep + "/seed_time_trouble", o);
+  }
+
+  // ---- fuzz_params: the generated file, a short one, one with an error ----
+  const std::string params = dir + "/fuzz_params", map = dir + "/fuzz_map";
+  ::mkdir(params.c_str(), 0755);
+  ::mkdir(map.c_str(), 0755);
+  auto text = [](const std::string& t) {
+    Output o;
+    o.putBytes(std::vector<std::uint8_t>(t.begin(), t.end()));
+    return o;
+  };
+  write(params + "/seed_config_aligner_yaml", text(annotatedYaml()));
+  write(params + "/seed_short",
+        text("voxel_size: 1  # m\ngrid_frame: 'map'\ndeskew: off\nmax_speed: 2.5e1\n"
+             "accelerate: false\nodom_frame: \"\"\n"));
+  write(params + "/seed_error", text("voxel_size: 0.5\nvoxel_sise: 0.5\n"));
+
+  // ---- fuzz_map: a valid map of the small scene (as is; and flagged for the CRC fix-up) ----
+  {
+    VoxelGrid grid(fuzzGridParams());
+    grid.insert(syntheticScene(3, 0.0f, 0.0f, 0.0f), Eigen::Isometry3d::Identity());
+    grid.insert(syntheticScene(4, 0.3f, 0.0f, 0.0f), Eigen::Isometry3d::Identity());
+    MapInfo info;
+    info.frame_id = "grid";
+    info.sensor_frame = "velodyne";
+    info.has_pose = true;
+    info.grid_from_sensor.translation() = Eigen::Vector3d(0.3, 0.0, 0.0);
+    std::vector<std::uint8_t> bytes;
+    if (!encodeMap(grid, info, &bytes).ok) return 1;
+    for (std::uint8_t flags : {0, 1}) {
+      Output o;
+      o.put<std::uint8_t>(flags);
+      o.putBytes(bytes);
+      write(map + (flags ? "/seed_map_crc_fixed" : "/seed_map"), o);
+    }
   }
   return 0;
 }

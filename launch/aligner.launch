@@ -7,6 +7,7 @@
   <arg name="grid_frame" default="grid"/>
   <arg name="gravity_frame" default="local_utm" doc="z opposite to gravity; empty = no regularizer"/>
   <arg name="publish_child_frame" default="" doc="empty = the cloud frame; else the root of its tf tree"/>
+  <arg name="odom_frame" default="" doc="empty = no odometry hint; else the cloud's motion in this frame is one"/>
   <arg name="name" default="ll3d_aligner" doc="nodelet name (namespace of its outputs and parameters)"/>
   <arg name="output" default="screen"/>
 
@@ -24,6 +25,7 @@
     <param name="grid_frame" value="$(arg grid_frame)"/>
     <param name="gravity_frame" value="$(arg gravity_frame)"/>
     <param name="publish_child_frame" value="$(arg publish_child_frame)"/>
+    <param name="odom_frame" value="$(arg odom_frame)"/>
     <remap from="metaspin" to="$(arg input)"/>
   </node>
 </launch>

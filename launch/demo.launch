@@ -8,6 +8,7 @@
   <arg name="out" doc="TUM file for the recorded grid_from_cloud"/>
   <arg name="rate" default="1.0"/>
   <arg name="rviz" default="false"/>
+  <arg name="deskew" default="off" doc="off | auto | on (raw sweeps)"/>
 
   <param name="use_sim_time" value="true"/>
   <!-- The demo ends when the bag does; it starts once the aligner has subscribed
@@ -18,8 +19,9 @@
     <arg name="input" value="/metaspin"/>
     <arg name="publish_child_frame" value="local_utm"/>
     <arg name="output" value="log"/>
+    <arg name="odom_frame" value="local_utm"/>
   </include>
-  <param name="ll3d_aligner/odom_frame" value="local_utm"/>
+  <param name="ll3d_aligner/deskew" value="$(arg deskew)"/>
   <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz"
         args="-d $(find ll3d_aligner)/rviz/ll3d_aligner.rviz"/>
 

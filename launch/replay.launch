@@ -8,6 +8,7 @@
   <arg name="grid_frame" default="grid"/>
   <arg name="gravity_frame" default="local_utm"/>
   <arg name="publish_child_frame" default=""/>
+  <arg name="odom_frame" default=""/>
   <arg name="rviz" default="false"/>
 
   <param name="use_sim_time" value="true"/>
@@ -19,6 +20,7 @@
     <arg name="grid_frame" value="$(arg grid_frame)"/>
     <arg name="gravity_frame" value="$(arg gravity_frame)"/>
     <arg name="publish_child_frame" value="$(arg publish_child_frame)"/>
+    <arg name="odom_frame" value="$(arg odom_frame)"/>
   </include>
 
   <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz"

@@ -66,12 +66,24 @@ TEST(FuzzRegressions, Sweep) {
   EXPECT_GT(runAll("fuzz_sweep", ll3d_aligner::fuzz::fuzzSweep), 0u);
 }
 
+TEST(FuzzRegressions, Params) {
+  ASSERT_FALSE(inputs("corpus", "fuzz_params").empty()) << kFuzzDir;
+  EXPECT_GT(runAll("fuzz_params", ll3d_aligner::fuzz::fuzzParams), 0u);
+}
+
+TEST(FuzzRegressions, Map) {
+  ASSERT_FALSE(inputs("corpus", "fuzz_map").empty()) << kFuzzDir;
+  EXPECT_GT(runAll("fuzz_map", ll3d_aligner::fuzz::fuzzMap), 0u);
+}
+
 TEST(FuzzRegressions, EmptyAndTinyInputs) {
   // Every input is valid in the encoding, down to no byte at all.
   const std::uint8_t bytes[16] = {};
   for (std::size_t n = 0; n <= sizeof(bytes); ++n) {
     EXPECT_EQ(ll3d_aligner::fuzz::fuzzConversions(bytes, n), 0);
     EXPECT_EQ(ll3d_aligner::fuzz::fuzzSweep(bytes, n), 0);
+    EXPECT_EQ(ll3d_aligner::fuzz::fuzzParams(bytes, n), 0);
+    EXPECT_EQ(ll3d_aligner::fuzz::fuzzMap(bytes, n), 0);
   }
 }
 

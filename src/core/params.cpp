@@ -217,6 +217,17 @@ std::string number(double v) {
   return o.str();
 }
 
+// The shortest text that reads back as exactly v (a value written to a file and read again is
+// the same value).
+std::string exactNumber(double v) {
+  for (int digits = 12; digits <= 17; ++digits) {
+    std::ostringstream o;
+    o << std::setprecision(digits) << v;
+    if (std::strtod(o.str().c_str(), nullptr) == v) return o.str();
+  }
+  return number(v);
+}
+
 std::string rangeText(const ParamSpec& s) {
   const bool lo = std::isfinite(s.min), hi = std::isfinite(s.max);
   std::string r;
@@ -439,7 +450,7 @@ std::string paramText(const Params& p, const ParamSpec& s) {
     case Type::kInt:
     case Type::kDouble: {
       const double v = numberOf(s, p);
-      std::string t = number(v);
+      std::string t = exactNumber(v);
       if (s.type == Type::kDouble) {
         // YAML 1.1 (rosparam's reader) takes "1e-05" for a string: a float needs its dot.
         const std::size_t e = t.find('e');
@@ -522,11 +533,11 @@ std::string annotatedYaml() {
   return out.str();
 }
 
-std::string loadParamsFile(const std::string& path, Params* p) {
-  std::ifstream f(path);
-  if (!f) return "cannot open parameters file '" + path + "'";
+std::string loadParamsText(const std::string& text, const std::string& origin, Params* p) {
+  Params read = *p;  // *p changes only when the whole text was read
+  std::istringstream in(text);
   std::string line;
-  for (int n = 1; std::getline(f, line); ++n) {
+  for (int n = 1; std::getline(in, line); ++n) {
     // A '#' starts a comment unless it is inside quotes.
     bool quoted = false;
     char quote = 0;
@@ -544,13 +555,22 @@ std::string loadParamsFile(const std::string& path, Params* p) {
     if (trim(line).empty()) continue;
     const auto colon = line.find(':');
     if (colon == std::string::npos) {
-      return path + ":" + std::to_string(n) + ": expected 'name: value'";
+      return origin + ":" + std::to_string(n) + ": expected 'name: value'";
     }
     const std::string key = trim(line.substr(0, colon)), value = trim(line.substr(colon + 1));
-    const std::string e = setParamText(p, key, value);
-    if (!e.empty()) return path + ":" + std::to_string(n) + ": " + e;
+    const std::string e = setParamText(&read, key, value);
+    if (!e.empty()) return origin + ":" + std::to_string(n) + ": " + e;
   }
+  *p = read;
   return "";
+}
+
+std::string loadParamsFile(const std::string& path, Params* p) {
+  std::ifstream f(path);
+  if (!f) return "cannot open parameters file '" + path + "'";
+  std::ostringstream text;
+  text << f.rdbuf();
+  return loadParamsText(text.str(), path, p);
 }
 
 }  // namespace ll3d_aligner

@@ -478,8 +478,10 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
     // The choice: among the candidates passing the gates, the lowest cost (eq. 5) of the sweep's
     // structure points (structureOf: not the lower cost of all points, which prefers "no motion"
     // on a young map); without structure (open ground), the one closest to the prediction.
-    const std::size_t stride = std::max<std::size_t>(
-        1, points.size() / std::max<std::size_t>(1, 2 * aligner_params_.max_alignment_points));
+    const std::size_t stride =
+        aligner_params_.max_alignment_points == 0
+            ? 1  // 0 = all points
+            : std::max<std::size_t>(1, points.size() / (2 * aligner_params_.max_alignment_points));
     const PointVector structure = structureOf(
         points, gravity ? gravity->normalized() : Eigen::Vector3d::UnitZ(), grid_params_, stride);
     const bool by_structure = structure.size() >= kMinStructurePoints;
@@ -503,9 +505,10 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
                kInformationLength *
                    Eigen::AngleAxisd(T.linear() * ref.linear().transpose()).angle();
       };
+      const std::size_t lowest = pick;
       for (std::size_t i = 0; i < candidates.size(); ++i) {
-        if (candidates[i].why.empty() != candidates[pick].why.empty()) continue;
-        if (score[i] > score[pick] * (1.0 + kStructureTie)) continue;
+        if (candidates[i].why.empty() != candidates[lowest].why.empty()) continue;
+        if (score[i] > score[lowest] * (1.0 + kStructureTie)) continue;
         if (distance(candidates[i].a.grid_from_cloud) <
             distance(candidates[pick].a.grid_from_cloud))
           pick = i;
@@ -532,7 +535,9 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
       // aligned once more from the result (what is fused and inserted).
       MotionModel trial = model_;
       trial.updatePose(best.a.grid_from_cloud, R);
+      PointVector first = deskewed_;  // as aligned: kept unless the second pass is better
       deskewed_ = raw_points;
+      bool kept = false;
       if (deskew(&deskewed_, *times, trial.twist())) {
         Candidate again = align(deskewed_, best.a.grid_from_cloud, 0, gravity, P);
         if (again.why.empty()) {
@@ -542,11 +547,11 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
           out.alignment = best.a;
           out.mahalanobis2 = best.d2;
           out.redeskewed = true;
-        } else {
-          deskewed_ = raw_points;
-          deskew(&deskewed_, *times, model_.twist());
+          out.down_weighted = false;  // judged on its own covariance
+          kept = true;
         }
       }
+      if (!kept) deskewed_ = std::move(first);
     }
     model_.updatePose(best.a.grid_from_cloud, R);
     if (std::isfinite(dt)) motion_known_ = true;

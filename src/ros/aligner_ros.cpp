@@ -338,7 +338,11 @@ void AlignerRos::processCloud(const sensor_msgs::PointCloud2& msg) {
   }
   if (result.reset) ROS_WARN("%s: %s", ns, result.message.c_str());
   bool tf_ok = true;
-  if (res.publish) tf_ok = publishOutputs(msg, points, result);
+  if (res.publish) {
+    // The aligned cloud as it went into the map: deskewed when it was.
+    tf_ok =
+        publishOutputs(msg, res.deskewed ? session_.tracker().deskewedPoints() : points, result);
+  }
 
   std::lock_guard<std::mutex> lock(stats_mutex_);
   Stats& s = stats_;

@@ -309,7 +309,8 @@ int main(int argc, char** argv) {
           sensor_msgs::PointCloud2 aligned;
           std_msgs::Header h = cloud->header;
           h.frame_id = grid_frame;
-          writePointCloud2(points, T, h, &aligned);
+          writePointCloud2(res.deskewed ? session.tracker().deskewedPoints() : points, T, h,
+                           &aligned);
           obag.write("/aligned_cloud", stamp, aligned);
         }
         // A bar on a terminal; a line every 10 % in a log.

@@ -99,7 +99,11 @@ std::string annotatedYaml();
 
 /// Reads the flat `name: value  # comment` lines of a parameters file (config/aligner.yaml, the
 /// same file rosparam loads for the nodelet). An unknown name is an error naming the closest one;
-/// values are read as YAML scalars. Returns "" or an error with the line number.
+/// values are read as YAML scalars. Returns "" or an error with the line number; on an error *p
+/// is unchanged.
 std::string loadParamsFile(const std::string& path, Params* p);
+/// The same for the text of such a file (`origin` names it in errors). *p is changed only when
+/// every line was read.
+std::string loadParamsText(const std::string& text, const std::string& origin, Params* p);
 
 }  // namespace ll3d_aligner

@@ -155,6 +155,9 @@ class Tracker {
   const Eigen::Isometry3d& lastPose() const { return model_.pose(); }
   double lastStamp() const { return last_stamp_; }
   const MotionModel& motion() const { return model_; }
+  /// The last sweep's points as inserted, moved to its stamp's instant (valid while its
+  /// SweepResult::deskewed is true; until the next process()).
+  const PointVector& deskewedPoints() const { return deskewed_; }
   std::uint64_t sweepsAligned() const { return aligned_; }
   std::uint64_t sweepsRejected() const { return rejected_; }
   std::uint64_t resets() const { return resets_; }

@@ -139,11 +139,10 @@ class VoxelGrid {
   /// Same in grid coordinates, with the plane returned in grid coordinates (for tests/tools).
   std::optional<Eigen::Vector4d> surfelPlaneAt(const Eigen::Vector3d& p_grid) const;
 
-  /// v(p) = floor(p / s) (eq. 2).
+  /// v(p) = floor(p / s) (eq. 2), each component saturated at ±kMaxKey (a point that far, or a
+  /// NaN, is outside every box: recenter keeps the box within ±1e9).
   Eigen::Vector3i keyOf(const Eigen::Vector3d& p_grid) const {
-    return Eigen::Vector3i(static_cast<int>(std::floor(p_grid.x() / s_)),
-                           static_cast<int>(std::floor(p_grid.y() / s_)),
-                           static_cast<int>(std::floor(p_grid.z() / s_)));
+    return Eigen::Vector3i(cell(p_grid.x()), cell(p_grid.y()), cell(p_grid.z()));
   }
   bool contains(const Eigen::Vector3i& key) const;
   std::optional<VoxelMoments> moments(const Eigen::Vector3i& key) const;
@@ -220,6 +219,12 @@ class VoxelGrid {
   std::size_t memoryBytes() const;
 
  private:
+  static constexpr int kMaxKey = 2000000000;
+  int cell(double v) const {
+    const double f = std::floor(v / s_);
+    if (!(f > -kMaxKey)) return -kMaxKey;  // also NaN
+    return f < kMaxKey ? static_cast<int>(f) : kMaxKey;
+  }
   struct Voxel {
     Eigen::Vector3i key;
     float count;           // capped weight
