@@ -118,6 +118,10 @@ TEST(ParamTable, TextValuesAreReadAsYamlScalars) {
   EXPECT_NE(setParamText(&p, "max_iterations", "2.5").find("an integer"), std::string::npos);
   EXPECT_NE(setParamText(&p, "max_iterations", "99999999999999999999").find("out of range"),
             std::string::npos);
+  // Too large for a double: strtod gives inf, which no parameter takes (found by fuzz_params).
+  const double voxel = p.grid.voxel_size;
+  EXPECT_NE(setParamText(&p, "voxel_size", "9e999").find("a finite number"), std::string::npos);
+  EXPECT_EQ(p.grid.voxel_size, voxel);
 }
 
 TEST(ParamTable, AMisspeltNameNamesTheClosest) {

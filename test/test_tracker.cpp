@@ -371,6 +371,28 @@ TEST_F(Drive, ConfirmedForwardGapIsBridgedOnTheSameGrid) {
   EXPECT_EQ(t2.resets(), 0u);
 }
 
+// A gap made by sweeps the caller dropped (the nodelet's mailbox under overload) is no stamp jump:
+// the first sweep after it is aligned, predicted over the gap. A dropped stamp beyond the sweep's
+// explains nothing.
+TEST_F(Drive, GapOfDroppedSweepsIsPredictedOver) {
+  TrackerParams p;
+  p.max_stamp_gap = 0.4;
+  Tracker t{GridParams(), AlignerParams(), p};
+  const Eigen::Isometry3d G = gridFromWorld();
+  for (int k = 0; k < 3; ++k) t.process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
+  t.noteDropped(1e6);  // an absurd stamp, dropped
+  const SweepResult held = t.process(sweeps_[8], 0.8, upInCloud(truth_[8]));
+  EXPECT_EQ(held.skip, SweepResult::Skip::kStampJump) << held.message;
+  Tracker u{GridParams(), AlignerParams(), p};
+  for (int k = 0; k < 3; ++k) u.process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
+  for (int k = 3; k < 8; ++k) u.noteDropped(0.1 * k);
+  const SweepResult r = u.process(sweeps_[8], 0.8, upInCloud(truth_[8]));
+  ASSERT_EQ(r.status, SweepResult::Status::kAligned) << r.message;
+  EXPECT_NEAR(r.time_gap, 0.6, 1e-9);
+  EXPECT_TRUE(within3cmAnd0p1Deg(r.grid_from_cloud, G * truth_[8]));
+  EXPECT_EQ(u.resets(), 0u);
+}
+
 // A gravity reference flipped upside down (a wrong tf) is refused and the sweep aligned without
 // it; the tilt stays right.
 TEST_F(Drive, FlippedGravityIsRefused) {

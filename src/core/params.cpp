@@ -397,6 +397,8 @@ std::string setParam(Params* p, const std::string& name, const ParamValue& value
     }
     case Type::kDouble:
       if (std::holds_alternative<double>(value)) {
+        // A number too large for a double (1e999) reads as inf: no parameter takes one.
+        if (!std::isfinite(std::get<double>(value))) return what + "a finite number";
         *static_cast<double*>(f) = std::get<double>(value);
       } else if (std::holds_alternative<long long>(value)) {
         *static_cast<double*>(f) = static_cast<double>(std::get<long long>(value));

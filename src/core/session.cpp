@@ -34,6 +34,7 @@ void Session::resume(VoxelGrid&& grid, const Eigen::Isometry3d& grid_from_cloud,
 SessionResult Session::process(const SweepInput& in) {
   SessionResult out;
   ++counters_.received;
+  if (std::isfinite(in.dropped_stamp)) tracker_.noteDropped(in.dropped_stamp);
   auto refuse = [&](const std::string& why) {
     out.outcome = SessionResult::Outcome::kRefused;
     out.message = why;

@@ -27,6 +27,8 @@ constexpr double kSpeedStep = 5.0;
 constexpr std::size_t kMinStructurePoints = 300;
 // Structure costs within this fraction of each other do not tell candidates apart.
 constexpr double kStructureTie = 0.01;
+/// Candidates closer than this (rotations scaled by kInformationLength) reached the same minimum.
+constexpr double kVoteDistance = 0.3;
 // See Tracker::process: the hint's σ while the motion is unknown, in multiples of odom_*_sigma.
 constexpr double kUnknownHintScale = 10.0;
 // Sweeps over which the odometry hint's noise is averaged (Tracker::learnHintNoise).
@@ -89,6 +91,11 @@ Matrix6d Tracker::unknownTwistCovariance() const {
   Vector6d sd;
   sd << 0.3, 0.3, 1.0, std::max(1.0, params_.max_speed), lateral, lateral;
   return sd.cwiseAbs2().asDiagonal();
+}
+
+void Tracker::noteDropped(double stamp) {
+  if (std::isfinite(stamp) && (!std::isfinite(dropped_stamp_) || stamp > dropped_stamp_))
+    dropped_stamp_ = stamp;
 }
 
 void Tracker::reset() {
@@ -293,7 +300,11 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
     return finish();
   }
   earlier_run_ = 0;
-  if (params_.max_stamp_gap > 0.0 && dt > params_.max_stamp_gap) {
+  // The gap of the stream: from the newest sweep dropped unprocessed in between, if any.
+  const double dropped = dropped_stamp_;
+  dropped_stamp_ = std::numeric_limits<double>::quiet_NaN();
+  const double stream_gap = dropped > last_stamp_ && dropped < stamp ? stamp - dropped : dt;
+  if (params_.max_stamp_gap > 0.0 && stream_gap > params_.max_stamp_gap) {
     // A forward jump is believed once the next sweep follows it (one absurd stamp must not move
     // the prediction hours ahead and teleport the vehicle).
     const bool confirmed =
@@ -308,8 +319,8 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
       out.message = m.str();
       return finish();
     }
-    out.time_gap = dt;
   }
+  if (params_.max_stamp_gap > 0.0 && dt > params_.max_stamp_gap) out.time_gap = dt;
   jump_pending_ = false;
   // The recent |I|/N is the overlap of a sweep with the map one sweep interval on: after a gap in
   // the stream (sweeps dropped, a time gap) the vehicle has moved on from where the map ends, and
@@ -490,10 +501,32 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
       score[i] = by_structure ? Aligner::costOf(grid_, structure, candidates[i].a.grid_from_cloud)
                               : candidates[i].d2;
     }
+    // While the speed is unknown, the starts spread over every speed: the pose most of them
+    // converge to is the static world's (the widest basin); a mover keeping pace, or one closing
+    // in, makes a minimum of its own that few starts reach. Its votes: the candidates passing the
+    // gates within kVoteDistance of it.
+    std::vector<int> votes(candidates.size(), 0);
+    if (!motion_known_) {
+      for (std::size_t i = 0; i < candidates.size(); ++i) {
+        if (!candidates[i].why.empty()) continue;
+        for (std::size_t j = 0; j < candidates.size(); ++j) {
+          if (!candidates[j].why.empty()) continue;
+          const Eigen::Isometry3d& A = candidates[i].a.grid_from_cloud;
+          const Eigen::Isometry3d& B = candidates[j].a.grid_from_cloud;
+          if ((A.translation() - B.translation()).norm() < kVoteDistance &&
+              Eigen::AngleAxisd(A.linear() * B.linear().transpose()).angle() <
+                  kVoteDistance / kInformationLength)
+            ++votes[i];
+        }
+      }
+    }
     std::size_t pick = 0;
     for (std::size_t i = 1; i < candidates.size(); ++i) {
       const bool pass = candidates[i].why.empty(), pick_pass = candidates[pick].why.empty();
-      if ((pass && !pick_pass) || (pass == pick_pass && score[i] < score[pick])) pick = i;
+      if ((pass && !pick_pass) ||
+          (pass == pick_pass &&
+           (votes[i] > votes[pick] || (votes[i] == votes[pick] && score[i] < score[pick]))))
+        pick = i;
     }
     if (by_structure) {
       // Costs within kStructureTie of the lowest cannot tell the candidates apart (a tunnel, a
@@ -508,6 +541,7 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
       const std::size_t lowest = pick;
       for (std::size_t i = 0; i < candidates.size(); ++i) {
         if (candidates[i].why.empty() != candidates[lowest].why.empty()) continue;
+        if (votes[i] < votes[lowest]) continue;
         if (score[i] > score[lowest] * (1.0 + kStructureTie)) continue;
         if (distance(candidates[i].a.grid_from_cloud) <
             distance(candidates[pick].a.grid_from_cloud))

@@ -189,6 +189,7 @@ void AlignerRos::cloudCallback(const sensor_msgs::PointCloud2ConstPtr& msg) {
   {
     std::lock_guard<std::mutex> lock(mailbox_mutex_);
     overwritten = static_cast<bool>(mailbox_);
+    if (overwritten) mailbox_dropped_stamp_ = mailbox_->header.stamp.toSec();
     mailbox_ = msg;
   }
   mailbox_cv_.notify_one();
@@ -204,14 +205,17 @@ void AlignerRos::cloudCallback(const sensor_msgs::PointCloud2ConstPtr& msg) {
 void AlignerRos::workerLoop() {
   for (;;) {
     sensor_msgs::PointCloud2ConstPtr msg;
+    double dropped = 0.0;
     {
       std::unique_lock<std::mutex> lock(mailbox_mutex_);
       mailbox_cv_.wait(lock, [this] { return stop_ || mailbox_; });
       if (stop_) return;
       msg.swap(mailbox_);
+      dropped = mailbox_dropped_stamp_;
+      mailbox_dropped_stamp_ = std::numeric_limits<double>::quiet_NaN();
     }
     try {
-      processCloud(*msg);
+      processCloud(*msg, dropped);
     } catch (const std::exception& e) {
       // Nothing in processCloud should throw; a bug here must not take the manager down.
       ROS_ERROR_THROTTLE(1.0, "%s: unexpected error while processing a metaspin: %s",
@@ -295,7 +299,7 @@ std::string describeDirections(const std::vector<Vector6d>& directions) {
 
 }  // namespace
 
-void AlignerRos::processCloud(const sensor_msgs::PointCloud2& msg) {
+void AlignerRos::processCloud(const sensor_msgs::PointCloud2& msg, double dropped_stamp) {
   const ros::WallTime t0 = ros::WallTime::now();
   const std::string& frame = msg.header.frame_id;
   const ros::Time stamp = msg.header.stamp;
@@ -307,6 +311,7 @@ void AlignerRos::processCloud(const sensor_msgs::PointCloud2& msg) {
   in.points = &points;
   in.stamp = stamp.toSec();
   in.frame = frame;
+  in.dropped_stamp = dropped_stamp;
   std::vector<float> times;
   std::string time_source, time_problem;
   if (in.refused.empty() && validFrame(frame) && frame != settings_.grid_frame) {

@@ -132,6 +132,13 @@ class DiagnosticsReader {
     auto it = values_.find(key);
     return it == values_.end() ? std::string("<missing>") : it->second;
   }
+  /// Every value of the last status, "key=value" per line (for failure messages).
+  std::string dump() {
+    std::lock_guard<std::mutex> lock(mutex_);
+    std::string out;
+    for (const auto& kv : values_) out += kv.first + "=" + kv.second + "\n";
+    return out;
+  }
   int updates() {
     std::lock_guard<std::mutex> lock(mutex_);
     return updates_;

@@ -1,9 +1,11 @@
 // rostest: malformed and hostile metaspins through AlignerNodelet. For each one: no crash, no tf
 // at its stamp, the rejection counted on /diagnostics; afterwards good sweeps (FLOAT64 too) are
-// still aligned, and a backwards stamp resets the grid. The nodelet runs without a gravity frame
-// and publishes grid → velodyne directly.
+// still aligned, a backwards stamp is skipped, and a burst faster than the aligner while the
+// vehicle drives on is tracked through the sweeps it drops. The nodelet runs without a gravity
+// frame and publishes grid → velodyne directly.
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <functional>
 #include <limits>
 #include <vector>
@@ -136,43 +138,43 @@ TEST_F(HostileTest, RejectsHostileMessagesAndKeepsAligning) {
       "sweeps aligned", [](double v) { return v >= 2.0; }, 5.0, &aligned));
   EXPECT_EQ(aligned, 2.0);
 
-  // A stamp going backwards: the Tracker resets and the sweep starts a new grid at its own
-  // origin (identity); the following sweep is aligned to that new grid.
+  // A stamp going backwards (one sweep): skipped, counted; tracking goes on on the same grid.
   const Eigen::Isometry3d Wb = pose(0.75, 0.0, 1.8, 0.0, 0.0, 0.015);
   const ros::Time sb = s0 + ros::Duration(0.15);
   pub_.publish(drive_.sweep(Wb, sb, 4));
-  double resets = 0.0;
+  double earlier = 0.0;
   EXPECT_TRUE(diag_.waitFor(
-      "resets", [](double v) { return v >= 1.0; }, 30.0, &resets));
-  ASSERT_TRUE(waitForTransform(buffer_, "grid", "velodyne", sb, 30.0, &T));
-  EXPECT_TRUE(T.isApprox(Eigen::Isometry3d::Identity(), 1e-12));
+      "earlier stamps skipped", [](double v) { return v >= 1.0; }, 30.0, &earlier));
+  EXPECT_EQ(earlier, 1.0);
   const Eigen::Isometry3d W3 = pose(1.25, 0.0, 1.8, 0.0, 0.0, 0.025);
   const ros::Time s3 = s0 + ros::Duration(0.25);
   pub_.publish(drive_.sweep(W3, s3, 5));
   ASSERT_TRUE(waitForTransform(buffer_, "grid", "velodyne", s3, 30.0, &T));
-  expectNear(T, Wb.inverse() * W3, "sweep after the backwards reset");
+  expectNear(T, W0.inverse() * W3, "sweep after the earlier stamp");
+  EXPECT_EQ(diag_.get("resets (time jump)"), "0");
   EXPECT_EQ(diag_.get("messages rejected"), std::to_string(hostile.size()));
   EXPECT_EQ(diag_.get("regularizer"), "off");
 
-  // A burst faster than the aligner: the one-slot mailbox overwrites what the worker has not
-  // taken yet and counts it. Once idle, every message is accounted for:
-  // received = processed + rejected + dropped.
-  // The vehicle stops (one sweep at W3 again, so that the velocity estimate is zero), then a
-  // burst of stationary sweeps: the prediction is right whichever of them are dropped.
-  const ros::Time s4 = s3 + ros::Duration(0.1);
-  pub_.publish(drive_.sweep(W3, s4, 9));
-  ASSERT_TRUE(waitForTransform(buffer_, "grid", "velodyne", s4, 30.0, &T));
-  expectNear(T, Wb.inverse() * W3, "stopped");
+  // A burst faster than the aligner while the vehicle drives on (5 m/s, turning 0.1 rad/s, its
+  // heading along its path): the one-slot mailbox overwrites what the worker has not taken yet
+  // and counts it; the sweeps it takes are predicted over the gaps and aligned. Once idle, every
+  // message is accounted for: received = processed + rejected + dropped.
   const int kBurst = 20;
   std::vector<sensor_msgs::PointCloud2> burst;
+  Eigen::Isometry3d W = W3;
   for (int i = 1; i <= kBurst; ++i) {
-    burst.push_back(drive_.sweep(W3, s4 + ros::Duration(0.1 * i), 10 + i));
+    const double yaw = 0.025 + 0.01 * i;
+    W = pose(W.translation().x() + 0.5 * std::cos(yaw - 0.005),
+             W.translation().y() + 0.5 * std::sin(yaw - 0.005), 1.8, 0.0, 0.0, yaw);
+    burst.push_back(drive_.sweep(W, s3 + ros::Duration(0.1 * i), 10 + i));
   }
   for (const auto& m : burst) pub_.publish(m);
-  const ros::Time last = s4 + ros::Duration(0.1 * kBurst);
+  const ros::Time last = s3 + ros::Duration(0.1 * kBurst);
   ASSERT_TRUE(waitForTransform(buffer_, "grid", "velodyne", last, 30.0, &T))
-      << "the last message of a burst is always processed";
-  expectNear(T, Wb.inverse() * W3, "last sweep of the burst");
+      << "the last message of a burst is always processed\n"
+      << diag_.dump();
+  expectNear(T, W0.inverse() * W, "last sweep of the burst, 10 m on");
+  EXPECT_EQ(diag_.get("resets"), "0");
   const auto accounted = [&] {
     const double received = std::atof(diag_.get("metaspins received").c_str());
     const double sum = std::atof(diag_.get("sweeps processed").c_str()) +
@@ -182,7 +184,7 @@ TEST_F(HostileTest, RejectsHostileMessagesAndKeepsAligning) {
   };
   // The last burst message was processed (its tf is there): wait for a /diagnostics snapshot
   // that includes the burst and accounts for every message.
-  const double before_burst = 1.0 + hostile.size() + 5.0;
+  const double before_burst = 1.0 + hostile.size() + 4.0;
   const ros::WallTime end_wait = ros::WallTime::now() + ros::WallDuration(10.0);
   while (accounted() <= before_burst && ros::WallTime::now() < end_wait) {
     ros::WallDuration(0.02).sleep();

@@ -1,8 +1,9 @@
 // rostest (issue 4): the same drive through the nodelet gives the same trajectory as the offline
-// tool, ll3d_align_bag (same core, same parameters file, same inputs).
+// tool, ll3d_align_bag (same core, same parameters file, same inputs), and both follow the truth.
 //
 // The test generates a short sample drive (ll3d_simulate_drive), runs ll3d_align_bag on it
-// (gravity from local_utm, no odometry hint), then reads the same bag with the rosbag API and
+// (gravity from local_utm and local_utm's motion as the odometry hint, as the nodelet is
+// configured in test_nodelet_vs_offline.test), then reads the same bag with the rosbag API and
 // feeds it to the nodelet sweep by sweep: the bag's /tf up to the sweep's stamp (the sample at
 // the stamp and the half-way sample before it), then the cloud, then it waits until the nodelet
 // has published the transform for that stamp before the next sweep, so that no sweep is dropped
@@ -102,9 +103,9 @@ TEST_F(NodeletVsOfflineTest, SameTrajectoryAsTheOfflineTool) {
             0)
       << out;
 
-  // 2. The offline tool (default gravity frame local_utm, no odometry hint).
+  // 2. The offline tool (default gravity frame local_utm, local_utm's motion as the hint).
   ASSERT_EQ(run(std::string(LL3D_ALIGN_BAG) + " " + bag_path + " --out " + offline_path +
-                    " --params " + LL3D_CONFIG + " --quiet",
+                    " --params " + LL3D_CONFIG + " --odom-frame local_utm --quiet",
                 &out),
             0)
       << out;
@@ -181,6 +182,24 @@ TEST_F(NodeletVsOfflineTest, SameTrajectoryAsTheOfflineTool) {
       nodelet.size(), nodelet.back().T.translation().norm(), max_dt, max_dr);
   // A real drive, not two identities.
   EXPECT_GT(nodelet.back().T.translation().norm(), 30.0);
+
+  // 5. Against the truth (world_from_velodyne), step by step: within 2 cm and 0.05° a 1 m step
+  // (measured: at most ~5 mm, 0.02°).
+  const std::vector<StampedPose> gt = readTum(truth);
+  ASSERT_EQ(gt.size(), static_cast<std::size_t>(kSweeps));
+  double max_step_dt = 0.0, max_step_dr = 0.0;
+  for (std::size_t i = 1; i < nodelet.size(); ++i) {
+    const Eigen::Isometry3d est = nodelet[i - 1].T.inverse() * nodelet[i].T;
+    const Eigen::Isometry3d ref = gt[i - 1].T.inverse() * gt[i].T;
+    ASSERT_NEAR(gt[i].stamp, nodelet[i].stamp, 1e-4);
+    const Eigen::Isometry3d e = ref.inverse() * est;
+    max_step_dt = std::max(max_step_dt, e.translation().norm());
+    max_step_dr = std::max(max_step_dr, Eigen::AngleAxisd(e.linear()).angle());
+  }
+  std::printf("[test_nodelet_vs_offline] against the truth: step error max %.4f m, %.4f deg\n",
+              max_step_dt, max_step_dr * 180.0 / M_PI);
+  EXPECT_LT(max_step_dt, 0.02);
+  EXPECT_LT(max_step_dr * 180.0 / M_PI, 0.05);
 
   // Nothing dropped, every sweep with gravity.
   double processed = 0.0;

@@ -3,14 +3,19 @@
 // parameter does not run.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <string>
 #include <utility>
 #include <vector>
 
+#include <nodelet/NodeletList.h>
+#include <nodelet/NodeletLoad.h>
+#include <nodelet/NodeletUnload.h>
 #include <ros/ros.h>
 #include <sensor_msgs/PointCloud2.h>
+#include <std_srvs/Trigger.h>
 
 #include "ll3d_aligner/ros/aligner_ros.hpp"
 
@@ -181,16 +186,50 @@ TEST(Params, UnknownNamesAreRefusedNamingTheClosest) {
 }
 
 TEST(Params, NodeletWithABadParameterDoesNotRun) {
-  // test_params.test loads /good_aligner and /bad_aligner (voxel_size: -1) into one manager.
+  // test_params.test starts a manager with /good_aligner. A load request for a nodelet whose
+  // voxel_size is -1 fails (the nodelet refuses to start), the manager
+  // survives and still runs the good one.
   ASSERT_TRUE(ros::service::waitForService("/good_aligner/reset", ros::Duration(60.0)));
-  ros::WallDuration(2.0).sleep();
-  EXPECT_FALSE(ros::service::exists("/bad_aligner/reset", false));
-  // The manager survived and still serves the good one.
-  EXPECT_TRUE(ros::service::exists("/good_aligner/reset", false));
+  ASSERT_TRUE(ros::service::waitForService("/manager/load_nodelet", ros::Duration(60.0)));
+  ros::NodeHandle nh;
+  nh.setParam("/bad_direct/voxel_size", -1.0);
+  nodelet::NodeletLoad load;
+  load.request.name = "/bad_direct";
+  load.request.type = "ll3d_aligner/AlignerNodelet";
+  // The nodelet's onInit throws; nodelet::Loader lets it out of the service callback, which the
+  // caller sees as a failed call (the exception's text in the manager's log).
+  const bool called = ros::service::call("/manager/load_nodelet", load);
+  EXPECT_TRUE(!called || !load.response.success) << "a nodelet with voxel_size -1 was loaded";
+  nodelet::NodeletList list;
+  ASSERT_TRUE(ros::service::call("/manager/list", list));
+  const auto& names = list.response.nodelets;
+  EXPECT_EQ(std::count(names.begin(), names.end(), "/bad_direct"), 0);
+  EXPECT_EQ(std::count(names.begin(), names.end(), "/good_aligner"), 1);
+  EXPECT_FALSE(ros::service::exists("/bad_direct/reset", false));
+  std_srvs::Trigger reset;
+  EXPECT_TRUE(ros::service::call("/good_aligner/reset", reset));
+  EXPECT_TRUE(reset.response.success);
+  // The same with a valid value loads.
+  nh.setParam("/good_direct/voxel_size", 0.5);
+  nodelet::NodeletLoad good;
+  good.request.name = "/good_direct";
+  good.request.type = "ll3d_aligner/AlignerNodelet";
+  ASSERT_TRUE(ros::service::call("/manager/load_nodelet", good));
+  EXPECT_TRUE(good.response.success);
+  nodelet::NodeletUnload unload;
+  unload.request.name = "/good_direct";
+  ASSERT_TRUE(ros::service::call("/manager/unload_nodelet", unload));
+  EXPECT_TRUE(unload.response.success);
 }
 
 TEST(Params, NodeExecutableRunsTheNodelet) {
-  EXPECT_TRUE(ros::service::waitForService("/node_aligner/reset", ros::Duration(60.0)));
+  // ll3d_aligner_node (nodelet::Loader in a plain node) serves the nodelet's services and
+  // subscribes to its input: its ~reset answers as the nodelet's does.
+  ASSERT_TRUE(ros::service::waitForService("/node_aligner/reset", ros::Duration(60.0)));
+  std_srvs::Trigger reset;
+  ASSERT_TRUE(ros::service::call("/node_aligner/reset", reset));
+  EXPECT_TRUE(reset.response.success);
+  EXPECT_NE(reset.response.message.find("grid reset"), std::string::npos) << reset.response.message;
   ros::NodeHandle nh;
   ros::Publisher pub = nh.advertise<sensor_msgs::PointCloud2>("/metaspin", 1);
   const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(30.0);

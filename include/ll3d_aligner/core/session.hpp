@@ -6,6 +6,7 @@
 
 #include <cstdint>
 #include <deque>
+#include <limits>
 #include <optional>
 #include <string>
 #include <vector>
@@ -30,6 +31,9 @@ struct SweepInput {
   std::optional<Eigen::Isometry3d> odom_pose;
   /// Why the message was refused before it became points ("" = it was not).
   std::string refused;
+  /// The stamp of the newest sweep of the stream the caller dropped unprocessed before this one
+  /// (an overloaded caller), NaN = none: the stamp gap is measured from it (Tracker::noteDropped).
+  double dropped_stamp = std::numeric_limits<double>::quiet_NaN();
 };
 
 /// What became of one sweep.

@@ -150,6 +150,11 @@ class Tracker {
   /// GridParams (the loader checks them).
   void resume(VoxelGrid&& grid, const Eigen::Isometry3d& grid_from_cloud);
 
+  /// A sweep stamped `stamp` was received but dropped unprocessed by the caller (overload). A
+  /// forward stamp gap of the next sweep is measured from the newest such stamp between the last
+  /// processed one and it: the stream did not jump, the caller fell behind.
+  void noteDropped(double stamp);
+
   const VoxelGrid& grid() const { return grid_; }
   bool started() const { return started_; }
   const Eigen::Isometry3d& lastPose() const { return model_.pose(); }
@@ -201,6 +206,7 @@ class Tracker {
   // Untrusted stamps: a pending forward jump, a run of earlier stamps.
   bool jump_pending_ = false;
   double jump_stamp_ = 0.0;
+  double dropped_stamp_ = std::numeric_limits<double>::quiet_NaN();  // noteDropped
   int earlier_run_ = 0;
   double earlier_stamp_ = 0.0;
   // The odometry hint of the sweep in progress, and what its noise has been seen to be.

@@ -15,6 +15,7 @@
 #include <cstdint>
 #include <deque>
 #include <functional>
+#include <limits>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -62,7 +63,8 @@ class AlignerRos {
  private:
   void cloudCallback(const sensor_msgs::PointCloud2ConstPtr& msg);
   void workerLoop();
-  void processCloud(const sensor_msgs::PointCloud2& msg);
+  /// `dropped_stamp`: SweepInput::dropped_stamp.
+  void processCloud(const sensor_msgs::PointCloud2& msg, double dropped_stamp);
   // Waits until `available` or tf_timeout of wall time has passed; returns available().
   bool waitWall(const std::function<bool()>& available) const;
   std::optional<Eigen::Vector3d> lookupGravity(const std::string& cloud_frame,
@@ -101,6 +103,7 @@ class AlignerRos {
   std::mutex mailbox_mutex_;
   std::condition_variable mailbox_cv_;
   sensor_msgs::PointCloud2ConstPtr mailbox_;
+  double mailbox_dropped_stamp_ = std::numeric_limits<double>::quiet_NaN();  // SweepInput
   bool stop_ = false;
   std::thread worker_;
 
