@@ -35,6 +35,12 @@ class Latest {
     std::lock_guard<std::mutex> lock(mutex_);
     return count_;
   }
+  /// Polls (deadline `seconds`) until `n` messages have arrived.
+  bool waitCount(int n, double seconds) {
+    const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
+    while (ros::ok() && count() < n && ros::WallTime::now() < end) ros::WallDuration(0.01).sleep();
+    return count() >= n;
+  }
   bool waitConnected(double seconds) {
     const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
     while (ros::ok() && sub_.getNumPublishers() == 0 && ros::WallTime::now() < end) {
@@ -139,7 +145,10 @@ TEST_F(NodeletTest, TracksSyntheticDriveOnTf) {
   EXPECT_GT(last.translation().norm(), 13.0);
 
   // Debug outputs (all subscribed): pose = tf, cloud in grid, bounded path, surfels.
-  ros::WallDuration(0.5).sleep();
+  ASSERT_TRUE(pose_out.waitCount(kSweeps, 30.0)) << pose_out.count();
+  ASSERT_TRUE(cloud_out.waitCount(kSweeps, 30.0)) << cloud_out.count();
+  ASSERT_TRUE(path_out.waitCount(kSweeps, 30.0)) << path_out.count();
+  ASSERT_TRUE(surfels_out.waitCount(1, 30.0));
   ASSERT_TRUE(pose_out.get());
   EXPECT_EQ(pose_out.get()->header.frame_id, "grid");
   EXPECT_EQ(pose_out.get()->header.stamp, t0 + ros::Duration(0.1 * (kSweeps - 1)));
