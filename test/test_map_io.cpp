@@ -31,30 +31,17 @@
 #include "ll3d_aligner/core/map_io.hpp"
 #include "ll3d_aligner/core/tracker.hpp"
 #include "ll3d_aligner/sim/scene.hpp"
+#include "test_geometry.hpp"
 
 using namespace ll3d_aligner;
+using namespace ll3d_aligner::test;
 
 namespace {
 
-constexpr double kDeg = M_PI / 180.0;
 using Clock = std::chrono::steady_clock;
 
 double msSince(Clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
-}
-
-// The drive of test_tracker: 1 m per sweep down the structured street, slowly yawing, tilted.
-Eigen::Isometry3d drivePose(int k) {
-  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
-  T.translation() = Eigen::Vector3d(-20.0 + 1.0 * k, 0.02 * k * k * 0.1, 1.8);
-  T.linear() = (Eigen::AngleAxisd(0.004 * k, Eigen::Vector3d::UnitZ()) *
-                Eigen::AngleAxisd(0.5 * kDeg, Eigen::Vector3d::UnitX()))
-                   .toRotationMatrix();
-  return T;
-}
-
-Eigen::Vector3d upInCloud(const Eigen::Isometry3d& world_from_cloud) {
-  return world_from_cloud.linear().transpose() * Eigen::Vector3d::UnitZ();
 }
 
 // Every stored float of both grids, bit for bit, in storage order (the order coarsened() sums).
@@ -190,8 +177,9 @@ class MapIo : public ::testing::Test {
     const sim::LidarModel lidar;
     tracker_ = new Tracker(GridParams(), AlignerParams(), TrackerParams());
     for (int k = 0; k <= kSweeps; ++k) {
-      sweeps_.push_back(sim::sweepPoints(sim::simulateSweep(scene, drivePose(k), lidar, 10 + k)));
-      truth_.push_back(drivePose(k));
+      sweeps_.push_back(
+          sim::sweepPoints(sim::simulateSweep(scene, streetDrivePose(k), lidar, 10 + k)));
+      truth_.push_back(streetDrivePose(k));
     }
     for (int k = 0; k < kSweeps; ++k) tracker_->process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
     info_.frame_id = "grid";

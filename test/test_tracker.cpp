@@ -10,27 +10,12 @@
 #include "ll3d_aligner/core/motion_model.hpp"
 #include "ll3d_aligner/core/tracker.hpp"
 #include "ll3d_aligner/sim/scene.hpp"
+#include "test_geometry.hpp"
 
 using namespace ll3d_aligner;
+using namespace ll3d_aligner::test;
 
 namespace {
-
-constexpr double kDeg = M_PI / 180.0;
-
-// Sensor pose k of a drive down the structured street: 1 m per sweep (10 m/s at 10 Hz), a slow
-// yaw, slightly tilted (as if the road had a cross-slope).
-Eigen::Isometry3d drivePose(int k) {
-  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
-  T.translation() = Eigen::Vector3d(-20.0 + 1.0 * k, 0.02 * k * k * 0.1, 1.8);
-  T.linear() = (Eigen::AngleAxisd(0.004 * k, Eigen::Vector3d::UnitZ()) *
-                Eigen::AngleAxisd(0.5 * kDeg, Eigen::Vector3d::UnitX()))
-                   .toRotationMatrix();
-  return T;
-}
-
-Eigen::Vector3d upInCloud(const Eigen::Isometry3d& world_from_cloud) {
-  return world_from_cloud.linear().transpose() * Eigen::Vector3d::UnitZ();
-}
 
 double rotationError(const Eigen::Isometry3d& a, const Eigen::Isometry3d& b) {
   return Eigen::AngleAxisd(a.linear() * b.linear().transpose()).angle();
@@ -62,7 +47,7 @@ class Drive : public ::testing::Test {
   void SetUp() override {
     scene_ = sim::makeStructuredScene(1);
     for (int k = 0; k < 12; ++k) {
-      truth_.push_back(drivePose(k));
+      truth_.push_back(streetDrivePose(k));
       sweeps_.push_back(
           sim::sweepPoints(sim::simulateSweep(scene_, truth_.back(), lidar_, 10 + k)));
     }

@@ -10,6 +10,7 @@
 #include <string>
 
 #include <diagnostic_msgs/DiagnosticArray.h>
+#include <geometry_msgs/TransformStamped.h>
 #include <ros/ros.h>
 #include <tf2_msgs/TFMessage.h>
 #include <tf2_ros/buffer.h>
@@ -22,6 +23,18 @@
 
 namespace ll3d_aligner {
 namespace test {
+
+/// `parent → child` = T at `stamp`, as a tf message.
+inline geometry_msgs::TransformStamped stampedTf(const Eigen::Isometry3d& T,
+                                                 const std::string& parent,
+                                                 const std::string& child, const ros::Time& stamp) {
+  geometry_msgs::TransformStamped t;
+  t.header.stamp = stamp;
+  t.header.frame_id = parent;
+  t.child_frame_id = child;
+  t.transform = toTransformMsg(T);
+  return t;
+}
 
 /// A lighter HDL-64E (half the azimuth resolution, ~60k points) over the structured scene.
 class Drive {

@@ -30,16 +30,6 @@ using namespace ll3d_aligner::test;
 
 namespace {
 
-geometry_msgs::TransformStamped stampedTf(const Eigen::Isometry3d& T, const std::string& parent,
-                                          const std::string& child, const ros::Time& stamp) {
-  geometry_msgs::TransformStamped t;
-  t.header.stamp = stamp;
-  t.header.frame_id = parent;
-  t.child_frame_id = child;
-  t.transform = toTransformMsg(T);
-  return t;
-}
-
 // Every transform with parent "grid" seen on /tf, by (child, stamp).
 class GridTfRecorder {
  public:

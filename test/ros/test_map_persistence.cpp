@@ -74,16 +74,6 @@ std::vector<std::string> filesStartingWith(const std::string& dir, const std::st
   return out;
 }
 
-geometry_msgs::TransformStamped stampedTf(const Eigen::Isometry3d& T, const std::string& parent,
-                                          const std::string& child, const ros::Time& stamp) {
-  geometry_msgs::TransformStamped t;
-  t.header.stamp = stamp;
-  t.header.frame_id = parent;
-  t.child_frame_id = child;
-  t.transform = toTransformMsg(T);
-  return t;
-}
-
 bool loadNodelet(ros::NodeHandle& nh, const std::string& manager, const std::string& name) {
   ros::ServiceClient load = nh.serviceClient<nodelet::NodeletLoad>(manager + "/load_nodelet");
   if (!load.waitForExistence(ros::Duration(30.0))) return false;

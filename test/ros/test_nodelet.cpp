@@ -61,16 +61,6 @@ class Latest {
   int count_ = 0;
 };
 
-geometry_msgs::TransformStamped stampedTf(const Eigen::Isometry3d& T, const std::string& parent,
-                                          const std::string& child, const ros::Time& stamp) {
-  geometry_msgs::TransformStamped t;
-  t.header.stamp = stamp;
-  t.header.frame_id = parent;
-  t.child_frame_id = child;
-  t.transform = toTransformMsg(T);
-  return t;
-}
-
 class NodeletTest : public ::testing::Test {
  protected:
   NodeletTest() : listener_(buffer_), diag_(nh_) {
