@@ -50,7 +50,10 @@ class StructuredScene : public ::testing::Test {
     sim::LidarModel m;
     m.range_noise = 0.01;
     points_ = sim::sweepPoints(sim::simulateSweep(scene_, truth_, m, 1));
-    grid_.insert(points_, truth_);
+    // The map from another sweep (1.5 m back, yawed 1°, its own noise): the sweep aligned is not
+    // the map's own points.
+    const Eigen::Isometry3d map_pose = pose(-1.5, 0.2, 1.8, 0.0, 0.0, 1.0 * kDeg);
+    grid_.insert(sim::sweepPoints(sim::simulateSweep(scene_, map_pose, m, 2)), map_pose);
   }
   sim::Scene scene_;
   Eigen::Isometry3d truth_;
@@ -80,10 +83,12 @@ TEST_F(StructuredScene, AlignsPerturbedSweepBack) {
     std::printf("iterations %d converged %d dt %.4f m dr %.4f deg\n", r.iterations, r.converged,
                 (r.grid_from_cloud.translation() - truth_.translation()).norm(),
                 rotationErrorDeg(r.grid_from_cloud, truth_));
-    EXPECT_LT((r.grid_from_cloud.translation() - truth_.translation()).norm(), 0.01);
-    EXPECT_LT(rotationErrorDeg(r.grid_from_cloud, truth_), 0.05);
+    // Measured: 2.5-3.8 mm, 0.022-0.025°, |I|/N 0.799 (a fifth of the sweep sees what the map's
+    // sweep did not).
+    EXPECT_LT((r.grid_from_cloud.translation() - truth_.translation()).norm(), 0.006);
+    EXPECT_LT(rotationErrorDeg(r.grid_from_cloud, truth_), 0.04);
     EXPECT_TRUE(r.converged);
-    EXPECT_GT(r.inlier_fraction, 0.8);
+    EXPECT_GT(r.inlier_fraction, 0.75) << r.inlier_fraction;
     EXPECT_FALSE(r.regularized);
     EXPECT_EQ(r.num_points, static_cast<std::size_t>(p.max_alignment_points));
     EXPECT_EQ(static_cast<int>(r.iteration_costs.size()), r.iterations);
