@@ -378,6 +378,28 @@ TEST_F(Drive, GapOfDroppedSweepsIsPredictedOver) {
   EXPECT_EQ(u.resets(), 0u);
 }
 
+// A sensor mounted upside down (its z along the world's −z, u ≈ −ẑ): the grid still starts
+// level (levellingRotation's antiparallel case) and the drive is tracked.
+TEST_F(Drive, UpsideDownSensorTracksLevel) {
+  Tracker tracker{GridParams(), AlignerParams(), TrackerParams()};
+  const Eigen::Isometry3d flip(Eigen::AngleAxisd(M_PI, Eigen::Vector3d::UnitX()));
+  std::vector<Eigen::Isometry3d> truth;
+  for (int k = 0; k < 6; ++k) truth.push_back(streetDrivePose(k) * flip);
+  ASSERT_LT(upInCloud(truth[0]).z(), -0.99);
+  Eigen::Isometry3d G = Eigen::Isometry3d::Identity();
+  G.linear() = levellingRotation(upInCloud(truth[0])).toRotationMatrix();
+  G = G * truth[0].inverse();
+  for (std::size_t k = 0; k < truth.size(); ++k) {
+    const SweepResult r = tracker.process(sweepAt(truth[k], 40 + static_cast<std::uint32_t>(k)),
+                                          0.1 * k, upInCloud(truth[k]));
+    ASSERT_EQ(r.status, k == 0 ? SweepResult::Status::kStarted : SweepResult::Status::kAligned)
+        << k << ": " << r.message;
+    EXPECT_TRUE(within3cmAnd0p1Deg(r.grid_from_cloud, G * truth[k])) << k;
+    // The grid's z is up: the cloud's up maps to +z.
+    EXPECT_GT((r.grid_from_cloud.linear() * upInCloud(truth[k])).z(), std::cos(0.05 * kDeg)) << k;
+  }
+}
+
 // A gravity reference flipped upside down (a wrong tf) is refused and the sweep aligned without
 // it; the tilt stays right.
 TEST_F(Drive, FlippedGravityIsRefused) {

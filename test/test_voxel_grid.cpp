@@ -108,6 +108,52 @@ TEST(VoxelGrid, SurfelIsLeastSquaresPlane) {
   EXPECT_NEAR(n.norm(), 1.0, 1e-6);
 }
 
+// surfel_refresh_fraction f: the plane is refitted once the points added since the last fit reach
+// f of the voxel's weight, and then from all its moments; f = 0 refits at every insert.
+TEST(VoxelGrid, SurfelRefreshFractionDelaysTheRefit) {
+  const Eigen::Vector3d lo(0.0, 0.0, 0.0), c(0.25, 0.25, 0.25), at(0.25, 0.25, 0.25);
+  const Eigen::Vector3d n1 = Eigen::Vector3d(0.1, 0.0, 1.0).normalized();
+  const Eigen::Vector3d n2 = Eigen::Vector3d(0.0, 0.6, 1.0).normalized();
+  std::mt19937 rng(5);
+  const PointVector first = planarPointsInVoxel(rng, lo, 0.5, c, n1, 40, 0.002);
+  const PointVector more = planarPointsInVoxel(rng, lo, 0.5, c, n2, 8, 0.002);
+  const PointVector again = planarPointsInVoxel(rng, lo, 0.5, c, n2, 8, 0.002);
+  for (const double f : {0.25, 0.0}) {
+    GridParams gp;
+    gp.max_points_per_voxel = 1000;
+    gp.surfel_refresh_fraction = f;
+    VoxelGrid grid(gp);
+    grid.insert(first, Eigen::Isometry3d::Identity());
+    const auto p0 = grid.surfelPlaneAt(at);
+    ASSERT_TRUE(p0.has_value());
+    EXPECT_GT(std::abs(p0->head<3>().dot(n1)), 0.999);
+    // 8 new points of 48: below a quarter, the plane stays as it was (f = 0.25); refitted (f = 0).
+    grid.insert(more, Eigen::Isometry3d::Identity());
+    EXPECT_DOUBLE_EQ(grid.moments(grid.keyOf(at))->count, 48.0);
+    const auto p1 = grid.surfelPlaneAt(at);
+    ASSERT_TRUE(p1.has_value());
+    if (f > 0.0) {
+      EXPECT_EQ(p1->matrix(), p0->matrix()) << "refitted below the fraction";
+    } else {
+      EXPECT_NE(p1->matrix(), p0->matrix()) << "f = 0 did not refit";
+    }
+    // 16 new points of 56: past a quarter, refitted from all 56 points.
+    grid.insert(again, Eigen::Isometry3d::Identity());
+    const auto p2 = grid.surfelPlaneAt(at);
+    ASSERT_TRUE(p2.has_value());
+    EXPECT_NE(p2->matrix(), p0->matrix());
+    VoxelGrid all(gp);
+    PointVector every = first;
+    every.insert(every.end(), more.begin(), more.end());
+    every.insert(every.end(), again.begin(), again.end());
+    all.insert(every, Eigen::Isometry3d::Identity());
+    const auto pa = all.surfelPlaneAt(at);
+    ASSERT_TRUE(pa.has_value());
+    EXPECT_GT(std::abs(p2->head<3>().dot(pa->head<3>())), 1.0 - 1e-6) << f;
+    EXPECT_NEAR(std::abs(p2->w()), std::abs(pa->w()), 1e-5) << f;
+  }
+}
+
 TEST(VoxelGrid, Theorem1DistanceToSurfelBoundedByDiagonal) {
   GridParams gp;
   gp.confirm_sweeps = 0;  // every voxel of one insert holds its surfel at once
