@@ -13,6 +13,7 @@
 #include <string>
 #include <vector>
 
+#include "ll3d_aligner/core/deskew.hpp"
 #include "ll3d_aligner/core/params.hpp"
 #include "ll3d_aligner/core/tracker.hpp"
 #include "ll3d_aligner/io/kitti_bin.hpp"
@@ -275,6 +276,32 @@ void runMicro(const std::vector<PointVector>& kitti, const Config& cfg) {
       "point, min %.2f; surfel refresh median %.3f ms, min %.3f (%zu voxels)\n",
       kitti.back().size(), percentile(ins, 0.5), percentile(ins, 0.0), percentile(refr, 0.5),
       percentile(refr, 0.0), refreshed);
+
+  // Deskew (issue 13's budget: 1 ms a 120k-point sweep, one thread): a KITTI sweep with times
+  // from its azimuths, moved under a 10 m/s, 0.3 rad/s twist, binned (default) and exact. One
+  // round = one pass over the points (what each re-deskew costs); a fresh copy each round (the
+  // copy is not timed).
+  std::vector<float> times;
+  timesFromAzimuth(kitti.back(), 0.1, SpinDirection::kClockwise, &times);
+  Vector6d twist;
+  twist << 0.0, 0.0, 0.3, 10.0, 0.0, 0.0;
+  for (const bool exact : {false, true}) {
+    DeskewOptions opt;
+    if (exact) opt.time_quantum = 0.0;
+    std::vector<double> ms;
+    DeskewStats st;
+    for (int round = 0; round < 31; ++round) {
+      PointVector pts = kitti.back();
+      const auto t0 = Clock::now();
+      deskew(&pts, times, twist, opt, &st);
+      ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
+    }
+    std::printf(
+        "deskew micro (KITTI, %zu points, %s, 31 rounds): median %.3f ms, min %.3f ms (%zu "
+        "transforms)\n",
+        kitti.back().size(), exact ? "exact per time" : "50 us bins", percentile(ms, 0.5),
+        percentile(ms, 0.0), st.transforms);
+  }
 }
 
 double rssMiB() {
