@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <string>
 
+#include "../test/ros/cloud_builder.hpp"
 #include "fuzz_targets.hpp"
 
 using namespace ll3d_aligner;
@@ -16,59 +17,10 @@ using sensor_msgs::PointField;
 
 namespace {
 
-sensor_msgs::PointField field(const std::string& name, std::uint32_t offset, std::uint8_t type) {
-  sensor_msgs::PointField f;
-  f.name = name;
-  f.offset = offset;
-  f.datatype = type;
-  f.count = 1;
-  return f;
-}
-
-template <typename T>
-void put(sensor_msgs::PointCloud2* msg, std::size_t pos, T v) {
-  std::memcpy(msg->data.data() + pos, &v, sizeof(T));
-}
-
-// A driver-like layout: x y z intensity ring time (FLOAT32) in 32 bytes, or z intensity x y ring
-// time with FLOAT64 coordinates in 48 bytes; `pad` bytes at the end of each row.
+// The tests' driver layout (test/ros/cloud_builder.hpp), `width` points a row.
 sensor_msgs::PointCloud2 driverCloud(const PointVector& pts, std::uint32_t width, bool f64,
                                      std::uint32_t pad) {
-  sensor_msgs::PointCloud2 msg;
-  msg.width = width;
-  msg.height = static_cast<std::uint32_t>(pts.size() / width);
-  if (f64) {
-    msg.fields = {field("z", 0, PointField::FLOAT64),    field("intensity", 8, PointField::FLOAT32),
-                  field("x", 16, PointField::FLOAT64),   field("y", 24, PointField::FLOAT64),
-                  field("ring", 32, PointField::UINT16), field("time", 36, PointField::FLOAT32)};
-    msg.point_step = 48;
-  } else {
-    msg.fields = {
-        field("x", 0, PointField::FLOAT32),    field("y", 4, PointField::FLOAT32),
-        field("z", 8, PointField::FLOAT32),    field("intensity", 16, PointField::FLOAT32),
-        field("ring", 20, PointField::UINT16), field("time", 24, PointField::FLOAT32)};
-    msg.point_step = 32;
-  }
-  msg.row_step = width * msg.point_step + pad;
-  msg.data.assign(static_cast<std::size_t>(msg.row_step) * msg.height, 0);
-  for (std::uint32_t r = 0; r < msg.height; ++r) {
-    for (std::uint32_t c = 0; c < width; ++c) {
-      const Eigen::Vector3f& p = pts[r * width + c];
-      const std::size_t b = static_cast<std::size_t>(r) * msg.row_step + c * msg.point_step;
-      if (f64) {
-        put<double>(&msg, b + 0, p.z());
-        put<double>(&msg, b + 16, p.x());
-        put<double>(&msg, b + 24, p.y());
-        put<std::uint16_t>(&msg, b + 32, static_cast<std::uint16_t>(r));
-      } else {
-        put<float>(&msg, b + 0, p.x());
-        put<float>(&msg, b + 4, p.y());
-        put<float>(&msg, b + 8, p.z());
-        put<std::uint16_t>(&msg, b + 20, static_cast<std::uint16_t>(r));
-      }
-    }
-  }
-  return msg;
+  return test::makeCloud(pts, width, static_cast<std::uint32_t>(pts.size() / width), f64, pad);
 }
 
 void write(const std::string& path, const Output& out) {

@@ -7,26 +7,18 @@
 #include <cstring>
 #include <vector>
 
+#include "ll3d_aligner/ros/conversions.hpp"
 #include "ll3d_aligner/sim/scene.hpp"
 
 namespace ll3d_aligner {
 namespace tools {
 
-inline sensor_msgs::PointField field(const char* name, std::uint32_t offset, std::uint8_t type) {
-  sensor_msgs::PointField f;
-  f.name = name;
-  f.offset = offset;
-  f.datatype = type;
-  f.count = 1;
-  return f;
-}
-
 /// x y z intensity (float32), ring (uint16), time (float32): 24 bytes a point.
 inline void simCloud(const std::vector<sim::SimPoint>& pts, sensor_msgs::PointCloud2* msg) {
   using PF = sensor_msgs::PointField;
-  msg->fields = {field("x", 0, PF::FLOAT32),    field("y", 4, PF::FLOAT32),
-                 field("z", 8, PF::FLOAT32),    field("intensity", 12, PF::FLOAT32),
-                 field("ring", 16, PF::UINT16), field("time", 20, PF::FLOAT32)};
+  msg->fields = {pointField("x", 0, PF::FLOAT32),    pointField("y", 4, PF::FLOAT32),
+                 pointField("z", 8, PF::FLOAT32),    pointField("intensity", 12, PF::FLOAT32),
+                 pointField("ring", 16, PF::UINT16), pointField("time", 20, PF::FLOAT32)};
   msg->height = 1;
   msg->width = static_cast<std::uint32_t>(pts.size());
   msg->point_step = 24;
@@ -48,8 +40,8 @@ inline void simCloud(const std::vector<sim::SimPoint>& pts, sensor_msgs::PointCl
 inline void xyziCloud(const PointVector& xyz, const std::vector<float>& intensity,
                       sensor_msgs::PointCloud2* msg) {
   using PF = sensor_msgs::PointField;
-  msg->fields = {field("x", 0, PF::FLOAT32), field("y", 4, PF::FLOAT32), field("z", 8, PF::FLOAT32),
-                 field("intensity", 12, PF::FLOAT32)};
+  msg->fields = {pointField("x", 0, PF::FLOAT32), pointField("y", 4, PF::FLOAT32),
+                 pointField("z", 8, PF::FLOAT32), pointField("intensity", 12, PF::FLOAT32)};
   msg->height = 1;
   msg->width = static_cast<std::uint32_t>(xyz.size());
   msg->point_step = 16;

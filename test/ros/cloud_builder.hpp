@@ -10,19 +10,10 @@
 #include <sensor_msgs/PointField.h>
 
 #include "ll3d_aligner/core/types.hpp"
+#include "ll3d_aligner/ros/conversions.hpp"
 
 namespace ll3d_aligner {
 namespace test {
-
-inline sensor_msgs::PointField field(const std::string& name, std::uint32_t offset,
-                                     std::uint8_t datatype, std::uint32_t count = 1) {
-  sensor_msgs::PointField f;
-  f.name = name;
-  f.offset = offset;
-  f.datatype = datatype;
-  f.count = count;
-  return f;
-}
 
 template <typename T>
 void put(sensor_msgs::PointCloud2* msg, std::size_t pos, T value) {
@@ -45,15 +36,18 @@ inline sensor_msgs::PointCloud2 makeCloud(const PointVector& points, std::uint32
   using sensor_msgs::PointField;
   if (float64) {
     // z first, then x, y: the reader must follow the offsets, not the field order.
-    msg.fields = {field("z", 0, PointField::FLOAT64),    field("intensity", 8, PointField::FLOAT32),
-                  field("x", 16, PointField::FLOAT64),   field("y", 24, PointField::FLOAT64),
-                  field("ring", 32, PointField::UINT16), field("time", 36, PointField::FLOAT32)};
+    msg.fields = {
+        pointField("z", 0, PointField::FLOAT64),    pointField("intensity", 8, PointField::FLOAT32),
+        pointField("x", 16, PointField::FLOAT64),   pointField("y", 24, PointField::FLOAT64),
+        pointField("ring", 32, PointField::UINT16), pointField("time", 36, PointField::FLOAT32)};
     msg.point_step = 48;
   } else {
-    msg.fields = {
-        field("x", 0, PointField::FLOAT32),    field("y", 4, PointField::FLOAT32),
-        field("z", 8, PointField::FLOAT32),    field("intensity", 16, PointField::FLOAT32),
-        field("ring", 20, PointField::UINT16), field("time", 24, PointField::FLOAT32)};
+    msg.fields = {pointField("x", 0, PointField::FLOAT32),
+                  pointField("y", 4, PointField::FLOAT32),
+                  pointField("z", 8, PointField::FLOAT32),
+                  pointField("intensity", 16, PointField::FLOAT32),
+                  pointField("ring", 20, PointField::UINT16),
+                  pointField("time", 24, PointField::FLOAT32)};
     msg.point_step = 32;
   }
   msg.row_step = width * msg.point_step + row_padding;

@@ -11,7 +11,6 @@
 #include "ll3d_aligner/ros/conversions.hpp"
 
 using namespace ll3d_aligner;
-using ll3d_aligner::test::field;
 using ll3d_aligner::test::makeCloud;
 using sensor_msgs::PointField;
 
@@ -121,7 +120,7 @@ TEST(HostileCloud, WidthTimesHeightHuge) {
   msg.width = 0xFFFFFFFFu;
   msg.height = 0xFFFFFFFFu;
   msg.point_step = 1;
-  msg.fields = {field("x", 0, PointField::FLOAT32)};  // would be beyond point_step anyway
+  msg.fields = {pointField("x", 0, PointField::FLOAT32)};  // would be beyond point_step anyway
   PointVector out;
   EXPECT_NE(readPointCloud2(msg, &out, nullptr), "");
   EXPECT_TRUE(out.empty());
@@ -223,8 +222,8 @@ TEST(HostileCloud, RandomLayoutsNeverCrash) {
           pick(3) == 0
               ? static_cast<std::uint8_t>(pick(9))
               : static_cast<std::uint8_t>(pick(1) ? PointField::FLOAT32 : PointField::FLOAT64);
-      msg.fields.push_back(
-          field(name, pick(5) == 0 ? pick(0xFFFFFFFFu) : pick(40), dt, pick(8) == 0 ? pick(3) : 1));
+      msg.fields.push_back(pointField(name, pick(5) == 0 ? pick(0xFFFFFFFFu) : pick(40), dt,
+                                      pick(8) == 0 ? pick(3) : 1));
     }
     msg.data.resize(pick(2000));
     for (auto& b : msg.data) b = static_cast<std::uint8_t>(pick(255));

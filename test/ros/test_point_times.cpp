@@ -18,7 +18,6 @@
 #include "ll3d_aligner/ros/conversions.hpp"
 
 using namespace ll3d_aligner;
-using ll3d_aligner::test::field;
 using ll3d_aligner::test::put;
 using sensor_msgs::PointField;
 
@@ -38,53 +37,60 @@ struct Layout {
 // velodyne_pointcloud's PointcloudXYZIRT / OrganizedCloudXYZIRT: PointCloud2Modifier packs the
 // fields (x y z intensity FLOAT32, ring UINT16, time FLOAT32): 22 bytes.
 Layout velodyne22() {
-  return {{field("x", 0, PointField::FLOAT32), field("y", 4, PointField::FLOAT32),
-           field("z", 8, PointField::FLOAT32), field("intensity", 12, PointField::FLOAT32),
-           field("ring", 16, PointField::UINT16), field("time", 18, PointField::FLOAT32)},
-          22};
+  return {
+      {pointField("x", 0, PointField::FLOAT32), pointField("y", 4, PointField::FLOAT32),
+       pointField("z", 8, PointField::FLOAT32), pointField("intensity", 12, PointField::FLOAT32),
+       pointField("ring", 16, PointField::UINT16), pointField("time", 18, PointField::FLOAT32)},
+      22};
 }
 // A PCL velodyne PointXYZIRT (PCL_ADD_POINT4D, intensity, ring, time; EIGEN_ALIGN16) through
 // pcl::toROSMsg (LIO-SAM's and older velodyne_pointcloud's): 32 bytes.
 Layout velodyne32() {
-  return {{field("x", 0, PointField::FLOAT32), field("y", 4, PointField::FLOAT32),
-           field("z", 8, PointField::FLOAT32), field("intensity", 16, PointField::FLOAT32),
-           field("ring", 20, PointField::UINT16), field("time", 24, PointField::FLOAT32)},
-          32};
+  return {
+      {pointField("x", 0, PointField::FLOAT32), pointField("y", 4, PointField::FLOAT32),
+       pointField("z", 8, PointField::FLOAT32), pointField("intensity", 16, PointField::FLOAT32),
+       pointField("ring", 20, PointField::UINT16), pointField("time", 24, PointField::FLOAT32)},
+      32};
 }
 // ouster_ros::Point (the "original" point type) through pcl::toROSMsg: 48 bytes.
 Layout ouster48() {
-  return {{field("x", 0, PointField::FLOAT32), field("y", 4, PointField::FLOAT32),
-           field("z", 8, PointField::FLOAT32), field("intensity", 16, PointField::FLOAT32),
-           field("t", 20, PointField::UINT32), field("reflectivity", 24, PointField::UINT16),
-           field("ring", 26, PointField::UINT16), field("ambient", 28, PointField::UINT16),
-           field("range", 32, PointField::UINT32)},
-          48};
+  return {
+      {pointField("x", 0, PointField::FLOAT32), pointField("y", 4, PointField::FLOAT32),
+       pointField("z", 8, PointField::FLOAT32), pointField("intensity", 16, PointField::FLOAT32),
+       pointField("t", 20, PointField::UINT32), pointField("reflectivity", 24, PointField::UINT16),
+       pointField("ring", 26, PointField::UINT16), pointField("ambient", 28, PointField::UINT16),
+       pointField("range", 32, PointField::UINT32)},
+      48};
 }
 // HesaiLidar_ROS_2.0 and rslidar_sdk (XYZIRT) build the message with addPointField, packed:
 // x y z intensity FLOAT32, ring UINT16, timestamp FLOAT64: 26 bytes.
 Layout hesai26() {
-  return {{field("x", 0, PointField::FLOAT32), field("y", 4, PointField::FLOAT32),
-           field("z", 8, PointField::FLOAT32), field("intensity", 12, PointField::FLOAT32),
-           field("ring", 16, PointField::UINT16), field("timestamp", 18, PointField::FLOAT64)},
-          26};
+  return {
+      {pointField("x", 0, PointField::FLOAT32), pointField("y", 4, PointField::FLOAT32),
+       pointField("z", 8, PointField::FLOAT32), pointField("intensity", 12, PointField::FLOAT32),
+       pointField("ring", 16, PointField::UINT16),
+       pointField("timestamp", 18, PointField::FLOAT64)},
+      26};
 }
 // livox_ros_driver2: LivoxPointXyzrtlt, #pragma pack(1): x y z intensity FLOAT32, tag line
 // UINT8, timestamp FLOAT64 (absolute nanoseconds): 26 bytes.
 Layout livox2() {
-  return {{field("x", 0, PointField::FLOAT32), field("y", 4, PointField::FLOAT32),
-           field("z", 8, PointField::FLOAT32), field("intensity", 12, PointField::FLOAT32),
-           field("tag", 16, PointField::UINT8), field("line", 17, PointField::UINT8),
-           field("timestamp", 18, PointField::FLOAT64)},
-          26};
+  return {
+      {pointField("x", 0, PointField::FLOAT32), pointField("y", 4, PointField::FLOAT32),
+       pointField("z", 8, PointField::FLOAT32), pointField("intensity", 12, PointField::FLOAT32),
+       pointField("tag", 16, PointField::UINT8), pointField("line", 17, PointField::UINT8),
+       pointField("timestamp", 18, PointField::FLOAT64)},
+      26};
 }
 // A Livox CustomMsg converted to PointCloud2 (the livox_ros_driver pull request #60 layout):
 // x y z intensity FLOAT32, tag line UINT8, offset_time UINT32 (ns after the timebase): 22 bytes.
 Layout livoxCustom() {
-  return {{field("x", 0, PointField::FLOAT32), field("y", 4, PointField::FLOAT32),
-           field("z", 8, PointField::FLOAT32), field("intensity", 12, PointField::FLOAT32),
-           field("tag", 16, PointField::UINT8), field("line", 17, PointField::UINT8),
-           field("offset_time", 18, PointField::UINT32)},
-          22};
+  return {
+      {pointField("x", 0, PointField::FLOAT32), pointField("y", 4, PointField::FLOAT32),
+       pointField("z", 8, PointField::FLOAT32), pointField("intensity", 12, PointField::FLOAT32),
+       pointField("tag", 16, PointField::UINT8), pointField("line", 17, PointField::UINT8),
+       pointField("offset_time", 18, PointField::UINT32)},
+      22};
 }
 
 std::uint32_t offsetOf(const Layout& l, const std::string& name) {
@@ -556,7 +562,7 @@ TEST(PointTimes, NoTimeFieldIsNotAnError) {
 TEST(PointTimes, FieldChoice) {
   // `t` before `time`: an Ouster-like cloud that also carries a float time.
   Layout l = ouster48();
-  l.fields.push_back(field("time", 36, PointField::FLOAT32));
+  l.fields.push_back(pointField("time", 36, PointField::FLOAT32));
   const sensor_msgs::PointCloud2 msg =
       build(l, 4, 1, [&](sensor_msgs::PointCloud2* m, std::size_t i, std::size_t b) {
         putXyz(m, b, pointOf(i));
@@ -584,7 +590,7 @@ TEST(PointTimes, FieldChoice) {
   expectRefused(msg, o, "missing");
   // A valid `t` does not excuse a `time` of another datatype.
   Layout bad = ouster48();
-  bad.fields.push_back(field("time", 36, PointField::UINT16));
+  bad.fields.push_back(pointField("time", 36, PointField::UINT16));
   expectRefused(build(bad, 2, 1, [](sensor_msgs::PointCloud2*, std::size_t, std::size_t) {}),
                 PointTimeOptions(), "time field 'time' has datatype 4 (UINT16)");
 }
@@ -792,21 +798,21 @@ TEST(PointTimes, RandomLayoutsNeverCrash) {
     if (plausible) {
       msg.point_step = 16 + rng() % 24;
       msg.row_step = msg.width * msg.point_step + rng() % 5;
-      msg.fields.push_back(field("x", 0, PointField::FLOAT32));
-      msg.fields.push_back(field("y", 4, PointField::FLOAT32));
-      msg.fields.push_back(field("z", 8, PointField::FLOAT32));
-      if (rng() % 4 != 0) msg.fields.push_back(field("time", 12, PointField::FLOAT32));
+      msg.fields.push_back(pointField("x", 0, PointField::FLOAT32));
+      msg.fields.push_back(pointField("y", 4, PointField::FLOAT32));
+      msg.fields.push_back(pointField("z", 8, PointField::FLOAT32));
+      if (rng() % 4 != 0) msg.fields.push_back(pointField("time", 12, PointField::FLOAT32));
     }
     const int n_fields = rng() % (plausible ? 3 : 7);
     for (int f = 0; f < n_fields; ++f) {
       const std::uint8_t dt = static_cast<std::uint8_t>(rng() % 10);
       const std::uint32_t off = rng() % 8 == 0 ? 0xFFFFFFF0u + rng() % 16 : rng() % 40;
-      msg.fields.push_back(field(names[rng() % 8], off, dt, rng() % 6 == 0 ? 2 : 1));
+      msg.fields.push_back(pointField(names[rng() % 8], off, dt, rng() % 6 == 0 ? 2 : 1));
     }
     if (!plausible && rng() % 2) {  // valid xyz, after the random fields
-      msg.fields.push_back(field("x", 0, PointField::FLOAT32));
-      msg.fields.push_back(field("y", 4, PointField::FLOAT32));
-      msg.fields.push_back(field("z", 8, PointField::FLOAT32));
+      msg.fields.push_back(pointField("x", 0, PointField::FLOAT32));
+      msg.fields.push_back(pointField("y", 4, PointField::FLOAT32));
+      msg.fields.push_back(pointField("z", 8, PointField::FLOAT32));
     }
     const std::uint64_t size = static_cast<std::uint64_t>(msg.row_step) * msg.height;
     if (size > (1u << 16)) {

@@ -117,6 +117,18 @@ std::string describe(const PointTimeInfo& info);
 std::string readPointTimes(const sensor_msgs::PointCloud2& msg, const PointTimeOptions& options,
                            std::vector<float>* times, PointTimeInfo* info);
 
+/// A PointCloud2 field description (for code that builds clouds of a given layout: the tools,
+/// tests, fuzz seeds).
+inline sensor_msgs::PointField pointField(const std::string& name, std::uint32_t offset,
+                                          std::uint8_t datatype, std::uint32_t count = 1) {
+  sensor_msgs::PointField f;
+  f.name = name;
+  f.offset = offset;
+  f.datatype = datatype;
+  f.count = count;
+  return f;
+}
+
 /// Writes `points` transformed by `transform` as a dense x/y/z FLOAT32 cloud (height 1).
 void writePointCloud2(const PointVector& points, const Eigen::Isometry3d& transform,
                       const std_msgs::Header& header, sensor_msgs::PointCloud2* msg);
