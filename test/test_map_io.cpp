@@ -40,6 +40,17 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 
+// Bytes this process has read through read(2) and the like so far (/proc/self/io "rchar");
+// -1 where the kernel does not say.
+long long bytesRead() {
+  std::ifstream io("/proc/self/io");
+  std::string key;
+  long long v = -1;
+  while (io >> key >> v)
+    if (key == "rchar:") return v;
+  return -1;
+}
+
 double msSince(Clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
 }
@@ -485,11 +496,13 @@ TEST_F(MapIo, HugeCountsAreRefusedBeforeAnyAllocation) {
     ASSERT_EQ(ftruncate(fd, off_t(64) << 30), 0);
     close(fd);
   }
-  const auto t0 = Clock::now();
+  const long long read_before = bytesRead();
+  ASSERT_GE(read_before, 0) << "/proc/self/io has no rchar";
   const MapStatus st = loadMap(path, GridParams(), &target, &info);
+  const long long read = bytesRead() - read_before;
   EXPECT_FALSE(st.ok);
   EXPECT_NE(st.message.find("more than the largest map"), std::string::npos) << st.message;
-  EXPECT_LT(msSince(t0), 100.0);
+  EXPECT_LT(read, 1 << 20) << "bytes read by the refused load";  // unread: its header at most
   EXPECT_EQ(fingerprint(target), before);
 }
 
@@ -671,9 +684,12 @@ TEST_F(MapIo, SigkillDuringSavesLeavesAnIntactMap) {
 
   std::mt19937 rng(17);
   int mid_save = 0;
-  const int kKills = 12;
+  // At least 12 kills, and on until two of them landed inside a save (the writer spends most of
+  // its time saving; a slow machine only changes how many kills that takes, up to kMaxKills).
+  const int kKills = 12, kMaxKills = 200;
   std::vector<std::string> children;  // "<pid>-" of every killed writer
-  for (int k = 0; k < kKills; ++k) {
+  int kills = 0;
+  for (int k = 0; k < kMaxKills && (k < kKills || mid_save < 2); ++k, ++kills) {
     const pid_t pid = fork();
     ASSERT_GE(pid, 0);
     children.push_back(std::to_string(pid) + "-");
@@ -709,8 +725,8 @@ TEST_F(MapIo, SigkillDuringSavesLeavesAnIntactMap) {
     ASSERT_TRUE(st.ok) << st.message;
   }
   std::printf("[test_map_io] %d of %d SIGKILLs landed inside a save; the map stayed intact\n",
-              mid_save, kKills);
-  EXPECT_GE(mid_save, 2);
+              mid_save, kills);
+  EXPECT_GE(mid_save, 2) << "in " << kills << " kills";
   // The next save removes the temporaries of the dead writers.
   ASSERT_TRUE(writeFileAtomically(path, bytes_a).ok);
   EXPECT_TRUE(dir_.others({"map.ll3dmap"}).empty());
