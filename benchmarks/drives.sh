@@ -13,7 +13,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 WS=${1:-.ws}
 [ $# -gt 0 ] && shift
-BIN="$WS/install/lib/ll3d_aligner"
+BIN="$WS/install/ll3d_aligner/lib/ll3d_aligner"
 [ -x "$BIN/ll3d_align_bag" ] || BIN="$WS/build/ll3d_aligner/devel/lib/ll3d_aligner"
 [ -x "$BIN/ll3d_align_bag" ] || { echo "build first (./run build): no ll3d_align_bag in $WS" >&2; exit 1; }
 PY=/usr/bin/python3
@@ -33,7 +33,7 @@ for run in "${RUNS[@]}"; do
   [[ $run == *:* ]] && variant=${run#*:}
   bag="$CACHE/$drive.bag" truth="$CACHE/$drive.tum"
   if [ ! -s "$bag" ] || [ ! -s "$truth" ]; then
-    "$BIN/ll3d_simulate_drive" --drive "$drive" --bag "$bag" --truth "$truth" >/dev/null
+    "$BIN/ll3d_simulate_drive" --drive "$drive" --bag "$bag" --truth "$truth" >/dev/null 2>&1
   fi
   args=()
   case $variant in

@@ -10,8 +10,10 @@
 #include <random>
 #include <vector>
 
+#include "ll3d_aligner/core/closed_form.hpp"
 #include "ll3d_aligner/core/deskew.hpp"
 #include "ll3d_aligner/core/motion_model.hpp"
+#include "ll3d_aligner/core/tracker.hpp"
 #include "ll3d_aligner/sim/drive.hpp"
 
 using namespace ll3d_aligner;
@@ -411,4 +413,45 @@ TEST(TimesFromAzimuth, StartsAtTheFirstPointAndSkipsNonFinite) {
   EXPECT_TRUE(std::all_of(t.begin(), t.end(), [](float x) { return std::isnan(x); }));
   timesFromAzimuth({}, 0.1, SpinDirection::kClockwise, &t);
   EXPECT_TRUE(t.empty());
+}
+
+// The tracker on raw sweeps from a start at 10 m/s: the first sweep goes into the map smeared
+// (its motion is unknown); the second measures the motion, the map is rebuilt from the first
+// deskewed (SweepResult::reseeded) and every step is then within a few cm of the truth. Without
+// the rebuild the second sweep was 44 cm off (the smeared map).
+TEST(Deskew, TrackerOnRawSweepsRebuildsTheFirstSweepDeskewed) {
+  sim::DriveParams p;
+  ASSERT_TRUE(sim::namedDrive("raw", &p));
+  p.sweeps = 8;
+  const sim::Drive d = sim::makeDrive(p);
+  ASSERT_TRUE(d.motion_distortion);
+  Tracker tracker{GridParams(), AlignerParams(), TrackerParams()};
+  auto up = [&](int k) {
+    return Eigen::Vector3d(d.world_from_sensor[k].linear().transpose() * Eigen::Vector3d::UnitZ());
+  };
+  Eigen::Isometry3d G = Eigen::Isometry3d::Identity();
+  G.linear() = levellingRotation(up(0)).toRotationMatrix();
+  G = G * d.world_from_sensor[0].inverse();
+  for (int k = 0; k < p.sweeps; ++k) {
+    PointVector raw;
+    std::vector<float> times;
+    for (const sim::SimPoint& sp : sim::simulateDriveSweep(d, k)) {
+      raw.push_back(sp.xyz);
+      times.push_back(sp.time);
+    }
+    const SweepResult r = tracker.process(raw, d.stamps[k], up(k), std::nullopt, &times);
+    ASSERT_EQ(r.status, k == 0 ? SweepResult::Status::kStarted : SweepResult::Status::kAligned)
+        << k << ": " << r.message;
+    EXPECT_EQ(r.reseeded, k == 1) << k;
+    if (k == 0) continue;
+    EXPECT_TRUE(r.deskewed) << k;
+    const Eigen::Isometry3d truth = G * d.world_from_sensor[k];
+    const double dt = (r.grid_from_cloud.translation() - truth.translation()).norm();
+    const double dr =
+        Eigen::AngleAxisd(r.grid_from_cloud.linear() * truth.linear().transpose()).angle() * 180.0 /
+        M_PI;
+    EXPECT_LT(dt, 0.025) << "sweep " << k;  // measured 7-15 mm
+    EXPECT_LT(dr, 0.1) << "sweep " << k;
+    std::printf("raw sweep %d: %.1f mm, %.3f deg off\n", k, 1e3 * dt, dr);
+  }
 }

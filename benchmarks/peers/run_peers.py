@@ -410,7 +410,9 @@ def systems(args, bin_dir, venv_py, pcl_bin):
     def ours(key, label, threads, datasets, extra, note):
         def cmd(d, prefix):
             return [os.path.join(bin_dir, "ll3d_align_bag"), d.get("ours_bag") or d["bag"], "--out",
-                    prefix + ".tum", "--params", cfg, "--set", f"threads={threads}", "--quiet"] + extra
+                    prefix + ".tum", "--params", cfg, "--set", f"threads={threads}", "--quiet"] + extra + (
+                        # raw driver output: deskewed from its time field, as a user would run it
+                        ["--set", "deskew=auto"] if d.get("raw") else [])
         s.append((key, label, threads, datasets, cmd, "ours", note))
 
     ours("ours_t1", "ll3d_aligner, constant velocity", 1, ["sim", "kitti"], [],

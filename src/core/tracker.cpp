@@ -234,7 +234,17 @@ void Tracker::start(const PointVector& points, double stamp,
   if (!continue_at_anchor_) twist.setZero();
   model_.reset(T, Matrix6d::Zero(), twist, unknownTwistCovariance());
   if (!continue_at_anchor_) drift_.setZero();
-  (void)times;  // a raw first sweep goes into the map as it is: its motion is not known yet
+  // A raw first sweep goes into the map as it is (its motion is not known yet); it is kept until
+  // the second sweep measures the motion, and the map is then rebuilt from it deskewed (process).
+  seed_pending_ = times != nullptr && times->size() == points.size() && !times->empty();
+  if (seed_pending_) {
+    seed_points_ = points;
+    seed_times_ = *times;
+    seed_pose_ = T;
+  } else {
+    PointVector().swap(seed_points_);
+    std::vector<float>().swap(seed_times_);
+  }
   last_stamp_ = last_insert_stamp_ = stamp;
   out->status = SweepResult::Status::kStarted;
   out->grid_from_cloud = out->prediction = T;
@@ -587,6 +597,40 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
       }
       if (!kept) deskewed_ = std::move(first);
     }
+    if (seed_pending_ && !was_known && out.deskewed && std::isfinite(dt)) {
+      // The first raw sweep is in the map smeared along the path (up to the distance driven in a
+      // spin). Now that this sweep measures the motion: the map rebuilt from the first sweep
+      // deskewed with it, this sweep deskewed again and aligned to that map; twice, since the
+      // first motion was measured against the smeared map. A pass whose alignment is not
+      // accepted ends it, with the map of the last accepted pass (or the smeared one).
+      VoxelGrid kept_grid = grid_;
+      for (int pass = 0; pass < 2; ++pass) {
+        MotionModel trial = model_;
+        trial.updatePose(best.a.grid_from_cloud, R);
+        PointVector seed = seed_points_, again_points = raw_points;
+        if (!deskew(&seed, seed_times_, trial.twist()) ||
+            !deskew(&again_points, *times, trial.twist()))
+          break;
+        grid_.clear();
+        grid_.recenter(seed_pose_.translation());
+        grid_.insert(seed, seed_pose_);
+        Candidate again = align(again_points, best.a.grid_from_cloud, 0, gravity, P);
+        if (!again.why.empty()) break;
+        again.a.iterations += best.a.iterations;
+        best = again;
+        R = measurementCovariance(best.a);
+        out.alignment = best.a;
+        out.mahalanobis2 = best.d2;
+        out.down_weighted = false;
+        deskewed_ = std::move(again_points);
+        out.reseeded = true;
+        kept_grid = grid_;
+      }
+      grid_ = std::move(kept_grid);
+    }
+    seed_pending_ = false;
+    PointVector().swap(seed_points_);
+    std::vector<float>().swap(seed_times_);
     model_.updatePose(best.a.grid_from_cloud, R);
     if (std::isfinite(dt)) motion_known_ = true;
     if (out.time_gap > 0.0) {

@@ -112,9 +112,10 @@ struct SweepResult {
   bool down_weighted = false;    ///< accepted, down-weighted along an unsure innovation
   bool deskewed = false;         ///< a raw sweep, deskewed with the predicted twist
   bool redeskewed = false;       ///< ... and again with the aligned one
-  int hypotheses = 0;            ///< alignments tried
-  double mahalanobis2 = 0.0;     ///< of the kept alignment against the prediction
-  double time_gap = 0.0;         ///< > 0: predicted over a gap of this many seconds
+  bool reseeded = false;      ///< the map rebuilt from the first raw sweep deskewed (second sweep)
+  int hypotheses = 0;         ///< alignments tried
+  double mahalanobis2 = 0.0;  ///< of the kept alignment against the prediction
+  double time_gap = 0.0;      ///< > 0: predicted over a gap of this many seconds
   /// Directions (ξ = (ω·L, τ), see AlignResult::information) the posterior takes mostly from the
   /// prediction (the alignment's variance there exceeds the prediction's).
   std::vector<Vector6d> weak_directions;
@@ -196,6 +197,12 @@ class Tracker {
   Aligner aligner_;
   MotionModel model_;
   PointVector deskewed_;  // the sweep in progress, deskewed (scratch)
+  // A raw first sweep, kept until the second measures the motion (the map is then rebuilt from it
+  // deskewed).
+  bool seed_pending_ = false;
+  PointVector seed_points_;
+  std::vector<float> seed_times_;
+  Eigen::Isometry3d seed_pose_ = Eigen::Isometry3d::Identity();
 
   Matrix6d drift_ = Matrix6d::Zero();  // accumulated uncertainty of the pose against the world
   bool started_ = false;
