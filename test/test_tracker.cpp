@@ -400,6 +400,26 @@ TEST_F(Drive, UpsideDownSensorTracksLevel) {
   }
 }
 
+// A saved map resumed ten minutes later with the vehicle 3 m further on (it was moved while the
+// node was down): the wide search around the saved pose relocalizes it on the same grid.
+TEST_F(Drive, ResumedMapRelocalizesAVehicleThatMoved) {
+  Tracker first{GridParams(), AlignerParams(), TrackerParams()};
+  for (int k = 0; k <= 5; ++k) first.process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
+  ASSERT_EQ(first.sweepsAligned(), 5u);
+  VoxelGrid saved = first.grid();
+  Tracker resumed{GridParams(), AlignerParams(), TrackerParams()};
+  resumed.resume(std::move(saved), first.lastPose());
+  const Eigen::Isometry3d G = gridFromWorld();
+  const SweepResult r = resumed.process(sweeps_[8], 600.0, upInCloud(truth_[8]));
+  ASSERT_EQ(r.status, SweepResult::Status::kAligned) << r.message;
+  EXPECT_TRUE(within3cmAnd0p1Deg(r.grid_from_cloud, G * truth_[8]));
+  EXPECT_FALSE(r.reset);
+  const SweepResult next = resumed.process(sweeps_[9], 600.1, upInCloud(truth_[9]));
+  ASSERT_EQ(next.status, SweepResult::Status::kAligned) << next.message;
+  EXPECT_TRUE(within3cmAnd0p1Deg(next.grid_from_cloud, G * truth_[9]));
+  EXPECT_EQ(resumed.resets(), 0u);
+}
+
 // A gravity reference flipped upside down (a wrong tf) is refused and the sweep aligned without
 // it; the tilt stays right.
 TEST_F(Drive, FlippedGravityIsRefused) {
