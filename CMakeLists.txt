@@ -213,6 +213,11 @@ if(CATKIN_ENABLE_TESTING)
   add_rostest_gtest(test_faults test/ros/test_faults.test test/ros/test_faults.cpp)
   target_link_libraries(test_faults ll3d_aligner_nodelet ll3d_aligner_sim)
   add_dependencies(test_faults ll3d_aligner_nodelet)
+  # Publishing options: publish_tf false, a publish_child_frame whose tf is missing at first.
+  add_rostest_gtest(test_publish_options test/ros/test_publish_options.test
+    test/ros/test_publish_options.cpp)
+  target_link_libraries(test_publish_options ll3d_aligner_nodelet ll3d_aligner_sim)
+  add_dependencies(test_publish_options ll3d_aligner_nodelet)
 
   # replay.launch's `bag` has no default on purpose.
   roslaunch_add_file_check(launch IGNORE_UNSET_ARGS)

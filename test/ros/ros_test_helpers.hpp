@@ -8,6 +8,7 @@
 #include <mutex>
 #include <optional>
 #include <string>
+#include <utility>
 
 #include <diagnostic_msgs/DiagnosticArray.h>
 #include <geometry_msgs/TransformStamped.h>
@@ -118,8 +119,11 @@ inline ::testing::AssertionResult waitForNodeletConnections(ros::NodeHandle& nh,
 /// Keeps the latest key/values of the aligner's diagnostic status.
 class DiagnosticsReader {
  public:
-  explicit DiagnosticsReader(ros::NodeHandle& nh)
-      : sub_(nh.subscribe("/diagnostics", 10, &DiagnosticsReader::callback, this)) {}
+  /// `node`: only the status of that nodelet ("<name>: aligner", its name without the leading
+  /// "/", as diagnostic_updater writes it); "" = any.
+  explicit DiagnosticsReader(ros::NodeHandle& nh, std::string node = "")
+      : node_(std::move(node)),
+        sub_(nh.subscribe("/diagnostics", 10, &DiagnosticsReader::callback, this)) {}
 
   /// Waits until `key` parses as a number satisfying `pred`; returns the last value seen.
   template <typename Pred>
@@ -145,6 +149,13 @@ class DiagnosticsReader {
     auto it = values_.find(key);
     return it == values_.end() ? std::string("<missing>") : it->second;
   }
+  /// The status names seen on /diagnostics, comma-separated (for failure messages).
+  std::string names() {
+    std::lock_guard<std::mutex> lock(mutex_);
+    std::string out;
+    for (const auto& kv : names_) out += (out.empty() ? "" : ", ") + kv.first;
+    return out;
+  }
   /// Every value of the last status, "key=value" per line (for failure messages).
   std::string dump() {
     std::lock_guard<std::mutex> lock(mutex_);
@@ -162,6 +173,8 @@ class DiagnosticsReader {
     std::lock_guard<std::mutex> lock(mutex_);
     for (const auto& status : msg->status) {
       const std::string suffix = ": aligner";
+      names_[status.name] += 1;
+      if (!node_.empty() && status.name != node_ + suffix) continue;
       if (status.name.size() < suffix.size() ||
           status.name.compare(status.name.size() - suffix.size(), suffix.size(), suffix) != 0) {
         continue;
@@ -171,6 +184,8 @@ class DiagnosticsReader {
       for (const auto& kv : status.values) values_[kv.key] = kv.value;
     }
   }
+  std::string node_;
+  std::map<std::string, int> names_;  // every status name seen (for failure messages)
   ros::Subscriber sub_;
   std::mutex mutex_;
   std::map<std::string, std::string> values_;

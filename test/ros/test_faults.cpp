@@ -400,12 +400,12 @@ TEST_F(FaultsTest, DuplicateStampSkipped) {
   EXPECT_EQ(diag_.get("grid voxels"), voxels);
   EXPECT_EQ(diag_.get("grid surfels"), surfels);
   EXPECT_EQ(delta("sweeps without gravity reference (regularizer off)"), 0);  // not aligned
-  ros::WallDuration(0.5).sleep();
-  EXPECT_EQ(recorder_.count("velodyne", last), 1u);
-  EXPECT_EQ(recorder_.total(), tfs);
-  // The next sweep is tracked on the unchanged map.
+  // The next sweep is tracked on the unchanged map. Its tf comes after any the duplicate would
+  // have published (one publisher, /tf in order): once it is in, none came for the duplicate.
   const Eigen::Isometry3d W = drivePose(kSweeps, true);
   sweepAndCheck(W, nextStamp(), 720, true, G * W, "after the duplicate");
+  EXPECT_EQ(recorder_.count("velodyne", last), 1u);
+  EXPECT_EQ(recorder_.total(), tfs + 1);
   waitProcessed(kSweeps + 2);
   EXPECT_EQ(delta("duplicate stamps skipped"), 1);
   EXPECT_EQ(delta("sweeps aligned"), kSweeps);
