@@ -83,19 +83,87 @@ inline void movePoint(const MotionF& m, float* p, float* max_sq, std::size_t* no
   p[2] = R[2] * x + R[5] * y + R[8] * z + t[2];
 }
 
+// T at the bin centres τ_k = lo + (k + ½)q for k in [0, bins): Exp(ωτ_k/2) is stepped by
+// Exp(ωq/2) (rotations about one axis commute, so the product is exact up to rounding) and
+// evaluated afresh every kReseed bins, so rounding cannot accumulate over a long table.
+constexpr std::size_t kReseed = 64;
+void fillTable(MotionF* tab, std::size_t bins, double lo, double q, const Eigen::Vector3d& w,
+               const Eigen::Vector3d& v) {
+  const Eigen::Matrix3d step = expSO3(0.5 * q * w);
+  Eigen::Matrix3d half;
+  for (std::size_t k = 0; k < bins; ++k) {
+    const double tau = lo + (static_cast<double>(k) + 0.5) * q;
+    if (k % kReseed == 0) {
+      half = expSO3(0.5 * tau * w);
+    } else {
+      half = (half * step).eval();
+    }
+    tab[k].R = (half * half).cast<float>();
+    tab[k].t = (half * (v * tau)).cast<float>();
+  }
+}
+
+// Each point's bin of width q from lo, or −1 when its time is not in [lo, hi] (not finite).
+// Branch-free (the value is selected before the conversion, so a NaN is never converted):
+// 0 ≤ (tau − lo)·inv_q ≤ span/q + rounding < 2^21, and the min keeps it below `bins`.
+[[gnu::noinline]] void binIndices(const float* __restrict times, std::size_t n, float lo, float hi,
+                                  float inv_q, std::int32_t last_bin,
+                                  std::int32_t* __restrict bin) {
+  for (std::size_t i = 0; i < n; ++i) {
+    const float tau = times[i];
+    const bool in_range = tau >= lo && tau <= hi;
+    const float f = in_range ? (tau - lo) * inv_q : -1.0f;
+    const std::int32_t k = static_cast<std::int32_t>(f);
+    bin[i] = k < last_bin ? k : last_bin;
+  }
+}
+
+// p ← tab[bin[i]]·p for every point with a bin ≥ 0 (binIndices). The arguments do not alias:
+// the points are written, the table and the bins only read.
+[[gnu::noinline]] MoveResult moveIndexed(float* __restrict pts, const std::int32_t* __restrict bin,
+                                         std::size_t n, const MotionF* __restrict tab) {
+  float max_sq = 0.0f;
+  std::size_t non_finite = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    const std::int32_t k = bin[i];
+    if (k < 0) continue;
+    movePoint(tab[k], pts + 3 * i, &max_sq, &non_finite);
+  }
+  return {max_sq, non_finite, 0};
+}
+
 // Moves every point whose time is in [lo, hi] (finite) by T at the centre of its bin of width q
-// (bins from lo), evaluated on the bin's first use. (Not inlined, state in locals: inlined in
-// deskew's body, or reading it through a reference, GCC kept it in memory: the stores to the
-// points may alias any float.)
+// (bins from lo). With no more bins than points the whole table is filled first (fillTable), the
+// bins are found in one pass and the points moved in another (each a loop without a dependent
+// branch); otherwise a bin is evaluated on its first use, so that a wide, sparse time range costs
+// what its times need. (Not inlined, state in locals: inlined in deskew's body, or reading it
+// through a reference, GCC kept it in memory: the stores to the points may alias any float.)
 [[gnu::noinline]] MoveResult moveBinned(Eigen::Vector3f* pts, const float* times, std::size_t n,
                                         float lo, float hi, double q, std::size_t bins,
                                         const Eigen::Vector3d& w, const Eigen::Vector3d& v) {
   std::vector<MotionF> table(bins);
-  std::vector<std::uint8_t> ready(bins, 0);
   MotionF* const tab = table.data();
-  std::uint8_t* const rdy = ready.data();
   const float inv_q = static_cast<float>(1.0 / q);
   const std::int32_t last_bin = static_cast<std::int32_t>(bins) - 1;
+  static_assert(sizeof(Eigen::Vector3f) == 3 * sizeof(float), "points are packed xyz");
+  if (bins <= n) {
+    fillTable(tab, bins, static_cast<double>(lo), q, w, v);
+    // In blocks whose bins stay in L1.
+    constexpr std::size_t kBlock = 2048;
+    std::int32_t bin[kBlock];
+    MoveResult moved;
+    for (std::size_t i0 = 0; i0 < n; i0 += kBlock) {
+      const std::size_t m = std::min(kBlock, n - i0);
+      binIndices(times + i0, m, lo, hi, inv_q, last_bin, bin);
+      const MoveResult b = moveIndexed(pts[i0].data(), bin, m, tab);
+      moved.max_sq = std::max(moved.max_sq, b.max_sq);
+      moved.non_finite += b.non_finite;
+    }
+    moved.evaluations = bins;
+    return moved;
+  }
+  std::vector<std::uint8_t> ready(bins, 0);
+  std::uint8_t* const rdy = ready.data();
   float max_sq = 0.0f;
   std::size_t non_finite = 0, evaluations = 0;
   // A run of equal times (a spinning LiDAR's column) reuses its bin without looking it up.
@@ -105,8 +173,7 @@ inline void movePoint(const MotionF& m, float* p, float* max_sq, std::size_t* no
     const float tau = times[i];
     if (!(tau >= lo && tau <= hi)) continue;  // not finite
     if (tau != last) {
-      // 0 ≤ (tau − lo)·inv_q ≤ span/q + rounding < 2^21: the index is in [0, bins] before the
-      // min.
+      // In [0, bins] before the min (as in binIndices).
       const std::int32_t k = std::min(static_cast<std::int32_t>((tau - lo) * inv_q), last_bin);
       if (!rdy[k]) {
         tab[k] = motionAt(w, v, static_cast<double>(lo) + (static_cast<double>(k) + 0.5) * q);

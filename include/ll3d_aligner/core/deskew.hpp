@@ -38,7 +38,8 @@ struct DeskewOptions {
   double time_quantum = 5e-5;
   /// At most this many bins (> 0; capped at 2^20, ~50 MB of table): a wider time range widens
   /// the bins (the effective width is reported in DeskewStats::time_quantum, and the bound with
-  /// it). Bins are evaluated on first use only: the cost follows the times present.
+  /// it). With no more bins than points every bin is evaluated up front (a product per bin, an
+  /// Exp every 64); otherwise only the bins used, on first use: the cost follows the times present.
   std::size_t max_bins = 1u << 16;
 };
 
@@ -49,7 +50,7 @@ struct DeskewStats {
   std::size_t non_finite_times = 0;   ///< points left unchanged: a non-finite time
   double time_min = 0.0;              ///< range of the finite times used [s]
   double time_max = 0.0;              ///< [s]
-  std::size_t transforms = 0;         ///< evaluations of T (bins used, or runs in exact mode)
+  std::size_t transforms = 0;         ///< evaluations of T (bins evaluated, or runs in exact mode)
   double time_quantum = 0.0;          ///< effective bin width [s] (0: exact)
   double max_range = 0.0;             ///< largest |p| of the moved points [m]
   double error_bound = 0.0;           ///< bound on |moved − T(τ)·p| over the moved points [m]
@@ -64,7 +65,8 @@ struct DeskewStats {
 /// `options.time_quantum` > 0 the transforms are binned in time (error bound above), else exact.
 /// Returns false, with `points` unchanged, when times.size() != points->size(), when the twist is
 /// not finite, or when the options are invalid (negative or non-finite quantum, max_bins 0).
-/// Cost: one pass over the times, T evaluated once per bin used, then one 3x3 product a point.
+/// Cost: one pass over the times for their range, T evaluated once per bin, then per point its
+/// bin and one 3x3 product (KITTI's 124k points with azimuth times: bench_core --micro 1).
 bool deskew(PointVector* points, const std::vector<float>& times, const Vector6d& twist,
             const DeskewOptions& options = DeskewOptions(), DeskewStats* stats = nullptr);
 
