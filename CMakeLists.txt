@@ -8,12 +8,16 @@ if(NOT CMAKE_BUILD_TYPE)
 endif()
 set(CMAKE_POSITION_INDEPENDENT_CODE ON)
 add_compile_options(-Wall -Wextra)
-# The sanitizer build (./run test runs it too): every target of this package under ASan + UBSan.
+# The sanitizer build (./run test runs it too): every target of this package under ASan + UBSan,
+# at -O1 (ASan's recommendation; GCC compiles the instrumented Eigen code at -O3 two to three
+# times slower), without the benchmark and the accuracy tests (test_drives, test_kitti), which
+# check figures of the optimized build and would only cost time here.
 option(LL3D_SANITIZE "build everything with AddressSanitizer + UndefinedBehaviorSanitizer" OFF)
 if(LL3D_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer)
   add_compile_definitions(LL3D_SANITIZED=1)
   add_link_options(-fsanitize=address,undefined)
+  set(CMAKE_CXX_FLAGS_RELEASE "-O1 -DNDEBUG")
 endif()
 
 find_package(catkin REQUIRED COMPONENTS
@@ -59,13 +63,15 @@ foreach(lib pcl_registration pcl_filters pcl_search pcl_kdtree pcl_sample_consen
 endforeach()
 
 # ---- benchmarks (print figures; not tests) ----
-add_executable(ll3d_bench_core benchmarks/bench_core.cpp)
-target_link_libraries(ll3d_bench_core ll3d_aligner_core ll3d_aligner_sim)
+if(NOT LL3D_SANITIZE)
+  add_executable(ll3d_bench_core benchmarks/bench_core.cpp)
+  target_link_libraries(ll3d_bench_core ll3d_aligner_core ll3d_aligner_sim)
+  install(TARGETS ll3d_bench_core RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+endif()
 
 install(TARGETS ll3d_aligner_core ll3d_aligner_sim
   ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION})
-install(TARGETS ll3d_bench_core RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 install(DIRECTORY include/ DESTINATION ${CATKIN_GLOBAL_INCLUDE_DESTINATION})
 
 
@@ -107,10 +113,12 @@ if(CATKIN_ENABLE_TESTING)
   ll3d_add_gtest(test_sim ll3d_aligner_sim)
   ll3d_add_gtest(test_deskew ll3d_aligner_core ll3d_aligner_sim)
 
-  ll3d_add_gtest(test_kitti ll3d_aligner_sim ${LL3D_PCL_LIBS})
-  target_include_directories(test_kitti SYSTEM PRIVATE ${PCL_INCLUDE_DIR})
-  # GCC reports -Warray-bounds inside PCL's inlined SVD estimation (not our code).
-  target_compile_options(test_kitti PRIVATE -Wno-array-bounds)
+  if(NOT LL3D_SANITIZE)
+    ll3d_add_gtest(test_kitti ll3d_aligner_sim ${LL3D_PCL_LIBS})
+    target_include_directories(test_kitti SYSTEM PRIVATE ${PCL_INCLUDE_DIR})
+    # GCC reports -Warray-bounds inside PCL's inlined SVD estimation (not our code).
+    target_compile_options(test_kitti PRIVATE -Wno-array-bounds)
+  endif()
 endif()
 
 # ---- tools: sample drive -> bag, offline bag aligner, KITTI -> bag ----
@@ -140,13 +148,15 @@ if(CATKIN_ENABLE_TESTING)
   ll3d_add_gtest(test_tools ll3d_aligner_sim)
   target_compile_definitions(test_tools PRIVATE ${LL3D_TOOL_DEFS})
   add_dependencies(test_tools ll3d_simulate_drive ll3d_align_bag ll3d_kitti_to_bag)
-  # Accuracy on the built-in drives (~3 min: two drives generated, four runs).
-  catkin_add_gtest(test_drives test/test_drives.cpp)
-  target_link_libraries(test_drives GTest::gtest_main)
-  target_compile_definitions(test_drives PRIVATE ${LL3D_TOOL_DEFS})
-  add_dependencies(test_drives ll3d_simulate_drive ll3d_align_bag)
-  target_compile_definitions(test_kitti PRIVATE ${LL3D_TOOL_DEFS})
-  add_dependencies(test_kitti ll3d_align_bag ll3d_kitti_to_bag)
+  if(NOT LL3D_SANITIZE)
+    # Accuracy on the built-in drives (~2 min: two drives generated, four runs).
+    catkin_add_gtest(test_drives test/test_drives.cpp)
+    target_link_libraries(test_drives GTest::gtest_main)
+    target_compile_definitions(test_drives PRIVATE ${LL3D_TOOL_DEFS})
+    add_dependencies(test_drives ll3d_simulate_drive ll3d_align_bag)
+    target_compile_definitions(test_kitti PRIVATE ${LL3D_TOOL_DEFS})
+    add_dependencies(test_kitti ll3d_align_bag ll3d_kitti_to_bag)
+  endif()
 endif()
 
 # ---- ROS layer tests ----

@@ -6,8 +6,8 @@
 // beam calibration error), each without and with the INS-like odometry hint.
 //
 // Deterministic: the drives are generated from a seed and the aligner runs one thread, so the
-// figures are the same on every run of the same build. Under the sanitizers (~10× slower) the
-// drives are not generated: accuracy is this build's business, memory errors the other's.
+// figures are the same on every run of the same build. Not built under the sanitizers (~10×
+// slower): accuracy is the optimized build's business, memory errors the other's.
 #include <gtest/gtest.h>
 
 #include <cstdio>
@@ -17,40 +17,13 @@
 #include <limits>
 #include <string>
 
+#include "tool_runner.hpp"
+
 namespace {
 
-const std::string kTmp = [] {
-  char tmpl[] = "/tmp/ll3d_drives_XXXXXX";
-  return std::string(mkdtemp(tmpl));
-}();
-
-class RemoveTmp : public ::testing::Environment {
- public:
-  void TearDown() override {
-    if (std::system(("rm -rf " + kTmp).c_str()) != 0)
-      std::fprintf(stderr, "cannot remove %s\n", kTmp.c_str());
-  }
-};
-const auto* const kRemoveTmp = ::testing::AddGlobalTestEnvironment(new RemoveTmp);
-
-int run(const std::string& cmd, std::string* output = nullptr) {
-  const std::string full = cmd + " > " + kTmp + "/out.txt 2>&1";
-  const int rc = std::system(full.c_str());
-  if (output != nullptr) {
-    std::ifstream f(kTmp + "/out.txt");
-    output->assign(std::istreambuf_iterator<char>(f), std::istreambuf_iterator<char>());
-  }
-  return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
-}
-
-double jsonValue(const std::string& file, const std::string& path) {
-  std::string out;
-  const int rc = run("/usr/bin/python3 -c \"import json; d=json.load(open('" + file +
-                         "')); print(float(d" + path + "))\"",
-                     &out);
-  EXPECT_EQ(rc, 0) << path << ": " << out;
-  return rc == 0 ? std::atof(out.c_str()) : std::numeric_limits<double>::quiet_NaN();
-}
+using ll3d_aligner::test::jsonValue;
+using ll3d_aligner::test::runTool;
+const std::string& kTmp = ll3d_aligner::test::kToolTmp;
 
 // Upper bounds of one run: relative translation [%], rotation [°/100 m], ATE RMSE [m], max |z|
 // error [m], max pitch and roll error [°] (first pose aligned).
@@ -63,9 +36,9 @@ std::string drive(const std::string& name) {
   const std::string bag = kTmp + "/" + name + ".bag", truth = kTmp + "/" + name + ".tum";
   if (!std::ifstream(truth).good()) {
     std::string out;
-    EXPECT_EQ(run(std::string(LL3D_SIMULATE_DRIVE) + " --drive " + name + " --bag " + bag +
-                      " --truth " + truth,
-                  &out),
+    EXPECT_EQ(runTool(std::string(LL3D_SIMULATE_DRIVE) + " --drive " + name + " --bag " + bag +
+                          " --truth " + truth,
+                      &out),
               0)
         << out;
   }
@@ -75,14 +48,15 @@ std::string drive(const std::string& name) {
 void expectAccuracy(const std::string& name, bool hint, const Bounds& b) {
   const std::string base = drive(name), tag = base + (hint ? "_hint" : "_cv");
   std::string out;
-  ASSERT_EQ(run(std::string(LL3D_ALIGN_BAG) + " " + base + ".bag --out " + tag + ".tum --params " +
-                    LL3D_CONFIG + " --quiet" + (hint ? " --odom-frame local_utm" : ""),
-                &out),
-            0)
+  ASSERT_EQ(
+      runTool(std::string(LL3D_ALIGN_BAG) + " " + base + ".bag --out " + tag + ".tum --params " +
+                  LL3D_CONFIG + " --quiet" + (hint ? " --odom-frame local_utm" : ""),
+              &out),
+      0)
       << out;
-  ASSERT_EQ(run("/usr/bin/python3 " + std::string(LL3D_REPORT) + " --est " + tag + ".tum --gt " +
-                    base + ".tum --json " + tag + ".json",
-                &out),
+  ASSERT_EQ(runTool("/usr/bin/python3 " + std::string(LL3D_REPORT) + " --est " + tag +
+                        ".tum --gt " + base + ".tum --json " + tag + ".json",
+                    &out),
             0)
       << out;
   const std::string j = tag + ".json";
@@ -104,35 +78,24 @@ void expectAccuracy(const std::string& name, bool hint, const Bounds& b) {
   EXPECT_LT(roll, b.roll_deg);
 }
 
-#ifdef LL3D_SANITIZED
-#define LL3D_SKIP_UNDER_SANITIZERS() \
-  GTEST_SKIP() << "accuracy on the drives is checked in the normal build"
-#else
-#define LL3D_SKIP_UNDER_SANITIZERS() (void)0
-#endif
-
 }  // namespace
 
 // Measured (docs/results.md): 0.021 %, 0.013°/100 m, ATE 0.014 m, |z| 0.074 m, 0.037° / 0.045°.
 TEST(Drives, DefaultWithoutHint) {
-  LL3D_SKIP_UNDER_SANITIZERS();
   expectAccuracy("default", false, {0.032, 0.020, 0.021, 0.111, 0.056, 0.068});
 }
 
 // Measured: 0.113 %, 0.067°/100 m, ATE 0.087 m, |z| 0.057 m, 0.034° / 0.049°.
 TEST(Drives, DefaultWithHint) {
-  LL3D_SKIP_UNDER_SANITIZERS();
   expectAccuracy("default", true, {0.17, 0.10, 0.13, 0.086, 0.051, 0.074});
 }
 
 // Measured: 0.309 %, 0.173°/100 m, ATE 0.184 m, |z| 0.059 m, 0.082° / 0.101°.
 TEST(Drives, HardShortWithoutHint) {
-  LL3D_SKIP_UNDER_SANITIZERS();
   expectAccuracy("hard-short", false, {0.46, 0.26, 0.28, 0.089, 0.12, 0.15});
 }
 
 // Measured: 0.115 %, 0.108°/100 m, ATE 0.062 m, |z| 0.026 m, 0.068° / 0.095°.
 TEST(Drives, HardShortWithHint) {
-  LL3D_SKIP_UNDER_SANITIZERS();
   expectAccuracy("hard-short", true, {0.17, 0.16, 0.093, 0.039, 0.10, 0.14});
 }

@@ -17,6 +17,7 @@
 
 #include "ll3d_aligner/core/aligner.hpp"
 #include "ll3d_aligner/io/kitti_bin.hpp"
+#include "tool_runner.hpp"
 
 using namespace ll3d_aligner;
 
@@ -119,17 +120,18 @@ TEST_F(Kitti, ConsecutiveStepsAgreeWithGicp) {
 // trajectory whose steps agree with GICP like the core's do.
 TEST_F(Kitti, OfflineToolTrajectoryAgreesWithGicp) {
   const std::vector<PointVector> sweeps = loadSweeps();
-  char tmpl[] = "/tmp/ll3d_kitti_XXXXXX";
-  const std::string dir = mkdtemp(tmpl);
-  const std::string bag = dir + "/kitti.bag", tum = dir + "/kitti.tum";
-  ASSERT_EQ(std::system((std::string(LL3D_KITTI_TO_BAG) + " " + io::sharedDataDir() +
-                         "/kitti_00_scans " + bag + " > /dev/null 2>&1")
-                            .c_str()),
-            0);
-  ASSERT_EQ(std::system((std::string(LL3D_ALIGN_BAG) + " " + bag + " --out " + tum +
-                         " --no-gravity --quiet > /dev/null 2>&1")
-                            .c_str()),
-            0);
+  const std::string bag = test::kToolTmp + "/kitti.bag", tum = test::kToolTmp + "/kitti.tum";
+  std::string out;
+  ASSERT_EQ(test::runTool(std::string(LL3D_KITTI_TO_BAG) + " " + io::sharedDataDir() +
+                              "/kitti_00_scans " + bag,
+                          &out),
+            0)
+      << out;
+  ASSERT_EQ(test::runTool(
+                std::string(LL3D_ALIGN_BAG) + " " + bag + " --out " + tum + " --no-gravity --quiet",
+                &out),
+            0)
+      << out;
   std::ifstream f(tum);
   std::vector<Eigen::Isometry3d> poses;
   std::string line;

@@ -9,41 +9,13 @@
 #include <string>
 
 #include "ll3d_aligner/io/kitti_bin.hpp"
+#include "tool_runner.hpp"
 
 namespace {
 
-const std::string kTmp = [] {
-  char tmpl[] = "/tmp/ll3d_tools_XXXXXX";
-  return std::string(mkdtemp(tmpl));
-}();
-
-// The bags written here are ~200 MB: removed when the tests end.
-class RemoveTmp : public ::testing::Environment {
- public:
-  void TearDown() override { std::system(("rm -rf " + kTmp).c_str()); }
-};
-const auto* const kRemoveTmp = ::testing::AddGlobalTestEnvironment(new RemoveTmp);
-
-int run(const std::string& cmd, std::string* output = nullptr) {
-  const std::string full = cmd + " > " + kTmp + "/out.txt 2>&1";
-  const int rc = std::system(full.c_str());
-  if (output != nullptr) {
-    std::ifstream f(kTmp + "/out.txt");
-    output->assign(std::istreambuf_iterator<char>(f), std::istreambuf_iterator<char>());
-  }
-  return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
-}
-
-// The number at `path` (e.g. "['relative']['trans_err_pct']") of a JSON file; a missing key fails
-// the test (a value of 0 would pass the upper bounds silently).
-double jsonValue(const std::string& file, const std::string& path) {
-  std::string out;
-  const int rc = run("/usr/bin/python3 -c \"import json,sys; d=json.load(open('" + file +
-                         "')); print(float(d" + path + "))\"",
-                     &out);
-  EXPECT_EQ(rc, 0) << path << ": " << out;
-  return rc == 0 ? std::atof(out.c_str()) : std::numeric_limits<double>::quiet_NaN();
-}
+using ll3d_aligner::test::jsonValue;
+using ll3d_aligner::test::runTool;
+const std::string& kTmp = ll3d_aligner::test::kToolTmp;
 
 }  // namespace
 
@@ -53,20 +25,20 @@ TEST(Tools, SampleDriveThroughTheOfflineAlignerIsAccurate) {
   const std::string bag = kTmp + "/drive.bag", truth = kTmp + "/truth.tum", est = kTmp + "/est.tum",
                     json = kTmp + "/report.json";
   std::string out;
-  ASSERT_EQ(
-      run(std::string(LL3D_SIMULATE_DRIVE) + " --bag " + bag + " --truth " + truth + " --sweeps 60",
-          &out),
-      0)
+  ASSERT_EQ(runTool(std::string(LL3D_SIMULATE_DRIVE) + " --bag " + bag + " --truth " + truth +
+                        " --sweeps 60",
+                    &out),
+            0)
       << out;
-  ASSERT_EQ(
-      run(std::string(LL3D_ALIGN_BAG) + " " + bag + " --out " + est + " --params " + LL3D_CONFIG,
-          &out),
-      0)
+  ASSERT_EQ(runTool(std::string(LL3D_ALIGN_BAG) + " " + bag + " --out " + est + " --params " +
+                        LL3D_CONFIG,
+                    &out),
+            0)
       << out;
   EXPECT_NE(out.find("aligned 59"), std::string::npos) << out;
-  ASSERT_EQ(run("/usr/bin/python3 " + std::string(LL3D_REPORT) + " --est " + est + " --gt " +
-                    truth + " --json " + json + " --png " + kTmp + "/report.png",
-                &out),
+  ASSERT_EQ(runTool("/usr/bin/python3 " + std::string(LL3D_REPORT) + " --est " + est + " --gt " +
+                        truth + " --json " + json + " --png " + kTmp + "/report.png",
+                    &out),
             0)
       << out;
   EXPECT_EQ(jsonValue(json, "['poses']['matched']"), 60.0);
@@ -79,34 +51,35 @@ TEST(Tools, SampleDriveThroughTheOfflineAlignerIsAccurate) {
 
 TEST(Tools, ClearErrorsForBadInput) {
   std::string out;
-  EXPECT_EQ(run(std::string(LL3D_ALIGN_BAG) + " /nonexistent.bag --out " + kTmp + "/x.tum", &out),
-            1);
+  EXPECT_EQ(
+      runTool(std::string(LL3D_ALIGN_BAG) + " /nonexistent.bag --out " + kTmp + "/x.tum", &out), 1);
   EXPECT_NE(out.find("cannot open bag"), std::string::npos) << out;
-  EXPECT_EQ(run(std::string(LL3D_KITTI_TO_BAG) + " /nonexistent " + kTmp + "/y.bag", &out), 1);
-  EXPECT_EQ(run(std::string(LL3D_ALIGN_BAG), &out), 2);  // usage
+  EXPECT_EQ(runTool(std::string(LL3D_KITTI_TO_BAG) + " /nonexistent " + kTmp + "/y.bag", &out), 1);
+  EXPECT_EQ(runTool(std::string(LL3D_ALIGN_BAG), &out), 2);  // usage
   // The rest on a bag of the real KITTI scans (io::sharedDataDir(), LL3D_DATA_DIR).
   const std::string missing = ll3d_aligner::io::missingSharedData("kitti_00_scans");
   if (!missing.empty()) GTEST_SKIP() << missing;
   const std::string bag = kTmp + "/kitti.bag";
-  ASSERT_EQ(run(std::string(LL3D_KITTI_TO_BAG) + " " + ll3d_aligner::io::sharedDataDir() +
-                    "/kitti_00_scans " + bag,
-                &out),
+  ASSERT_EQ(runTool(std::string(LL3D_KITTI_TO_BAG) + " " + ll3d_aligner::io::sharedDataDir() +
+                        "/kitti_00_scans " + bag,
+                    &out),
             0)
       << out;
-  EXPECT_EQ(run(std::string(LL3D_ALIGN_BAG) + " " + bag + " --topic /nope --out " + kTmp + "/x.tum",
-                &out),
-            1);
+  EXPECT_EQ(
+      runTool(std::string(LL3D_ALIGN_BAG) + " " + bag + " --topic /nope --out " + kTmp + "/x.tum",
+              &out),
+      1);
   EXPECT_NE(out.find("is not in"), std::string::npos) << out;
   EXPECT_NE(out.find("/metaspin (sensor_msgs/PointCloud2)"), std::string::npos) << out;
-  EXPECT_EQ(
-      run(std::string(LL3D_ALIGN_BAG) + " " + bag + " --set voxel_size=-1 --out " + kTmp + "/x.tum",
-          &out),
-      1);
+  EXPECT_EQ(runTool(std::string(LL3D_ALIGN_BAG) + " " + bag + " --set voxel_size=-1 --out " + kTmp +
+                        "/x.tum",
+                    &out),
+            1);
   EXPECT_NE(out.find("voxel_size"), std::string::npos) << out;
-  EXPECT_EQ(
-      run(std::string(LL3D_ALIGN_BAG) + " " + bag + " --set nonsense=1 --out " + kTmp + "/x.tum",
-          &out),
-      1);
+  EXPECT_EQ(runTool(std::string(LL3D_ALIGN_BAG) + " " + bag + " --set nonsense=1 --out " + kTmp +
+                        "/x.tum",
+                    &out),
+            1);
   EXPECT_NE(out.find("unknown parameter"), std::string::npos) << out;
 }
 
@@ -116,17 +89,17 @@ TEST(Tools, FailedRunsLeaveNoPartialOutput) {
   auto exists = [](const std::string& p) { return std::ifstream(p).good(); };
   const std::string bag = kTmp + "/small.bag", truth = kTmp + "/small.tum";
   std::string out;
-  ASSERT_EQ(
-      run(std::string(LL3D_SIMULATE_DRIVE) + " --bag " + bag + " --truth " + truth + " --sweeps 4",
-          &out),
-      0)
+  ASSERT_EQ(runTool(std::string(LL3D_SIMULATE_DRIVE) + " --bag " + bag + " --truth " + truth +
+                        " --sweeps 4",
+                    &out),
+            0)
       << out;
-  EXPECT_EQ(run("ls " + kTmp + " | grep -c partial", &out), 1) << out;  // none left
+  EXPECT_EQ(runTool("ls " + kTmp + " | grep -c partial", &out), 1) << out;  // none left
   // --out-bag into a directory that does not exist: no trajectory either.
   const std::string est = kTmp + "/est_small.tum";
-  EXPECT_EQ(run(std::string(LL3D_ALIGN_BAG) + " " + bag + " --out " + est + " --out-bag " + kTmp +
-                    "/no/such/dir/out.bag",
-                &out),
+  EXPECT_EQ(runTool(std::string(LL3D_ALIGN_BAG) + " " + bag + " --out " + est + " --out-bag " +
+                        kTmp + "/no/such/dir/out.bag",
+                    &out),
             1);
   EXPECT_NE(out.find("cannot write bag"), std::string::npos) << out;
   EXPECT_FALSE(exists(est));
@@ -137,15 +110,16 @@ TEST(Tools, FailedRunsLeaveNoPartialOutput) {
     std::ofstream cut(kTmp + "/cut.bag", std::ios::binary);
     cut.write(bytes.data(), static_cast<std::streamsize>(bytes.size() / 2));
   }
-  EXPECT_EQ(run(std::string(LL3D_ALIGN_BAG) + " " + kTmp + "/cut.bag --out " + est, &out), 1);
+  EXPECT_EQ(runTool(std::string(LL3D_ALIGN_BAG) + " " + kTmp + "/cut.bag --out " + est, &out), 1);
   EXPECT_NE(out.find("rosbag reindex"), std::string::npos) << out;
   EXPECT_FALSE(exists(est));
   // A folder with a bad .bin: no bag.
-  ASSERT_EQ(run("mkdir -p " + kTmp + "/bins"), 0);
+  ASSERT_EQ(runTool("mkdir -p " + kTmp + "/bins"), 0);
   std::ofstream(kTmp + "/bins/000000.bin") << "abcde";  // not a whole number of points
-  EXPECT_EQ(run(std::string(LL3D_KITTI_TO_BAG) + " " + kTmp + "/bins " + kTmp + "/bins.bag", &out),
-            1);
+  EXPECT_EQ(
+      runTool(std::string(LL3D_KITTI_TO_BAG) + " " + kTmp + "/bins " + kTmp + "/bins.bag", &out),
+      1);
   EXPECT_NE(out.find("no bag written"), std::string::npos) << out;
   EXPECT_FALSE(exists(kTmp + "/bins.bag"));
-  EXPECT_EQ(run("ls " + kTmp + " | grep -c partial", &out), 1) << out;
+  EXPECT_EQ(runTool("ls " + kTmp + " | grep -c partial", &out), 1) << out;
 }

@@ -44,13 +44,32 @@ bool sameGrid(const VoxelGrid& a, const VoxelGrid& b) {
 
 class Drive : public ::testing::Test {
  protected:
+  // The scene and the 12 sweeps are simulated once per test binary (they are the same for every
+  // test: fixed seeds); each test gets its own copy.
+  struct Simulated {
+    sim::Scene scene;
+    std::vector<Eigen::Isometry3d> truth;
+    std::vector<PointVector> sweeps;
+  };
+  static const Simulated& simulated() {
+    static const Simulated s = [] {
+      Simulated r;
+      r.scene = sim::makeStructuredScene(1);
+      const sim::LidarModel lidar;
+      for (int k = 0; k < 12; ++k) {
+        r.truth.push_back(streetDrivePose(k));
+        r.sweeps.push_back(
+            sim::sweepPoints(sim::simulateSweep(r.scene, r.truth.back(), lidar, 10 + k)));
+      }
+      return r;
+    }();
+    return s;
+  }
   void SetUp() override {
-    scene_ = sim::makeStructuredScene(1);
-    for (int k = 0; k < 12; ++k) {
-      truth_.push_back(streetDrivePose(k));
-      sweeps_.push_back(
-          sim::sweepPoints(sim::simulateSweep(scene_, truth_.back(), lidar_, 10 + k)));
-    }
+    const Simulated& s = simulated();
+    scene_ = s.scene;
+    truth_ = s.truth;
+    sweeps_ = s.sweeps;
   }
   // Truth expressed in the grid frame: the grid starts at the first cloud pose, levelled.
   Eigen::Isometry3d gridFromWorld() const {

@@ -1,9 +1,11 @@
-// Shared pieces of the rostests: the synthetic drive, tf checks and a /diagnostics reader.
+// Shared pieces of the rostests: polling, the latest message of a topic, the synthetic drive, tf
+// checks, a /diagnostics reader and main().
 #pragma once
 
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <functional>
 #include <map>
 #include <mutex>
 #include <optional>
@@ -36,6 +38,49 @@ inline geometry_msgs::TransformStamped stampedTf(const Eigen::Isometry3d& T,
   t.transform = toTransformMsg(T);
   return t;
 }
+
+/// Polls `done` every `step` seconds (wall time) until it holds or `seconds` have passed;
+/// returns its last value. (Spinning in the background is the caller's job.)
+inline bool waitUntil(const std::function<bool()>& done, double seconds, double step = 0.01) {
+  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
+  while (ros::ok() && !done() && ros::WallTime::now() < end) ros::WallDuration(step).sleep();
+  return done();
+}
+
+/// The latest message of a topic and how many came.
+template <typename M>
+class Latest {
+ public:
+  Latest(ros::NodeHandle& nh, const std::string& topic, std::uint32_t queue = 5)
+      : sub_(nh.subscribe(topic, queue, &Latest::callback, this)) {}
+  typename M::ConstPtr get() {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return msg_;
+  }
+  int count() {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return count_;
+  }
+  bool connected() const { return sub_.getNumPublishers() > 0; }
+  /// Polls (deadline `seconds`) until `n` messages have arrived.
+  bool waitCount(int n, double seconds) {
+    return waitUntil([&] { return count() >= n; }, seconds);
+  }
+  bool waitConnected(double seconds) {
+    return waitUntil([&] { return connected(); }, seconds, 0.02);
+  }
+
+ private:
+  void callback(const typename M::ConstPtr& m) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    msg_ = m;
+    ++count_;
+  }
+  ros::Subscriber sub_;
+  std::mutex mutex_;
+  typename M::ConstPtr msg_;
+  int count_ = 0;
+};
 
 /// A lighter HDL-64E (half the azimuth resolution, ~60k points) over the structured scene.
 class Drive {
@@ -191,6 +236,18 @@ class DiagnosticsReader {
   std::map<std::string, std::string> values_;
   int updates_ = 0;
 };
+
+/// A rostest's main(): gtest and ROS initialized as node `name`, two spinner threads in the
+/// background (the tests poll), every test run.
+inline int runRosTests(int argc, char** argv, const char* name) {
+  testing::InitGoogleTest(&argc, argv);
+  ros::init(argc, argv, name);
+  ros::AsyncSpinner spinner(2);
+  spinner.start();
+  const int rc = RUN_ALL_TESTS();
+  spinner.stop();
+  return rc;
+}
 
 }  // namespace test
 }  // namespace ll3d_aligner

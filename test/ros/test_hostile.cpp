@@ -86,11 +86,7 @@ void expectNear(const Eigen::Isometry3d& T, const Eigen::Isometry3d& truth, cons
 }  // namespace
 
 TEST_F(HostileTest, RejectsHostileMessagesAndKeepsAligning) {
-  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(60.0);
-  while (ros::ok() && pub_.getNumSubscribers() == 0 && ros::WallTime::now() < end) {
-    ros::WallDuration(0.05).sleep();
-  }
-  ASSERT_GT(pub_.getNumSubscribers(), 0u);
+  ASSERT_TRUE(waitUntil([&] { return pub_.getNumSubscribers() > 0; }, 60.0, 0.05));
   ASSERT_TRUE(waitForTfPublishers(nh_, 1, 30.0)) << "the nodelet's /tf never connected";
 
   const ros::Time s0 = ros::Time::now();
@@ -185,10 +181,7 @@ TEST_F(HostileTest, RejectsHostileMessagesAndKeepsAligning) {
   // The last burst message was processed (its tf is there): wait for a /diagnostics snapshot
   // that includes the burst and accounts for every message.
   const double before_burst = 1.0 + hostile.size() + 4.0;
-  const ros::WallTime end_wait = ros::WallTime::now() + ros::WallDuration(10.0);
-  while (accounted() <= before_burst && ros::WallTime::now() < end_wait) {
-    ros::WallDuration(0.02).sleep();
-  }
+  waitUntil([&] { return accounted() > before_burst; }, 10.0, 0.02);
   // roscpp's own subscriber queue may also drop a few (not visible to the nodelet), so the
   // total is bounded, not exact.
   const double received = accounted();
@@ -198,12 +191,4 @@ TEST_F(HostileTest, RejectsHostileMessagesAndKeepsAligning) {
               received - before_burst, diag_.get("frames dropped (aligner busy)").c_str());
 }
 
-int main(int argc, char** argv) {
-  testing::InitGoogleTest(&argc, argv);
-  ros::init(argc, argv, "test_hostile");
-  ros::AsyncSpinner spinner(2);
-  spinner.start();
-  const int rc = RUN_ALL_TESTS();
-  spinner.stop();
-  return rc;
-}
+int main(int argc, char** argv) { return runRosTests(argc, argv, "test_hostile"); }

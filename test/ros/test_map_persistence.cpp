@@ -169,12 +169,7 @@ class MapPersistence : public ::testing::Test {
   // Waits until the diagnostics' `key` satisfies `pred` (a string predicate).
   template <typename Pred>
   bool waitForDiag(const std::string& key, Pred pred, double seconds) {
-    const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
-    while (ros::ok() && ros::WallTime::now() < end) {
-      if (pred(diag_.get(key))) return true;
-      ros::WallDuration(0.02).sleep();
-    }
-    return false;
+    return waitUntil([&] { return pred(diag_.get(key)); }, seconds, 0.02);
   }
 
   ros::NodeHandle nh_;
@@ -477,12 +472,4 @@ TEST_F(MapPersistence, SigkillOfTheManagerDuringSaveLeavesThePreviousMapIntact) 
   EXPECT_TRUE(filesStartingWith(dir_, temp_prefix).empty());
 }
 
-int main(int argc, char** argv) {
-  testing::InitGoogleTest(&argc, argv);
-  ros::init(argc, argv, "test_map_persistence");
-  ros::AsyncSpinner spinner(2);
-  spinner.start();
-  const int rc = RUN_ALL_TESTS();
-  spinner.stop();
-  return rc;
-}
+int main(int argc, char** argv) { return runRosTests(argc, argv, "test_map_persistence"); }

@@ -22,45 +22,6 @@ using namespace ll3d_aligner::test;
 
 namespace {
 
-template <typename M>
-class Latest {
- public:
-  Latest(ros::NodeHandle& nh, const std::string& topic)
-      : sub_(nh.subscribe(topic, 5, &Latest::callback, this)) {}
-  typename M::ConstPtr get() {
-    std::lock_guard<std::mutex> lock(mutex_);
-    return msg_;
-  }
-  int count() {
-    std::lock_guard<std::mutex> lock(mutex_);
-    return count_;
-  }
-  /// Polls (deadline `seconds`) until `n` messages have arrived.
-  bool waitCount(int n, double seconds) {
-    const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
-    while (ros::ok() && count() < n && ros::WallTime::now() < end) ros::WallDuration(0.01).sleep();
-    return count() >= n;
-  }
-  bool waitConnected(double seconds) {
-    const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
-    while (ros::ok() && sub_.getNumPublishers() == 0 && ros::WallTime::now() < end) {
-      ros::WallDuration(0.02).sleep();
-    }
-    return sub_.getNumPublishers() > 0;
-  }
-
- private:
-  void callback(const typename M::ConstPtr& m) {
-    std::lock_guard<std::mutex> lock(mutex_);
-    msg_ = m;
-    ++count_;
-  }
-  ros::Subscriber sub_;
-  std::mutex mutex_;
-  typename M::ConstPtr msg_;
-  int count_ = 0;
-};
-
 class NodeletTest : public ::testing::Test {
  protected:
   NodeletTest() : listener_(buffer_), diag_(nh_) {
@@ -210,12 +171,4 @@ TEST_F(NodeletTest, ResetServiceStartsANewGrid) {
       "resets", [](double x) { return x >= 1.0; }, 5.0, &resets));
 }
 
-int main(int argc, char** argv) {
-  testing::InitGoogleTest(&argc, argv);
-  ros::init(argc, argv, "test_nodelet");
-  ros::AsyncSpinner spinner(2);
-  spinner.start();
-  const int rc = RUN_ALL_TESTS();
-  spinner.stop();
-  return rc;
-}
+int main(int argc, char** argv) { return runRosTests(argc, argv, "test_nodelet"); }

@@ -212,12 +212,4 @@ TEST_F(NodeletVsOfflineTest, SameTrajectoryAsTheOfflineTool) {
   EXPECT_EQ(diag_.get("gravity reference"), "available");
 }
 
-int main(int argc, char** argv) {
-  testing::InitGoogleTest(&argc, argv);
-  ros::init(argc, argv, "test_nodelet_vs_offline");
-  ros::AsyncSpinner spinner(2);
-  spinner.start();
-  const int rc = RUN_ALL_TESTS();
-  spinner.stop();
-  return rc;
-}
+int main(int argc, char** argv) { return runRosTests(argc, argv, "test_nodelet_vs_offline"); }

@@ -53,44 +53,6 @@ class TfCounter {
   std::map<std::pair<std::string, std::string>, geometry_msgs::TransformStamped> last_;
 };
 
-// The latest PoseStamped of a topic and how many came.
-class Poses {
- public:
-  Poses(ros::NodeHandle& nh, const std::string& topic)
-      : sub_(nh.subscribe(topic, 20, &Poses::callback, this)) {}
-  bool waitCount(int n, double seconds) {
-    const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
-    while (ros::ok() && count() < n && ros::WallTime::now() < end) ros::WallDuration(0.01).sleep();
-    return count() >= n;
-  }
-  int count() {
-    std::lock_guard<std::mutex> lock(mutex_);
-    return count_;
-  }
-  geometry_msgs::PoseStamped last() {
-    std::lock_guard<std::mutex> lock(mutex_);
-    return last_;
-  }
-  bool connected() const { return sub_.getNumPublishers() > 0; }
-
- private:
-  void callback(const geometry_msgs::PoseStampedConstPtr& m) {
-    std::lock_guard<std::mutex> lock(mutex_);
-    last_ = *m;
-    ++count_;
-  }
-  ros::Subscriber sub_;
-  std::mutex mutex_;
-  geometry_msgs::PoseStamped last_;
-  int count_ = 0;
-};
-
-bool waitFor(const std::function<bool()>& done, double seconds) {
-  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
-  while (ros::ok() && !done() && ros::WallTime::now() < end) ros::WallDuration(0.01).sleep();
-  return done();
-}
-
 // Sweep k of a straight drive at 10 m/s (1 m a sweep).
 Eigen::Isometry3d drivePoseAt(int k) { return pose(1.0 * k, 0.0, 1.8, 0.0, 0.0, 0.002 * k); }
 
@@ -99,10 +61,10 @@ Eigen::Isometry3d drivePoseAt(int k) { return pose(1.0 * k, 0.0, 1.8, 0.0, 0.0, 
 TEST(PublishOptions, NoTfPublishesThePoseOnly) {
   ros::NodeHandle nh;
   TfCounter tf(nh);
-  Poses poses(nh, "/no_tf/pose");
+  Latest<geometry_msgs::PoseStamped> poses(nh, "/no_tf/pose", 20);
   DiagnosticsReader diag(nh, "no_tf");
   ros::Publisher pub = nh.advertise<sensor_msgs::PointCloud2>("points_a", 5);
-  ASSERT_TRUE(waitFor([&] { return pub.getNumSubscribers() > 0 && poses.connected(); }, 60.0));
+  ASSERT_TRUE(waitUntil([&] { return pub.getNumSubscribers() > 0 && poses.connected(); }, 60.0));
   ASSERT_TRUE(waitForTfPublishers(nh, 2, 60.0));  // both aligners' broadcasters
   Drive drive;
   const ros::Time t0 = ros::Time::now();
@@ -113,9 +75,9 @@ TEST(PublishOptions, NoTfPublishesThePoseOnly) {
   }
   // Poses came for every sweep, tracked (10 m/s, 1 m a sweep); the tf of each would have been
   // sent before its pose.
-  const Eigen::Isometry3d last = toEigen(poses.last().pose);
-  EXPECT_EQ(poses.last().header.frame_id, "grid_a");
-  EXPECT_EQ(poses.last().header.stamp, t0 + ros::Duration(0.1 * (kSweeps - 1)));
+  const Eigen::Isometry3d last = toEigen(poses.get()->pose);
+  EXPECT_EQ(poses.get()->header.frame_id, "grid_a");
+  EXPECT_EQ(poses.get()->header.stamp, t0 + ros::Duration(0.1 * (kSweeps - 1)));
   EXPECT_NEAR(last.translation().x(), 1.0 * (kSweeps - 1), 0.03);
   EXPECT_EQ(tf.count("grid_a"), 0) << "publish_tf false, yet grid_a went out on /tf";
   double aligned = 0.0;
@@ -128,10 +90,10 @@ TEST(PublishOptions, NoTfPublishesThePoseOnly) {
 TEST(PublishOptions, MissingChildFrameTfIsCountedThenPublished) {
   ros::NodeHandle nh;
   TfCounter tf(nh);
-  Poses poses(nh, "/child/pose");
+  Latest<geometry_msgs::PoseStamped> poses(nh, "/child/pose", 20);
   DiagnosticsReader diag(nh, "child");
   ros::Publisher pub = nh.advertise<sensor_msgs::PointCloud2>("points_b", 5);
-  ASSERT_TRUE(waitFor([&] { return pub.getNumSubscribers() > 0 && poses.connected(); }, 60.0));
+  ASSERT_TRUE(waitUntil([&] { return pub.getNumSubscribers() > 0 && poses.connected(); }, 60.0));
   ASSERT_TRUE(waitForTfPublishers(nh, 2, 60.0));
   Drive drive;
   const ros::Time t0 = ros::Time::now();
@@ -162,24 +124,16 @@ TEST(PublishOptions, MissingChildFrameTfIsCountedThenPublished) {
     pub.publish(drive.sweep(drivePoseAt(k), s, 50 + k));
     ASSERT_TRUE(poses.waitCount(k + 1, 30.0)) << "no pose for sweep " << k;
     published =
-        waitFor([&] { return tf.last("grid_b", "base_link", &stamp, &grid_from_base); }, 1.0) &&
+        waitUntil([&] { return tf.last("grid_b", "base_link", &stamp, &grid_from_base); }, 1.0) &&
         stamp == s;
   }
   ASSERT_TRUE(published) << "grid_b -> base_link never came";
   EXPECT_GE(stamp, s3);
-  const Eigen::Isometry3d grid_from_cloud = toEigen(poses.last().pose);
+  const Eigen::Isometry3d grid_from_cloud = toEigen(poses.get()->pose);
   const Eigen::Isometry3d expected = grid_from_cloud * base_from_lidar.inverse();
   EXPECT_LT((grid_from_base.translation() - expected.translation()).norm(), 1e-6);
   EXPECT_LT(rotationErrorDeg(grid_from_base, expected), 1e-6);
   EXPECT_EQ(tf.count("grid_b"), 1);
 }
 
-int main(int argc, char** argv) {
-  testing::InitGoogleTest(&argc, argv);
-  ros::init(argc, argv, "test_publish_options");
-  ros::AsyncSpinner spinner(2);
-  spinner.start();
-  const int rc = RUN_ALL_TESTS();
-  ros::shutdown();
-  return rc;
-}
+int main(int argc, char** argv) { return runRosTests(argc, argv, "test_publish_options"); }
