@@ -218,6 +218,8 @@ if(CATKIN_ENABLE_TESTING)
   target_compile_definitions(test_nodelet_vs_offline PRIVATE ${LL3D_TOOL_DEFS})
   add_dependencies(test_nodelet_vs_offline ll3d_aligner_nodelet ll3d_aligner_node
     ll3d_simulate_drive ll3d_align_bag)
+  # ... and on the raw drive, deskewed by both (the same executable with --raw).
+  add_rostest(test/ros/test_nodelet_vs_offline_raw.test DEPENDENCIES test_nodelet_vs_offline)
   # Faults through the nodelet (issue 6): gravity missing/intermittent/stale, time jumps,
   # duplicate stamps, an unexpected cloud frame; tf values, published stamps and diagnostics.
   add_rostest_gtest(test_faults test/ros/test_faults.test test/ros/test_faults.cpp)

@@ -9,6 +9,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <iostream>
+#include <map>
 #include <random>
 #include <string>
 #include <vector>
@@ -33,6 +34,7 @@ struct Sample {
   double inliers = 0;
   bool accepted = false;
   double err_t = -1.0, err_r_deg = -1.0;  // against the truth, when known
+  std::size_t index = 0;                  // the sweep's index in its sequence
 };
 
 double percentile(std::vector<double> v, double q) {
@@ -67,6 +69,7 @@ std::vector<Sample> runSequence(const std::vector<PointVector>& sweeps, int repe
       s.align_points = a.num_points;
       s.inliers = a.inlier_fraction;
       s.accepted = r.status == SweepResult::Status::kAligned;
+      s.index = k;
       if (truth != nullptr) {
         const Eigen::Isometry3d expected = (*truth)[0].inverse() * (*truth)[k];
         const Eigen::Isometry3d e = expected.inverse() * r.grid_from_cloud;
@@ -114,6 +117,15 @@ void report(const char* label, const std::vector<Sample>& s) {
       percentile(iters, 0.5), percentile(iters, 0.95), percentile(lookups, 0.5),
       percentile(lookups, 0.95), percentile(nspi, 0.5));
   std::printf("  |I|/N             median %.3f\n", percentile(inl, 0.5));
+  // A short sequence's median is its start's: the second sweep searches widely (the motion is
+  // unknown) and the next few as widely as the motion is still uncertain.
+  std::map<std::size_t, std::vector<double>> by_index;
+  for (const Sample& x : s) by_index[x.index].push_back(x.total_ms);
+  if (by_index.size() <= 8) {
+    std::printf("  by sweep, median ms");
+    for (const auto& [k, v] : by_index) std::printf("  %zu: %.2f", k, percentile(v, 0.5));
+    std::printf("\n");
+  }
   if (!et.empty()) {
     std::printf(
         "  error vs truth    translation median %.4f m, max %.4f m; rotation median %.4f deg, max "

@@ -391,7 +391,7 @@ def accuracy(est, truth, json_path, log_path):
 # the systems
 
 OURS_RE = re.compile(r"(\d+) sweeps in ([\d.]+) s \(([\d.]+) sweeps/s\); per sweep median ([\d.]+) ms, "
-                     r"p95 ([\d.]+) ms; aligned (\d+), rejected by the quality gate (\d+).*grid resets (\d+)")
+                     r"p95 ([\d.]+) ms[^;]*; aligned (\d+), rejected by the quality gate (\d+).*grid resets (\d+)")
 
 
 def systems(args, bin_dir, venv_py, pcl_bin):

@@ -348,11 +348,14 @@ int main(int argc, char** argv) {
   std::fprintf(
       stderr,
       "\nll3d_align_bag: %zu sweeps in %.1f s (%.1f sweeps/s); per sweep median %.2f ms, "
-      "p95 %.2f ms; aligned %llu, rejected by the quality gate %llu, messages rejected %llu, "
+      "p95 %.2f ms, p99 %.2f ms, max %.2f ms; aligned %llu, rejected by the quality gate %llu, "
+      "messages rejected %llu, "
       "without gravity %zu, grid resets %llu, skipped %llu, deskewed %llu, time fields refused "
       "%zu; %zu tf messages -> %s\n",
       done, el, done / std::max(1e-9, el), ms.empty() ? 0.0 : ms[ms.size() / 2],
       ms.empty() ? 0.0 : ms[std::min(ms.size() - 1, ms.size() * 95 / 100)],
+      ms.empty() ? 0.0 : ms[std::min(ms.size() - 1, ms.size() * 99 / 100)],
+      ms.empty() ? 0.0 : ms.back(),
       static_cast<unsigned long long>(session.counters().aligned),
       static_cast<unsigned long long>(session.counters().predicted),
       static_cast<unsigned long long>(session.counters().refused), no_gravity,

@@ -12,6 +12,10 @@
 //
 // Frames: the bag's /tf is local_utm → velodyne, so the nodelet runs with publish_child_frame =
 // local_utm and publishes grid → local_utm; grid → velodyne is looked up through the chain.
+//
+// With the argument --raw (test_nodelet_vs_offline_raw.test, the nodelet with deskew: auto) the
+// drive is `raw`: motion-distorted sweeps with the driver's per-point `time` field, deskewed by
+// both (the time field read by the conversions in the nodelet, from the bag in the tool).
 #include <gtest/gtest.h>
 
 #include <cstdio>
@@ -27,6 +31,7 @@
 #include <tf2_msgs/TFMessage.h>
 #include <tf2_ros/transform_listener.h>
 
+#include "../tool_runner.hpp"
 #include "ros_test_helpers.hpp"
 
 using namespace ll3d_aligner;
@@ -35,20 +40,10 @@ using namespace ll3d_aligner::test;
 namespace {
 
 constexpr int kSweeps = 40;
+bool g_raw = false;  // --raw: the `raw` drive, deskewed
 
-const std::string kTmp = [] {
-  char tmpl[] = "/tmp/ll3d_nodelet_vs_offline_XXXXXX";
-  const char* dir = mkdtemp(tmpl);
-  return std::string(dir != nullptr ? dir : "/tmp");
-}();
-
-int run(const std::string& cmd, std::string* output) {
-  const std::string full = cmd + " > " + kTmp + "/out.txt 2>&1";
-  const int rc = std::system(full.c_str());
-  std::ifstream f(kTmp + "/out.txt");
-  output->assign(std::istreambuf_iterator<char>(f), std::istreambuf_iterator<char>());
-  return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
-}
+using ll3d_aligner::test::runTool;
+const std::string& kTmp = ll3d_aligner::test::kToolTmp;
 
 struct StampedPose {
   double stamp;
@@ -97,16 +92,17 @@ TEST_F(NodeletVsOfflineTest, SameTrajectoryAsTheOfflineTool) {
   const std::string bag_path = kTmp + "/drive.bag", truth = kTmp + "/truth.tum",
                     offline_path = kTmp + "/offline.tum";
   std::string out;
-  ASSERT_EQ(run(std::string(LL3D_SIMULATE_DRIVE) + " --bag " + bag_path + " --truth " + truth +
-                    " --sweeps " + std::to_string(kSweeps),
-                &out),
+  ASSERT_EQ(runTool(std::string(LL3D_SIMULATE_DRIVE) + (g_raw ? " --drive raw" : "") + " --bag " +
+                        bag_path + " --truth " + truth + " --sweeps " + std::to_string(kSweeps),
+                    &out),
             0)
       << out;
 
   // 2. The offline tool (default gravity frame local_utm, local_utm's motion as the hint).
-  ASSERT_EQ(run(std::string(LL3D_ALIGN_BAG) + " " + bag_path + " --out " + offline_path +
-                    " --params " + LL3D_CONFIG + " --odom-frame local_utm --quiet",
-                &out),
+  ASSERT_EQ(runTool(std::string(LL3D_ALIGN_BAG) + " " + bag_path + " --out " + offline_path +
+                        " --params " + LL3D_CONFIG + " --odom-frame local_utm --quiet" +
+                        (g_raw ? " --set deskew=auto" : ""),
+                    &out),
             0)
       << out;
   const std::size_t summary = out.rfind("ll3d_align_bag:");
@@ -184,7 +180,8 @@ TEST_F(NodeletVsOfflineTest, SameTrajectoryAsTheOfflineTool) {
   EXPECT_GT(nodelet.back().T.translation().norm(), 30.0);
 
   // 5. Against the truth (world_from_velodyne), step by step: within 2 cm and 0.05° a 1 m step
-  // (measured: at most ~5 mm, 0.02°).
+  // (measured: at most ~5 mm, 0.02°); raw: within 5 cm and 0.1° (issue 12's bound for a start at
+  // speed: the first raw sweep is in the map smeared until the second measures the motion).
   const std::vector<StampedPose> gt = readTum(truth);
   ASSERT_EQ(gt.size(), static_cast<std::size_t>(kSweeps));
   double max_step_dt = 0.0, max_step_dr = 0.0;
@@ -198,8 +195,8 @@ TEST_F(NodeletVsOfflineTest, SameTrajectoryAsTheOfflineTool) {
   }
   std::printf("[test_nodelet_vs_offline] against the truth: step error max %.4f m, %.4f deg\n",
               max_step_dt, max_step_dr * 180.0 / M_PI);
-  EXPECT_LT(max_step_dt, 0.02);
-  EXPECT_LT(max_step_dr * 180.0 / M_PI, 0.05);
+  EXPECT_LT(max_step_dt, g_raw ? 0.05 : 0.02);
+  EXPECT_LT(max_step_dr * 180.0 / M_PI, g_raw ? 0.1 : 0.05);
 
   // Nothing dropped, every sweep with gravity.
   double processed = 0.0;
@@ -210,6 +207,18 @@ TEST_F(NodeletVsOfflineTest, SameTrajectoryAsTheOfflineTool) {
   EXPECT_EQ(diag_.get("messages rejected"), "0");
   EXPECT_EQ(diag_.get("tf publish failures"), "0");
   EXPECT_EQ(diag_.get("gravity reference"), "available");
+  if (g_raw) {
+    EXPECT_NE(out.find("deskewed " + std::to_string(kSweeps - 1)), std::string::npos) << out;
+    double deskewed = 0.0;
+    EXPECT_TRUE(diag_.waitFor(
+        "sweeps deskewed", [](double x) { return x >= kSweeps - 1; }, 5.0, &deskewed))
+        << deskewed << "\n"
+        << diag_.dump();
+    EXPECT_EQ(diag_.get("time fields refused"), "0");
+  }
 }
 
-int main(int argc, char** argv) { return runRosTests(argc, argv, "test_nodelet_vs_offline"); }
+int main(int argc, char** argv) {
+  for (int i = 1; i < argc; ++i) g_raw = g_raw || std::string(argv[i]) == "--raw";
+  return runRosTests(argc, argv, "test_nodelet_vs_offline");
+}
