@@ -119,11 +119,15 @@ void report(const char* label, const std::vector<Sample>& s) {
   std::printf("  |I|/N             median %.3f\n", percentile(inl, 0.5));
   // A short sequence's median is its start's: the second sweep searches widely (the motion is
   // unknown) and the next few as widely as the motion is still uncertain.
-  std::map<std::size_t, std::vector<double>> by_index;
-  for (const Sample& x : s) by_index[x.index].push_back(x.total_ms);
+  std::map<std::size_t, std::vector<double>> by_index, iters_by_index;
+  for (const Sample& x : s) {
+    by_index[x.index].push_back(x.total_ms);
+    iters_by_index[x.index].push_back(x.iterations);
+  }
   if (by_index.size() <= 8) {
-    std::printf("  by sweep, median ms");
-    for (const auto& [k, v] : by_index) std::printf("  %zu: %.2f", k, percentile(v, 0.5));
+    std::printf("  by sweep, median ms (iterations)");
+    for (const auto& [k, v] : by_index)
+      std::printf("  %zu: %.2f (%.0f)", k, percentile(v, 0.5), percentile(iters_by_index[k], 0.5));
     std::printf("\n");
   }
   if (!et.empty()) {

@@ -184,6 +184,31 @@ def rotation_angle(R):
     return np.arctan2(s, c)
 
 
+def rot_log(R):
+    """Rotation vector (axis * angle, |angle| <= pi) of one rotation matrix."""
+    R = np.asarray(R, float)
+    angle = float(rotation_angle(R))
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-7:
+        return 0.5 * v
+    if math.pi - angle < 1e-6:  # near pi: the axis from the symmetric part
+        B = 0.5 * (R + np.eye(3))
+        axis = B[:, int(np.argmax(np.diag(B)))]
+        axis = axis / np.linalg.norm(axis)
+        return angle * axis
+    return angle / (2.0 * math.sin(angle)) * v
+
+
+def rot_exp(w):
+    """Rotation matrix of a rotation vector (Rodrigues)."""
+    w = np.asarray(w, float)
+    a = float(np.linalg.norm(w))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if a < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + math.sin(a) / a * K + (1.0 - math.cos(a)) / (a * a) * K @ K
+
+
 def path_distances(poses):
     """Cumulative path length (m) at each pose, from the positions."""
     p = np.asarray(poses)[:, :3, 3]
@@ -367,3 +392,82 @@ def evaluate(est_stamps, est_poses, gt_stamps, gt_poses, max_dt=0.02, step=10):
     data = {"stamps": stamps, "gt": gt, "est": est, "distance": dist, "ate_err": ate_err}
     data.update(fp)
     return report, data
+
+
+# ---------------------------------------------------------------- covariance calibration
+
+# 95 % quantiles of chi^2 with 3 and 6 degrees of freedom.
+CHI2_95 = {3: 7.814727903251178, 6: 12.591587243743977}
+
+
+def read_step_covariances(path):
+    """The `step_cov` column of an `ll3d_align_bag --trace` CSV: {stamp: 6x6 covariance of the
+    pose given the previous sweep's, (dtheta, dp) in the grid frame}, for the rows that have one
+    (non-zero: aligned sweeps)."""
+    import csv
+    out = {}
+    try:
+        f = open(path, newline="")
+    except OSError as e:
+        raise TrajectoryError("cannot read %s: %s" % (path, e.strerror))
+    with f:
+        rows = csv.DictReader(f)
+        if rows.fieldnames is None or "stamp" not in rows.fieldnames or "step_cov" not in rows.fieldnames:
+            raise TrajectoryError("%s: no stamp and step_cov columns (a trace of ll3d_align_bag --trace "
+                                  "of this version is needed)" % path)
+        iu = np.triu_indices(6)
+        for n, r in enumerate(rows, 2):
+            vals = (r["step_cov"] or "").split()
+            try:
+                stamp = float(r["stamp"])
+                v = [float(x) for x in vals]
+            except ValueError:
+                raise TrajectoryError("%s:%d: not a number in stamp or step_cov" % (path, n))
+            if len(v) != 21:
+                raise TrajectoryError("%s:%d: step_cov has %d values, expected 21" % (path, n, len(v)))
+            C = np.zeros((6, 6))
+            C[iu] = v
+            C = C + C.T - np.diag(np.diag(C))
+            if np.all(np.isfinite(C)) and np.any(C):
+                out[stamp] = C
+    return out
+
+
+def step_nees(est_stamps, est_poses, gt_stamps, gt_poses, cov_by_stamp, max_dt=0.02):
+    """How honest the step covariances are. For each pair of consecutive EST poses (k-1, k),
+    both matched to GT, with a covariance C_k for pose k: the reference ref = EST_{k-1}
+    (GT_{k-1}^-1 GT_k) (the true step from the estimated previous pose), the error
+    e = (Log(R_ref R_k^T), t_ref - t_k) in the grid frame (C's convention: R = Exp(dtheta) R^,
+    t = t^ + dp), and NEES = e^T C^-1 e. An honest Gaussian covariance gives a mean of 6, a
+    median of 5.35 and 5 % of the steps above 12.59 (chi^2, 6 dof); rotation and translation
+    alone 3, 2.37 and 7.81 (3 dof). Far below: pessimistic; far above: overconfident."""
+    ei, gi = associate(est_stamps, gt_stamps, max_dt)
+    est = np.asarray(est_poses)[ei]
+    gt = np.asarray(gt_poses)[gi]
+    stamps = np.asarray(est_stamps)[ei]
+    keys = np.array(sorted(cov_by_stamp))
+    full, rot, trans = [], [], []
+    for m in range(1, len(ei)):
+        if ei[m] != ei[m - 1] + 1 or len(keys) == 0:
+            continue
+        j = int(np.argmin(np.abs(keys - stamps[m])))
+        if abs(keys[j] - stamps[m]) > max_dt:
+            continue
+        C = cov_by_stamp[keys[j]]
+        ref = est[m - 1] @ between(gt[m - 1], gt[m])
+        e = np.concatenate([rot_log(ref[:3, :3] @ est[m][:3, :3].T), ref[:3, 3] - est[m][:3, 3]])
+        try:
+            full.append(float(e @ np.linalg.solve(C, e)))
+            rot.append(float(e[:3] @ np.linalg.solve(C[:3, :3], e[:3])))
+            trans.append(float(e[3:] @ np.linalg.solve(C[3:, 3:], e[3:])))
+        except np.linalg.LinAlgError:
+            continue
+
+    def summary(x, dof):
+        if not x:
+            return {"steps": 0, "mean": None, "median": None, "above_95": None, "dof": dof}
+        x = np.asarray(x)
+        return {"steps": int(len(x)), "mean": float(x.mean()), "median": float(np.median(x)),
+                "above_95": float(np.mean(x > CHI2_95[dof])), "dof": dof}
+
+    return {"pose": summary(full, 6), "rotation": summary(rot, 3), "translation": summary(trans, 3)}

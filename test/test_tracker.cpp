@@ -3,6 +3,8 @@
 // a noisy hint is not adopted; a start at speed and a turn begun are followed.
 #include <gtest/gtest.h>
 
+#include <Eigen/Eigenvalues>
+
 #include <cmath>
 #include <cstdio>
 #include <limits>
@@ -212,6 +214,7 @@ TEST(TrackerParams, Validation) {
 TEST_F(Drive, TracksTheDriveStartingLevel) {
   Tracker tracker{GridParams(), AlignerParams(), TrackerParams()};
   const Eigen::Isometry3d G = gridFromWorld();
+  Matrix6d previous_cov = Matrix6d::Zero();
   for (std::size_t k = 0; k < sweeps_.size(); ++k) {
     const SweepResult r = tracker.process(sweeps_[k], 0.1 * k, upInCloud(truth_[k]));
     ASSERT_EQ(r.status, k == 0 ? SweepResult::Status::kStarted : SweepResult::Status::kAligned)
@@ -220,6 +223,15 @@ TEST_F(Drive, TracksTheDriveStartingLevel) {
     // From the second sweep on (a start at 10 m/s): within 5 cm and 0.1°.
     EXPECT_TRUE(within3cmAnd0p1Deg(r.grid_from_cloud, expected)) << k;
     EXPECT_GT(r.inserted, 50000u);
+    // The step's covariance is what the step adds to the pose's (exactly), and a covariance.
+    if (k > 0) {
+      EXPECT_EQ(r.pose_covariance, previous_cov + r.step_covariance) << k;
+      EXPECT_TRUE(r.step_covariance.isApprox(r.step_covariance.transpose())) << k;
+      EXPECT_GT(Eigen::SelfAdjointEigenSolver<Matrix6d>(r.step_covariance).eigenvalues().minCoeff(),
+                0.0)
+          << k;
+    }
+    previous_cov = r.pose_covariance;
   }
   // The grid's z is the gravity reference's: the last pose's tilt matches it.
   EXPECT_LT(std::acos((tracker.lastPose().linear() * upInCloud(truth_.back())).z()), 0.05 * kDeg);

@@ -673,7 +673,8 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
     out.inserted = grid_.insert(points, model_.pose());
     // The map now holds this sweep at this pose: the next one is predicted from it. Its
     // uncertainty joins the drift of the pose against the world.
-    drift_ += model_.poseCovariance();
+    out.step_covariance = model_.poseCovariance();
+    drift_ += out.step_covariance;
     model_.anchorPose();
   } else {
     // Quality gate: the map is not touched; the pose is the prediction (dead reckoning).

@@ -43,7 +43,10 @@ void usage() {
       "    k * (bag duration + 2 s) and no odometry hint crosses the seam; the grid is reset at\n"
       "    each seam (the jump back to the bag's start is no motion a prediction could bridge).\n"
       "  --rss-every K: prints 'rss SWEEPS KiB' (VmRSS of this process) every K sweeps.\n"
-      "  --trace TRACE.csv: one line per sweep: what the tracker did (status, search, gates).\n");
+      "  --trace TRACE.csv: one line per sweep: what the tracker did (status, search, gates);\n"
+      "    H = the alignment's information, step_cov = the pose's covariance given the previous\n"
+      "    sweep's ((dtheta, dp), grid frame), each its 21 upper-triangle values row by row\n"
+      "    (ll3d_accuracy_report --trace checks step_cov against the truth).\n");
 }
 
 int fail(const std::string& m) { return tools::fail("ll3d_align_bag", m); }
@@ -204,7 +207,8 @@ int main(int argc, char** argv) {
     if (!trace) return fail("cannot write '" + trace_path + "'");
     trace << "stamp,status,skip,wide,hypotheses,mahalanobis2,inlier_fraction,residual_rms,"
              "iterations,position_sigma,rotation_sigma_deg,v_x,v_y,v_z,w_z,weak,gravity_refused,"
-             "hint_refused,reset,icp_tx,icp_ty,icp_tz,icp_qx,icp_qy,icp_qz,icp_qw,H,message\n";
+             "hint_refused,reset,icp_tx,icp_ty,icp_tz,icp_qx,icp_qy,icp_qz,icp_qw,H,step_cov,"
+             "message\n";
     trace.precision(9);
   }
   rosbag::View clouds(bag, rosbag::TopicQuery(topic));
@@ -289,6 +293,9 @@ int main(int argc, char** argv) {
           for (int i = 0; i < 6; ++i)
             for (int j = i; j < 6; ++j)
               trace << (i + j ? " " : "") << r.alignment.information(i, j);
+          trace << ',';
+          for (int i = 0; i < 6; ++i)
+            for (int j = i; j < 6; ++j) trace << (i + j ? " " : "") << r.step_covariance(i, j);
           trace << ',' << msg << '\n';
         }
         if (!res.publish) continue;
@@ -355,8 +362,7 @@ int main(int argc, char** argv) {
       done, el, done / std::max(1e-9, el), ms.empty() ? 0.0 : ms[ms.size() / 2],
       ms.empty() ? 0.0 : ms[std::min(ms.size() - 1, ms.size() * 95 / 100)],
       ms.empty() ? 0.0 : ms[std::min(ms.size() - 1, ms.size() * 99 / 100)],
-      ms.empty() ? 0.0 : ms.back(),
-      static_cast<unsigned long long>(session.counters().aligned),
+      ms.empty() ? 0.0 : ms.back(), static_cast<unsigned long long>(session.counters().aligned),
       static_cast<unsigned long long>(session.counters().predicted),
       static_cast<unsigned long long>(session.counters().refused), no_gravity,
       static_cast<unsigned long long>(session.counters().resets),

@@ -357,6 +357,69 @@ def constant_z_drift_first_pose():
     check_close("max |z|", fp["max_abs_z_err_m"], 0.002 * dist[-1], 1e-8)
 
 
+def nees_fixture(n=40):
+    """GT, an EST whose step k has the error e_k = A u_k (grid frame, (dtheta, dp)) from the true
+    step, and a trace whose step_cov is C = A A^T: NEES_k = |u_k|^2 exactly."""
+    s, gt = curvy_drive(n=n)
+    rng = np.random.default_rng(7)
+    A = np.tril(rng.normal(size=(6, 6))) * 1e-3 + np.diag([2e-3, 1e-3, 3e-3, 5e-3, 4e-3, 6e-3])
+    C = A @ A.T
+    est = np.zeros_like(gt)
+    est[0] = to_grid(gt[:1], gt[0])[0]
+    expected = []
+    for k in range(1, n):
+        ref = est[k - 1] @ tr.between(gt[k - 1], gt[k])
+        u = rng.normal(size=6)
+        e = A @ u
+        expected.append(float(u @ u))
+        est[k] = tr.make_pose(tr.rot_exp(e[:3]).T @ ref[:3, :3], ref[:3, 3] - e[3:])
+    iu = np.triu_indices(6)
+    trace = os.path.join(TMP, "trace.csv")
+    with open(trace, "w") as f:
+        f.write("stamp,status,step_cov,message\n")
+        for k in range(n):
+            c = np.zeros((6, 6)) if k == 0 else C
+            f.write("%.9f,%d,%s,%s\n" % (s[k], 0 if k == 0 else 1, " ".join("%.17g" % v for v in c[iu]),
+                                         "started" if k == 0 else ""))
+    return s, gt, est, C, expected, trace
+
+
+@test
+def step_nees_is_exact():
+    s, gt, est, C, expected, trace = nees_fixture()
+    covs = tr.read_step_covariances(trace)
+    assert len(covs) == len(s) - 1, len(covs)  # the zero row (the start) is not a covariance
+    assert np.allclose(covs[min(covs)], C, rtol=1e-12, atol=0), "C read back"
+    r = tr.step_nees(s, est, s, gt, covs)
+    assert r["pose"]["steps"] == len(expected), r
+    check_close("mean NEES", r["pose"]["mean"], float(np.mean(expected)), 1e-6)
+    check_close("median NEES", r["pose"]["median"], float(np.median(expected)), 1e-6)
+    check_close("share above 12.59", r["pose"]["above_95"], float(np.mean(np.array(expected) > 12.591587243743977)), 1e-12)
+    assert r["rotation"]["dof"] == 3 and r["rotation"]["steps"] == len(expected)
+    # The same errors with a 4x wider covariance: NEES / 4.
+    r4 = tr.step_nees(s, est, s, gt, {k: 4.0 * v for k, v in covs.items()})
+    check_close("mean NEES, 4 C", r4["pose"]["mean"], float(np.mean(expected)) / 4.0, 1e-6)
+
+
+@test
+def trace_option_reports_the_nees():
+    s, gt, est, C, expected, trace = nees_fixture()
+    est_p = write_tum("nees_est.tum", s, est)
+    gt_p = write_tum("nees_gt.tum", s, gt)
+    rep, so = run_json(est_p, gt_p, "--trace", trace)
+    check_close("json mean NEES", rep["covariance"]["pose"]["mean"], float(np.mean(expected)), 1e-5)
+    assert "step covariance (NEES" in so, so
+    bad = os.path.join(TMP, "bad_trace.csv")
+    with open(bad, "w") as f:
+        f.write("stamp,status,message\n1,1,\n")
+    rc, so, se = run_tool("--est", est_p, "--gt", gt_p, "--trace", bad)
+    assert rc == 1 and "step_cov" in se, (rc, se)
+    with open(bad, "w") as f:
+        f.write("stamp,step_cov\n1,1 2 3\n")
+    rc, so, se = run_tool("--est", est_p, "--gt", gt_p, "--trace", bad)
+    assert rc == 1 and "bad_trace.csv:2" in se and "21" in se, (rc, se)
+
+
 def main():
     passed = failed = 0
     for fn in TESTS:

@@ -95,8 +95,11 @@ struct SweepResult {
   Status status = Status::kSkipped;
   Eigen::Isometry3d grid_from_cloud = Eigen::Isometry3d::Identity();  ///< published pose
   Eigen::Isometry3d prediction = Eigen::Isometry3d::Identity();
-  Vector6d twist = Vector6d::Zero();             ///< (ω, v) in the cloud frame [rad/s, m/s]
-  Matrix6d pose_covariance = Matrix6d::Zero();   ///< (δθ, δp) grid frame
+  Vector6d twist = Vector6d::Zero();            ///< (ω, v) in the cloud frame [rad/s, m/s]
+  Matrix6d pose_covariance = Matrix6d::Zero();  ///< (δθ, δp) grid frame
+  /// The pose's covariance given the previous inserted sweep's pose, (δθ, δp) grid frame (R =
+  /// Exp(δθ)·R̂, t = t̂ + δp): what this step adds to pose_covariance. Zero unless aligned.
+  Matrix6d step_covariance = Matrix6d::Zero();
   Matrix6d twist_covariance = Matrix6d::Zero();  ///< (δω, δv)
   AlignResult alignment;                         ///< valid for kAligned and kRejected
   std::size_t inserted = 0;                      ///< points inserted into the grid
