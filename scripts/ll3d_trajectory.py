@@ -364,6 +364,30 @@ def first_pose_errors(gt, est):
     return summary, arrays
 
 
+def step_errors(stamps, gt, est, worst=5):
+    """Errors of each step between consecutive matched poses: E = (GT_{k-1}^-1 GT_k)^-1
+    (EST_{k-1}^-1 EST_k); |t(E)| [m] and angle(E) [deg]. Returns (summary dict with the median,
+    p95 and max of each and the `worst` steps by translation, arrays dict)."""
+    dg = between(gt[:-1], gt[1:])
+    de = between(est[:-1], est[1:])
+    E = between(dg, de)  # dg^-1 de
+    et = np.linalg.norm(E[:, :3, 3], axis=1)
+    er = np.degrees(rotation_angle(E[:, :3, :3]))
+    if len(et) == 0:
+        return {"steps": 0}, {"step_trans_err": et, "step_rot_err": er}
+    order = np.argsort(-et)[:worst]
+    summary = {
+        "steps": int(len(et)),
+        "trans_median_m": float(np.median(et)), "trans_p95_m": float(np.percentile(et, 95)),
+        "trans_max_m": float(et.max()),
+        "rot_median_deg": float(np.median(er)), "rot_p95_deg": float(np.percentile(er, 95)),
+        "rot_max_deg": float(er.max()),
+        "worst": [{"stamp": float(stamps[k + 1]), "trans_m": float(et[k]), "rot_deg": float(er[k])}
+                  for k in order],
+    }
+    return summary, {"step_trans_err": et, "step_rot_err": er}
+
+
 def evaluate(est_stamps, est_poses, gt_stamps, gt_poses, max_dt=0.02, step=10):
     """All metrics. Returns (report dict, data dict for plotting)."""
     ei, gi = associate(est_stamps, gt_stamps, max_dt)
@@ -379,6 +403,7 @@ def evaluate(est_stamps, est_poses, gt_stamps, gt_poses, max_dt=0.02, step=10):
     rel = relative_errors(gt, est, step=step, distances=dist)
     ate_summary, ate_err = ate(gt, est)
     fp_summary, fp = first_pose_errors(gt, est)
+    steps_summary, steps = step_errors(stamps, gt, est)
     report = {
         "poses": {"est": int(len(est_stamps)), "gt": int(len(gt_stamps)), "matched": int(len(ei))},
         "max_dt_s": float(max_dt),
@@ -388,9 +413,11 @@ def evaluate(est_stamps, est_poses, gt_stamps, gt_poses, max_dt=0.02, step=10):
         "relative": rel,
         "ate": ate_summary,
         "first_pose_aligned": fp_summary,
+        "steps": steps_summary,
     }
     data = {"stamps": stamps, "gt": gt, "est": est, "distance": dist, "ate_err": ate_err}
     data.update(fp)
+    data.update(steps)
     return report, data
 
 

@@ -420,6 +420,26 @@ def trace_option_reports_the_nees():
     assert rc == 1 and "bad_trace.csv:2" in se and "21" in se, (rc, se)
 
 
+@test
+def step_errors_are_exact():
+    s, gt = curvy_drive(n=50)
+    est = to_grid(gt, gt[0])
+    # One step wrong by a known motion: step 19 -> 20 is the true step followed by D (0.03 m along
+    # x, 0.2 deg of yaw), every later step true.
+    D = tr.make_pose(Rz(math.radians(0.2)), [0.03, 0.0, 0.0])
+    est[20:] = np.einsum("ij,njk->nik", est[19] @ tr.between(est[19], est[20]) @ D,
+                         tr.between(est[20], est[20:]))
+    r, _ = tr.step_errors(s, gt, est)
+    assert r["steps"] == 49, r
+    check_close("max step translation", r["trans_max_m"], 0.03, 1e-9)
+    check_close("max step rotation", r["rot_max_deg"], 0.2, 1e-9)
+    check_close("median step translation", r["trans_median_m"], 0.0, 1e-9)
+    assert r["worst"][0]["stamp"] == s[20], r["worst"][0]
+    rep, so = run_json(write_tum("step_est.tum", s, est), write_tum("step_gt.tum", s, gt))
+    check_close("json max step", rep["steps"]["trans_max_m"], 0.03, 1e-6)
+    assert "step errors (49 steps)" in so, so
+
+
 def main():
     passed = failed = 0
     for fn in TESTS:
