@@ -574,6 +574,16 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
       if (u.dot(R * u) > u.dot(P * u)) out.weak_directions.push_back(v);
     }
     const bool was_known = motion_known_;
+    // A second alignment of this sweep (deskewed again) replaces the first: judged on its own
+    // covariance.
+    auto adopt = [&](Candidate again) {
+      again.a.iterations += best.a.iterations;
+      best = std::move(again);
+      R = measurementCovariance(best.a);
+      out.alignment = best.a;
+      out.mahalanobis2 = best.d2;
+      out.down_weighted = false;
+    };
     if (out.deskewed && params_.redeskew) {
       // The motion this alignment says, over the sweep: the points deskewed again with it and
       // aligned once more from the result (what is fused and inserted).
@@ -585,13 +595,8 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
       if (deskew(&deskewed_, *times, trial.twist())) {
         Candidate again = align(deskewed_, best.a.grid_from_cloud, 0, gravity, P);
         if (again.why.empty()) {
-          again.a.iterations += best.a.iterations;
-          best = again;
-          R = measurementCovariance(best.a);
-          out.alignment = best.a;
-          out.mahalanobis2 = best.d2;
+          adopt(std::move(again));
           out.redeskewed = true;
-          out.down_weighted = false;  // judged on its own covariance
           kept = true;
         }
       }
@@ -603,7 +608,8 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
       // deskewed with it, this sweep deskewed again and aligned to that map; twice, since the
       // first motion was measured against the smeared map. A pass whose alignment is not
       // accepted ends it, with the map of the last accepted pass (or the smeared one).
-      VoxelGrid kept_grid = grid_;
+      VoxelGrid fallback = grid_;  // the map of the last accepted pass (the smeared one first)
+      bool current_accepted = false;
       for (int pass = 0; pass < 2; ++pass) {
         MotionModel trial = model_;
         trial.updatePose(best.a.grid_from_cloud, R);
@@ -611,22 +617,19 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
         if (!deskew(&seed, seed_times_, trial.twist()) ||
             !deskew(&again_points, *times, trial.twist()))
           break;
+        if (current_accepted) fallback = grid_;
+        current_accepted = false;
         grid_.clear();
         grid_.recenter(seed_pose_.translation());
         grid_.insert(seed, seed_pose_);
         Candidate again = align(again_points, best.a.grid_from_cloud, 0, gravity, P);
         if (!again.why.empty()) break;
-        again.a.iterations += best.a.iterations;
-        best = again;
-        R = measurementCovariance(best.a);
-        out.alignment = best.a;
-        out.mahalanobis2 = best.d2;
-        out.down_weighted = false;
+        adopt(std::move(again));
         deskewed_ = std::move(again_points);
         out.reseeded = true;
-        kept_grid = grid_;
+        current_accepted = true;
       }
-      grid_ = std::move(kept_grid);
+      if (!current_accepted) grid_ = std::move(fallback);
     }
     seed_pending_ = false;
     PointVector().swap(seed_points_);
