@@ -3,6 +3,7 @@
 # ll3d_align_bag (config/aligner.yaml, gravity from the bag's local_utm tf), scored by
 # scripts/ll3d_accuracy_report against the simulator's truth. One line per run:
 #   drive  variant  sweeps  distance  rel.translation  rel.rotation  ATE  max|z|  max tilt  rejected resets
+#   NEES (the mean normalized error of each step against its published covariance; honest: 6)
 #
 #   benchmarks/drives.sh [WS (.ws)] [DRIVE[:VARIANT] ...]
 #
@@ -25,8 +26,8 @@ if [ ${#RUNS[@]} -eq 0 ]; then
         drops gnss gnss:hint cold-start-10 cold-start-20 standstill raw:off raw:auto hard-raw:off
         hard-raw:auto)
 fi
-printf "%-14s %-6s %6s %8s %10s %12s %8s %8s %9s %9s\n" drive variant sweeps "dist[m]" "rel.t[%]" \
-  "rel.r[°/100m]" "ATE[m]" "|z|[m]" "tilt[°]" "rej/reset"
+printf "%-14s %-6s %6s %8s %10s %12s %8s %8s %9s %9s %6s\n" drive variant sweeps "dist[m]" "rel.t[%]" \
+  "rel.r[°/100m]" "ATE[m]" "|z|[m]" "tilt[°]" "rej/reset" "NEES"
 for run in "${RUNS[@]}"; do
   drive=${run%%:*}
   variant=plain
@@ -46,7 +47,8 @@ for run in "${RUNS[@]}"; do
   out="$CACHE/$drive.$variant"
   "$BIN/ll3d_align_bag" "$bag" --out "$out.tum" --trace "$out.csv" --quiet "${args[@]}" \
     >"$out.log" 2>&1 || { echo "$drive $variant: ll3d_align_bag failed (see $out.log)"; continue; }
-  $PY scripts/ll3d_accuracy_report --est "$out.tum" --gt "$truth" --json "$out.json" >/dev/null
+  $PY scripts/ll3d_accuracy_report --est "$out.tum" --gt "$truth" --trace "$out.csv" \
+    --json "$out.json" >/dev/null
   $PY - "$out.json" "$out.csv" "$drive" "$variant" <<'EOF'
 import csv, json, sys
 r = json.load(open(sys.argv[1]))
@@ -55,9 +57,10 @@ rejected = sum(1 for row in rows if row["status"] == "2")  # SweepResult::Status
 resets = sum(1 for row in rows if row["reset"] == "1")
 ap = r["first_pose_aligned"]
 tilt = max(ap["max_pitch_err_deg"], ap["max_roll_err_deg"])
-print("%-14s %-6s %6d %8.0f %10.3f %12.3f %8.3f %8.3f %9.3f %5d/%d" % (
+nees = r.get("covariance", {}).get("pose", {}).get("mean")
+print("%-14s %-6s %6d %8.0f %10.3f %12.3f %8.3f %8.3f %9.3f %5d/%d %6s" % (
     sys.argv[3], sys.argv[4], r["poses"]["matched"], r["distance_m"],
     r["relative"]["trans_err_pct"], r["relative"]["rot_err_deg_per_100m"], r["ate"]["rmse_m"],
-    ap["max_abs_z_err_m"], tilt, rejected, resets))
+    ap["max_abs_z_err_m"], tilt, rejected, resets, "%.2f" % nees if nees is not None else "-"))
 EOF
 done

@@ -3,6 +3,9 @@
 
 #include <cmath>
 #include <limits>
+#include <map>
+#include <optional>
+#include <tuple>
 
 #include "ll3d_aligner/core/aligner.hpp"
 #include "ll3d_aligner/sim/scene.hpp"
@@ -121,6 +124,55 @@ TEST_F(StructuredScene, NonFinitePointsAreIgnored) {
   const AlignResult b = align(grid_, with_nan, init, std::nullopt, p);
   EXPECT_EQ(a.grid_from_cloud.matrix(), b.grid_from_cloud.matrix());
   EXPECT_EQ(a.num_points, b.num_points);
+}
+
+TEST_F(StructuredScene, ResidualScatterIsThePullSummedBySurfel) {
+  // Recomputed in double from the grid's surfels: g_v = Σ_{i in voxel v} J_i·d_i, J_i =
+  // ((q_i − t) × n / L, n), d_i = n·q_i − offset; scatter = Σ_v g_v g_vᵀ / N², gradient = Σ_v g_v /
+  // N.
+  AlignerParams p;
+  p.max_alignment_points = 0;  // all points: the recomputation sees the aligner's
+  p.pitch_roll_weight = 0.0;
+  const AlignResult r =
+      align(grid_, points_, truth_ * pose(0.2, 0.1, 0.0, 0.0, 0.0, 1.0 * kDeg), std::nullopt, p);
+  ASSERT_GT(r.num_associated, 10000u);
+  const Eigen::Isometry3d& T = r.grid_from_cloud;
+  std::map<std::tuple<int, int, int>, Eigen::Matrix<double, 6, 1>> pulls;
+  std::size_t n = 0;
+  for (const Eigen::Vector3f& pf : points_) {
+    if (!pf.allFinite()) continue;
+    ++n;
+    const Eigen::Vector3d q = T * pf.cast<double>();
+    const std::optional<Eigen::Vector4d> plane = grid_.surfelPlaneAt(q);
+    if (!plane) continue;
+    const Eigen::Vector3d normal = plane->head<3>();
+    const double d = normal.dot(q) - (*plane)(3);
+    Eigen::Matrix<double, 6, 1> J;
+    J << (q - T.translation()).cross(normal) / kInformationLength, normal;
+    const Eigen::Vector3i key = grid_.keyOf(q);
+    auto it = pulls
+                  .emplace(std::make_tuple(key.x(), key.y(), key.z()),
+                           Eigen::Matrix<double, 6, 1>::Zero())
+                  .first;
+    it->second += J * d;
+  }
+  ASSERT_EQ(n, r.num_points);
+  Matrix6d scatter = Matrix6d::Zero();
+  Eigen::Matrix<double, 6, 1> gradient = Eigen::Matrix<double, 6, 1>::Zero();
+  double pull_scale = 0.0;  // Σ_v ‖g_v‖ / N: the gradient is a near-cancelling sum of these
+  for (const auto& kv : pulls) {
+    scatter += kv.second * kv.second.transpose();
+    gradient += kv.second;
+    pull_scale += kv.second.norm();
+  }
+  pull_scale /= static_cast<double>(n);
+  scatter /= static_cast<double>(n) * static_cast<double>(n);
+  gradient /= static_cast<double>(n);
+  // Float arithmetic in the aligner (and a point on a voxel boundary may fall either side).
+  EXPECT_LT((r.residual_scatter - scatter).norm(), 1e-3 * scatter.norm());
+  EXPECT_LT((r.gradient - gradient).norm(), 1e-4 * pull_scale);
+  EXPECT_TRUE(r.residual_scatter.isApprox(r.residual_scatter.transpose()));
+  EXPECT_GT(r.residual_scatter.trace(), 0.0);
 }
 
 TEST_F(StructuredScene, RegularizedCostMatchesEquation13) {

@@ -26,9 +26,11 @@ using ll3d_aligner::test::runTool;
 const std::string& kTmp = ll3d_aligner::test::kToolTmp;
 
 // Upper bounds of one run: relative translation [%], rotation [°/100 m], ATE RMSE [m], max |z|
-// error [m], max pitch and roll error [°] (first pose aligned).
+// error [m], max pitch and roll error [°] (first pose aligned); and where given, the band of the
+// mean NEES of the published step covariance (ll3d_align_bag --trace; honest: 6).
 struct Bounds {
   double trans_pct, rot_deg_100m, ate_m, z_m, pitch_deg, roll_deg;
+  double nees_lo = 0.0, nees_hi = std::numeric_limits<double>::infinity();
 };
 
 // The drive generated once per test binary run.
@@ -48,16 +50,17 @@ std::string drive(const std::string& name) {
 void expectAccuracy(const std::string& name, bool hint, const Bounds& b) {
   const std::string base = drive(name), tag = base + (hint ? "_hint" : "_cv");
   std::string out;
-  ASSERT_EQ(
-      runTool(std::string(LL3D_ALIGN_BAG) + " " + base + ".bag --out " + tag + ".tum --params " +
-                  LL3D_CONFIG + " --quiet" + (hint ? " --odom-frame local_utm" : ""),
-              &out),
-      0)
-      << out;
-  ASSERT_EQ(runTool("/usr/bin/python3 " + std::string(LL3D_REPORT) + " --est " + tag +
-                        ".tum --gt " + base + ".tum --json " + tag + ".json",
+  ASSERT_EQ(runTool(std::string(LL3D_ALIGN_BAG) + " " + base + ".bag --out " + tag +
+                        ".tum --params " + LL3D_CONFIG + " --quiet --trace " + tag + ".csv" +
+                        (hint ? " --odom-frame local_utm" : ""),
                     &out),
             0)
+      << out;
+  ASSERT_EQ(
+      runTool("/usr/bin/python3 " + std::string(LL3D_REPORT) + " --est " + tag + ".tum --gt " +
+                  base + ".tum --trace " + tag + ".csv --json " + tag + ".json",
+              &out),
+      0)
       << out;
   const std::string j = tag + ".json";
   const double trans = jsonValue(j, "['relative']['trans_err_pct']");
@@ -66,9 +69,11 @@ void expectAccuracy(const std::string& name, bool hint, const Bounds& b) {
   const double z = jsonValue(j, "['first_pose_aligned']['max_abs_z_err_m']");
   const double pitch = jsonValue(j, "['first_pose_aligned']['max_pitch_err_deg']");
   const double roll = jsonValue(j, "['first_pose_aligned']['max_roll_err_deg']");
+  const double nees = jsonValue(j, "['covariance']['pose']['mean']");
   std::printf(
-      "%s%s: %.3f %%, %.3f deg/100 m, ATE %.3f m, max |z| %.3f m, pitch %.3f, roll %.3f deg\n",
-      name.c_str(), hint ? " + hint" : "", trans, rot, ate, z, pitch, roll);
+      "%s%s: %.3f %%, %.3f deg/100 m, ATE %.3f m, max |z| %.3f m, pitch %.3f, roll %.3f deg, "
+      "mean NEES %.2f\n",
+      name.c_str(), hint ? " + hint" : "", trans, rot, ate, z, pitch, roll, nees);
   EXPECT_EQ(jsonValue(j, "['relative']['per_length'][0]['length_m']"), 100.0);  // 100 m segments
   EXPECT_LT(trans, b.trans_pct);
   EXPECT_LT(rot, b.rot_deg_100m);
@@ -76,26 +81,30 @@ void expectAccuracy(const std::string& name, bool hint, const Bounds& b) {
   EXPECT_LT(z, b.z_m);
   EXPECT_LT(pitch, b.pitch_deg);
   EXPECT_LT(roll, b.roll_deg);
+  EXPECT_GT(nees, b.nees_lo);
+  EXPECT_LT(nees, b.nees_hi);
 }
 
 }  // namespace
 
-// Measured (docs/results.md): 0.021 %, 0.013°/100 m, ATE 0.014 m, |z| 0.074 m, 0.037° / 0.045°.
+// Measured (docs/results.md): 0.021 %, 0.013°/100 m, ATE 0.014 m, |z| 0.074 m, 0.037° / 0.045°;
+// mean NEES 3.4. Every drive's band, [1.5, 12], is honest (6) within 4× in variance: the constant
+// covariance of alignment_bias gave 0.17 (default) to 1.2 (hard-short).
 TEST(Drives, DefaultWithoutHint) {
-  expectAccuracy("default", false, {0.032, 0.020, 0.021, 0.111, 0.056, 0.068});
+  expectAccuracy("default", false, {0.032, 0.020, 0.021, 0.111, 0.056, 0.068, 1.5, 12.0});
 }
 
-// Measured: 0.113 %, 0.067°/100 m, ATE 0.087 m, |z| 0.057 m, 0.034° / 0.049°.
+// Measured: 0.113 %, 0.067°/100 m, ATE 0.087 m, |z| 0.057 m, 0.034° / 0.049°; NEES 5.1.
 TEST(Drives, DefaultWithHint) {
-  expectAccuracy("default", true, {0.17, 0.10, 0.13, 0.086, 0.051, 0.074});
+  expectAccuracy("default", true, {0.17, 0.10, 0.13, 0.086, 0.051, 0.074, 1.5, 12.0});
 }
 
-// Measured: 0.309 %, 0.173°/100 m, ATE 0.184 m, |z| 0.059 m, 0.082° / 0.101°.
+// Measured: 0.309 %, 0.173°/100 m, ATE 0.184 m, |z| 0.059 m, 0.082° / 0.101°; NEES 6.0.
 TEST(Drives, HardShortWithoutHint) {
-  expectAccuracy("hard-short", false, {0.46, 0.26, 0.28, 0.089, 0.12, 0.15});
+  expectAccuracy("hard-short", false, {0.46, 0.26, 0.28, 0.089, 0.12, 0.15, 1.5, 12.0});
 }
 
-// Measured: 0.115 %, 0.108°/100 m, ATE 0.062 m, |z| 0.026 m, 0.068° / 0.095°.
+// Measured: 0.115 %, 0.108°/100 m, ATE 0.062 m, |z| 0.026 m, 0.068° / 0.095°; NEES 5.2.
 TEST(Drives, HardShortWithHint) {
-  expectAccuracy("hard-short", true, {0.17, 0.16, 0.093, 0.039, 0.10, 0.14});
+  expectAccuracy("hard-short", true, {0.17, 0.16, 0.093, 0.039, 0.10, 0.14, 1.5, 12.0});
 }

@@ -193,6 +193,49 @@ TEST(MotionModel, AlignmentCovarianceFollowsTheInformation) {
   EXPECT_GT(alignmentCovariance(H, sigma, n, b, L)(4, 4), 1e6);
 }
 
+TEST(MotionModel, MeasuredAlignmentCovarianceIsTheSandwich) {
+  const double L = 10.0;
+  Vector6d to_state;  // ξ = (ω·L, τ) → (ω, τ)
+  to_state << 1.0 / L, 1.0 / L, 1.0 / L, 1.0, 1.0, 1.0;
+  const Eigen::DiagonalMatrix<double, 6> D(to_state);
+  // A dense H and S (symmetric positive definite).
+  Matrix6d M1, M2;
+  for (int r = 0; r < 6; ++r)
+    for (int c = 0; c < 6; ++c) {
+      M1(r, c) = std::sin(1.0 + 3.0 * r + 7.0 * c);
+      M2(r, c) = std::cos(2.0 + 5.0 * r + c);
+    }
+  const Matrix6d H = 0.1 * M1 * M1.transpose() + 0.05 * Matrix6d::Identity();
+  const Matrix6d S = 1e-6 * (M2 * M2.transpose());
+  const double k = 3.0, b = 2e-4;
+  // Without gravity: D H⁻¹ (k S + b² I) H⁻¹ D.
+  const Matrix6d Hi = H.inverse();
+  const Matrix6d expected = D * (Hi * (k * S + b * b * Matrix6d::Identity()) * Hi) * D;
+  const Matrix6d C = measuredAlignmentCovariance(H, S, k, b, 0.0, 0.01, L);
+  EXPECT_LT((C - expected).norm(), 1e-9 * expected.norm());
+  // With the regularizer: A = (H + G)⁻¹, G = λ/(2L²) on the tilt axes, its noise σ_g (per tilt
+  // axis, radians) in the meat.
+  const double lambda = 10.0, sg = 0.001, g = lambda / (2.0 * L * L);
+  Matrix6d G = Matrix6d::Zero();
+  G(0, 0) = G(1, 1) = g;
+  Matrix6d Sg = Matrix6d::Zero();
+  Sg(0, 0) = Sg(1, 1) = sg * sg * L * L;  // σ_g in ξ
+  const Matrix6d A = (H + G).inverse();
+  const Matrix6d expected_g = D * (A * (k * S + b * b * Matrix6d::Identity() + G * Sg * G) * A) * D;
+  const Matrix6d Cg = measuredAlignmentCovariance(H, S, k, b, lambda, sg, L);
+  EXPECT_LT((Cg - expected_g).norm(), 1e-9 * expected_g.norm());
+  // Points of equal independent noise (S = σ²·H/n): the classic σ²/n·H⁻¹ of alignmentCovariance.
+  const double sigma = 0.02, n = 100.0;
+  const Matrix6d classic = alignmentCovariance(H, sigma, n, 0.0, L);
+  const Matrix6d sandwich =
+      measuredAlignmentCovariance(H, sigma * sigma / n * H, 1.0, 0.0, 0.0, 0.0, L);
+  EXPECT_LT((sandwich - classic).norm(), 1e-9 * classic.norm());
+  // A regularizer far stronger than the geometry: the tilt is the gravity direction's, σ_g.
+  const Matrix6d Cs = measuredAlignmentCovariance(H, S, k, b, 1e9, sg, L);
+  EXPECT_NEAR(std::sqrt(Cs(0, 0)), sg, 1e-6 * sg);
+  EXPECT_NEAR(std::sqrt(Cs(1, 1)), sg, 1e-6 * sg);
+}
+
 TEST(TrackerParams, Validation) {
   EXPECT_EQ(validate(TrackerParams()), "");
   TrackerParams p;

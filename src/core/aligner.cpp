@@ -173,7 +173,9 @@ inline const Surfel* Aligner::lookup(const VoxelGrid& grid, const Eigen::Vector3
   Surfel& cached = cache_surfel_[i];
   if (slot != cache_slot_[i]) {
     cache_slot_[i] = slot;
-    const Surfel* s = grid.surfelAtSlot(slot);
+    const std::int32_t v = slot < 0 ? -1 : grid.voxelAtSlot(slot);
+    cache_voxel_[i] = v;
+    const Surfel* s = grid.surfelOfVoxel(v);
     cached = s != nullptr ? *s : Surfel{Eigen::Vector3f::Constant(NAN), 0.f};
   }
   return std::isnan(cached.normal.x()) ? nullptr : &cached;
@@ -261,7 +263,10 @@ void Aligner::finalRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, std:
     const Eigen::Vector3f a(a4[0], a4[1], a4[2]);  // q − t
     const Eigen::Vector3f q(q4[0], q4[1], q4[2]);
     const Surfel* s = lookup(grid, q, i);
-    if (s == nullptr) continue;
+    if (s == nullptr) {
+      final_pull_[i](0) = NAN;
+      continue;
+    }
     const float dist = s->normal.dot(q) - s->offset;
     cost += static_cast<double>(dist * dist);
     ++associated;
@@ -276,6 +281,9 @@ void Aligner::finalRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, std:
     const double dd = static_cast<double>(dist);
     g[0] += c.x() * dd, g[1] += c.y() * dd, g[2] += c.z() * dd;
     g[3] += n.x() * dd, g[4] += n.y() * dd, g[5] += n.z() * dd;
+    Eigen::Matrix<float, 6, 1>& pull = final_pull_[i];
+    pull << static_cast<float>(c.x() * dd), static_cast<float>(c.y() * dd),
+        static_cast<float>(c.z() * dd), n.cast<float>() * dist;
   }
   for (int k = 0; k < 6; ++k) out->gradient(k) = g[k];
   Matrix6d& H = out->information;
@@ -293,6 +301,7 @@ void Aligner::finalRange(const VoxelGrid& grid, const Eigen::Isometry3d& T, std:
 
 Aligner::Final Aligner::finalPass(const VoxelGrid& grid, const Eigen::Isometry3d& T) const {
   const std::size_t n = selected_.size();
+  final_pull_.resize(n);
   const std::vector<Final> parts = inChunks<Final>(
       n, threadsFor(n), 1,
       [&](std::size_t b, std::size_t e, Final* f) { finalRange(grid, T, b, e, f); });
@@ -304,9 +313,35 @@ Aligner::Final Aligner::finalPass(const VoxelGrid& grid, const Eigen::Isometry3d
     out.gradient += parts[k].gradient;
   }
   out.cost += static_cast<double>(n - out.associated) * grid.diagonalSquared();
+  // The pulls summed by voxel (a voxel has one surfel), then their scatter.
+  if (cluster_of_voxel_.size() < grid.voxelCapacity())
+    cluster_of_voxel_.resize(grid.voxelCapacity(), -1);
+  clusters_.clear();
+  cluster_voxels_.clear();
+  for (std::size_t i = 0; i < n; ++i) {
+    if (std::isnan(final_pull_[i](0))) continue;
+    const std::int32_t v = cache_voxel_[i];
+    std::int32_t& c = cluster_of_voxel_[static_cast<std::size_t>(v)];
+    if (c < 0) {
+      c = static_cast<std::int32_t>(clusters_.size());
+      clusters_.push_back(Eigen::Matrix<float, 6, 1>::Zero());
+      cluster_voxels_.push_back(v);
+    }
+    clusters_[static_cast<std::size_t>(c)] += final_pull_[i];
+  }
+  double up[21] = {};  // the upper triangle of Σ g gᵀ, row by row
+  for (const Eigen::Matrix<float, 6, 1>& gf : clusters_) {
+    const Eigen::Matrix<double, 6, 1> g = gf.cast<double>();
+    for (int r = 0, k = 0; r < 6; ++r)
+      for (int c = r; c < 6; ++c) up[k++] += g(r) * g(c);
+  }
+  for (int r = 0, k = 0; r < 6; ++r)
+    for (int c = r; c < 6; ++c, ++k) out.scatter(r, c) = out.scatter(c, r) = up[k];
+  for (const std::int32_t v : cluster_voxels_) cluster_of_voxel_[static_cast<std::size_t>(v)] = -1;
   if (n > 0) {
     out.information /= static_cast<double>(n);
     out.gradient /= static_cast<double>(n);
+    out.scatter /= static_cast<double>(n) * static_cast<double>(n);
   }
   return out;
 }
@@ -315,6 +350,7 @@ double Aligner::cost(const VoxelGrid& grid, const Eigen::Isometry3d& grid_from_c
   Association a;
   cache_slot_.assign(selected_.size(), -2);  // the grid may have changed since align()
   cache_surfel_.resize(selected_.size());
+  cache_voxel_.resize(selected_.size());
   associate(grid, grid_from_cloud, 0.0, selected_.size(), &a);
   return a.cost;
 }
@@ -386,6 +422,7 @@ AlignResult Aligner::alignOnce(const VoxelGrid& grid, const PointVector& points,
   // The lookup cache holds no slot yet (−2: not even "outside", −1).
   cache_slot_.assign(N, -2);
   cache_surfel_.resize(N);
+  cache_voxel_.resize(N);
 
   PitchRollRegularizer reg;
   const bool use_reg =
@@ -525,6 +562,7 @@ AlignResult Aligner::alignOnce(const VoxelGrid& grid, const PointVector& points,
   }
   res.information = f.information;
   res.gradient = f.gradient;
+  res.residual_scatter = f.scatter;
   res.regularized_cost = res.cost;
   if (use_reg) {
     // eq. 13: C̄ = C − λN(ζ − 1)

@@ -195,6 +195,30 @@ Matrix6d alignmentCovariance(const Matrix6d& information, double sigma, double e
   return 0.5 * (cov + cov.transpose());
 }
 
+Matrix6d measuredAlignmentCovariance(const Matrix6d& information, const Matrix6d& scatter,
+                                     double scale, double bias, double gravity_weight,
+                                     double gravity_sigma, double length) {
+  const double g = gravity_weight / (2.0 * length * length);
+  Matrix6d H = 0.5 * (information + information.transpose());
+  H(0, 0) += g;
+  H(1, 1) += g;
+  const Eigen::SelfAdjointEigenSolver<Matrix6d> es(H);
+  Vector6d inv;
+  for (int i = 0; i < 6; ++i) inv(i) = 1.0 / std::max(es.eigenvalues()(i), 1e-9);
+  const Matrix6d A = es.eigenvectors() * inv.asDiagonal() * es.eigenvectors().transpose();
+  Matrix6d meat = scale * scatter;
+  meat.diagonal().array() += bias * bias;
+  const double gs = g * gravity_sigma * length;
+  meat(0, 0) += gs * gs;
+  meat(1, 1) += gs * gs;
+  const Matrix6d cov_xi = A * meat * A;
+  // ξ = (ω·L, τ) → (ω, τ).
+  Vector6d s;
+  s << 1.0 / length, 1.0 / length, 1.0 / length, 1.0, 1.0, 1.0;
+  const Matrix6d cov = s.asDiagonal() * cov_xi * s.asDiagonal();
+  return 0.5 * (cov + cov.transpose());
+}
+
 std::vector<Vector6d> weakDirections(const Matrix6d& information, double ratio) {
   // For a positive semi-definite matrix the SVD is the eigen-decomposition (singular values in
   // decreasing order).

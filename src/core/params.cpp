@@ -110,6 +110,13 @@ std::vector<ParamSpec> makeTable() {
                  "... its bias along a direction of unit curvature (H/N eigenvalue)"),
       LL3D_PARAM(tracker, "tracker", alignment_min_sigma, kDouble, "m", 0.0001, false, 1.0, false,
                  "", "... floor of its residual sigma"),
+      LL3D_PARAM(tracker, "tracker", covariance_scale, kDouble, "", 1.0, false, 1e4, false, "",
+                 "published covariance: the alignment's residual (sandwich) covariance times this"),
+      LL3D_PARAM(tracker, "tracker", covariance_bias, kDouble, "m", 0.0, false, 1.0, false, "",
+                 "... and its floor along a direction of unit curvature (H/N eigenvalue)"),
+      LL3D_PARAM(
+          tracker, "tracker", gravity_sigma, kDouble, "rad", 0.0, false, 1.0, false, "",
+          "... the gravity direction's noise about each tilt axis (0.02 deg: a good GNSS/INS)"),
       LL3D_PARAM(tracker, "tracker", odom_velocity_sigma, kDouble, "m/s", 0.0001, false, 100.0,
                  false, "",
                  "odometry hint: sigma of its velocity (raised to what it is seen to be)"),

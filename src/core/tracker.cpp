@@ -6,7 +6,6 @@
 #include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <cmath>
-#include <cstdlib>
 #include <iomanip>
 #include <iostream>
 #include <sstream>
@@ -634,6 +633,23 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
     seed_pending_ = false;
     PointVector().swap(seed_points_);
     std::vector<float>().swap(seed_times_);
+    // The published uncertainty: the pose fused instead with the alignment's covariance as its
+    // residuals measure it (R above is deliberately wider: an alignment's error persists over
+    // sweeps, and a filter taking it as white noise would let it into the velocity). Whatever R
+    // gained above its own measurementCovariance (a slide down-weighted along its innovation)
+    // is kept.
+    Matrix6d reported_covariance;
+    {
+      MotionModel reported = model_;
+      const Matrix6d measured =
+          measuredAlignmentCovariance(best.a.information, best.a.residual_scatter,
+                                      params_.covariance_scale, params_.covariance_bias,
+                                      best.a.regularized ? aligner_params_.pitch_roll_weight : 0.0,
+                                      params_.gravity_sigma, kInformationLength) +
+          (R - measurementCovariance(best.a));
+      reported.updatePose(best.a.grid_from_cloud, measured);
+      reported_covariance = reported.poseCovariance();
+    }
     model_.updatePose(best.a.grid_from_cloud, R);
     if (std::isfinite(dt)) motion_known_ = true;
     if (out.time_gap > 0.0) {
@@ -676,7 +692,7 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
     out.inserted = grid_.insert(points, model_.pose());
     // The map now holds this sweep at this pose: the next one is predicted from it. Its
     // uncertainty joins the drift of the pose against the world.
-    out.step_covariance = model_.poseCovariance();
+    out.step_covariance = reported_covariance;
     drift_ += out.step_covariance;
     model_.anchorPose();
   } else {

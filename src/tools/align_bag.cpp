@@ -44,8 +44,9 @@ void usage() {
       "    each seam (the jump back to the bag's start is no motion a prediction could bridge).\n"
       "  --rss-every K: prints 'rss SWEEPS KiB' (VmRSS of this process) every K sweeps.\n"
       "  --trace TRACE.csv: one line per sweep: what the tracker did (status, search, gates);\n"
-      "    H = the alignment's information, step_cov = the pose's covariance given the previous\n"
-      "    sweep's ((dtheta, dp), grid frame), each its 21 upper-triangle values row by row\n"
+      "    H = the alignment's information, step_cov = the pose's published covariance given the\n"
+      "    previous sweep's ((dtheta, dp), grid frame), S = the alignment's residual scatter (its\n"
+      "    pull summed by surfel, in H's units), each its 21 upper-triangle values row by row\n"
       "    (ll3d_accuracy_report --trace checks step_cov against the truth).\n");
 }
 
@@ -207,7 +208,7 @@ int main(int argc, char** argv) {
     if (!trace) return fail("cannot write '" + trace_path + "'");
     trace << "stamp,status,skip,wide,hypotheses,mahalanobis2,inlier_fraction,residual_rms,"
              "iterations,position_sigma,rotation_sigma_deg,v_x,v_y,v_z,w_z,weak,gravity_refused,"
-             "hint_refused,reset,icp_tx,icp_ty,icp_tz,icp_qx,icp_qy,icp_qz,icp_qw,H,step_cov,"
+             "hint_refused,reset,icp_tx,icp_ty,icp_tz,icp_qx,icp_qy,icp_qz,icp_qw,H,step_cov,S,"
              "message\n";
     trace.precision(9);
   }
@@ -296,6 +297,10 @@ int main(int argc, char** argv) {
           trace << ',';
           for (int i = 0; i < 6; ++i)
             for (int j = i; j < 6; ++j) trace << (i + j ? " " : "") << r.step_covariance(i, j);
+          trace << ',';
+          for (int i = 0; i < 6; ++i)
+            for (int j = i; j < 6; ++j)
+              trace << (i + j ? " " : "") << r.alignment.residual_scatter(i, j);
           trace << ',' << msg << '\n';
         }
         if (!res.publish) continue;

@@ -82,6 +82,11 @@ struct AlignResult {
   /// Σ_{i∈I} J_i·d_i / N at the result (d_i the signed point-to-surfel distance): with
   /// `information`, the Gauss–Newton step of the point-to-plane cost, −H⁻¹·gradient (in ξ).
   Eigen::Matrix<double, 6, 1> gradient = Eigen::Matrix<double, 6, 1>::Zero();
+  /// Σ_v g_v g_vᵀ / N² with g_v = Σ_{i∈I, v(i)=v} J_i·d_i: the residuals' pull summed by surfel
+  /// (the points of one surfel share its error), in ξ. With `information` it is the sandwich
+  /// (cluster-robust) covariance of the result, H⁻¹·residual_scatter·H⁻¹
+  /// (measuredAlignmentCovariance).
+  Matrix6d residual_scatter = Matrix6d::Zero();
   bool polished =
       false;  ///< the result comes from the Gauss–Newton restart (AlignerParams::polish)
   std::size_t lookups = 0;  ///< point → voxel lookups made (a machine-independent work count)
@@ -125,6 +130,7 @@ class Aligner {
     std::size_t associated = 0;    // |I|
     Matrix6d information = Matrix6d::Zero();
     Eigen::Matrix<double, 6, 1> gradient = Eigen::Matrix<double, 6, 1>::Zero();
+    Matrix6d scatter = Matrix6d::Zero();
   };
   AlignResult alignOnce(const VoxelGrid& grid, const PointVector& points_in_cloud,
                         const Eigen::Isometry3d& initial_grid_from_cloud,
@@ -147,6 +153,12 @@ class Aligner {
   // association threads write disjoint ranges.
   mutable std::vector<std::int32_t> cache_slot_;
   mutable std::vector<Surfel> cache_surfel_;
+  mutable std::vector<std::int32_t> cache_voxel_;  // the voxel at cache_slot_ (−1: none)
+  // The final pass's J_i·d_i (NaN when unassociated), and its sums by voxel.
+  mutable std::vector<Eigen::Matrix<float, 6, 1>> final_pull_;
+  mutable std::vector<std::int32_t> cluster_of_voxel_;  // −1, or the index in clusters_
+  mutable std::vector<Eigen::Matrix<float, 6, 1>> clusters_;
+  mutable std::vector<std::int32_t> cluster_voxels_;
 };
 
 /// Convenience: one-shot alignment with a temporary Aligner.

@@ -118,6 +118,22 @@ class MotionModel {
 Matrix6d alignmentCovariance(const Matrix6d& information, double sigma, double effective_points,
                              double bias, double length);
 
+/// The covariance of an alignment result measured from its residuals, in (δθ, δp). In ξ, with
+/// H = `information`, S = `scatter` (AlignResult::residual_scatter: the residuals' pull summed by
+/// surfel) and G = g·diag(1, 1, 0, 0, 0, 0) the pitch/roll regularizer's curvature in H's units
+/// (g = λ/(2L²) for eq. 13's λ = `gravity_weight`, 0 without it; the grid's z is up):
+///   Σ_ξ = A (k·S + b²·I + G Σ_g G) A,  A = (H + G)⁻¹,  Σ_g = σ_g² L² diag(1, 1, 0, 0, 0, 0).
+/// k·S is the sandwich (cluster-robust) estimate of the data term's noise, which sees what the
+/// residuals show of moving objects, vegetation and a miscalibrated beam; k > 1 because
+/// neighbouring surfels share the map's error (the sandwich takes them as independent). b² bounds
+/// the weakly constrained directions, where the residuals show nothing (b²·H⁻² without gravity).
+/// G Σ_g G is the gravity direction's own noise, σ_g = `gravity_sigma` [rad] per tilt axis,
+/// pulled in by the regularizer. Eigenvalues of H + G below 1e-9 are taken as 1e-9. `length` is
+/// L of ξ.
+Matrix6d measuredAlignmentCovariance(const Matrix6d& information, const Matrix6d& scatter,
+                                     double scale, double bias, double gravity_weight,
+                                     double gravity_sigma, double length);
+
 /// The eigenvectors of a (symmetric, positive semi-definite) information matrix whose eigenvalue
 /// is below `ratio` times the largest: the directions the geometry constrains weakly.
 std::vector<Vector6d> weakDirections(const Matrix6d& information, double ratio);

@@ -47,6 +47,16 @@ struct TrackerParams {
   double alignment_bias = 0.0007;
   /// σ floor of the points' residual [m] (the measured RMS is used above it).
   double alignment_min_sigma = 0.01;
+  // ---- the published covariance (measuredAlignmentCovariance) ----
+  /// k: the residuals' sandwich covariance × this (neighbouring surfels share the map's error,
+  /// the sandwich takes them as independent) [dimensionless].
+  double covariance_scale = 4.0;
+  /// b: its floor along a direction of unit curvature (where the residuals show nothing) [m].
+  double covariance_bias = 0.0001;
+  /// σ_g: the noise of the gravity direction (gravity_frame's z) about each tilt axis [rad]
+  /// (0.02°: a survey-grade GNSS/INS, as the built-in drives simulate; a low-cost one 0.05°, an
+  /// IMU's gravity alone ~0.5°).
+  double gravity_sigma = 0.00035;
   // ---- an odometry hint (a measurement of the twist, never adopted as it is) ----
   double odom_velocity_sigma = 0.3;           ///< σ of the hint's velocity [m/s]
   double odom_angular_velocity_sigma = 0.02;  ///< σ of the hint's angular velocity [rad/s]
@@ -98,7 +108,9 @@ struct SweepResult {
   Vector6d twist = Vector6d::Zero();            ///< (ω, v) in the cloud frame [rad/s, m/s]
   Matrix6d pose_covariance = Matrix6d::Zero();  ///< (δθ, δp) grid frame
   /// The pose's covariance given the previous inserted sweep's pose, (δθ, δp) grid frame (R =
-  /// Exp(δθ)·R̂, t = t̂ + δp): what this step adds to pose_covariance. Zero unless aligned.
+  /// Exp(δθ)·R̂, t = t̂ + δp): what this step adds to pose_covariance. The prediction fused with
+  /// the alignment's measured covariance (measuredAlignmentCovariance), not with the filter's
+  /// wider R. Zero unless aligned.
   Matrix6d step_covariance = Matrix6d::Zero();
   Matrix6d twist_covariance = Matrix6d::Zero();  ///< (δω, δv)
   AlignResult alignment;                         ///< valid for kAligned and kRejected

@@ -129,13 +129,22 @@ class VoxelGrid {
   std::int32_t slotAtLocal(const Eigen::Vector3f& q_local) const { return slotOfLocal(q_local); }
   const Surfel* surfelAtSlot(std::int32_t slot) const {
     if (slot < 0) return nullptr;
-    const std::int32_t v = slot_to_voxel_[static_cast<std::size_t>(slot)];
+    return surfelOfVoxel(slot_to_voxel_[static_cast<std::size_t>(slot)]);
+  }
+  /// The surfel of voxel `v` (voxelAtSlot()), nullptr when v < 0 or it has none.
+  const Surfel* surfelOfVoxel(std::int32_t v) const {
     if (v < 0) return nullptr;
     // Validity lives in the surfel itself (a NaN normal when the voxel has none): two dependent
     // loads per lookup instead of three.
     const Surfel& s = surfels_[static_cast<std::size_t>(v)];
     return std::isnan(s.normal.x()) ? nullptr : &s;
   }
+  /// The index of the voxel at `slot` (a valid slot), −1 when none is there; indices are below
+  /// voxelCapacity() and name a voxel until the grid changes.
+  std::int32_t voxelAtSlot(std::int32_t slot) const {
+    return slot_to_voxel_[static_cast<std::size_t>(slot)];
+  }
+  std::size_t voxelCapacity() const { return voxels_.size(); }
   /// Same in grid coordinates, with the plane returned in grid coordinates (for tests/tools).
   std::optional<Eigen::Vector4d> surfelPlaneAt(const Eigen::Vector3d& p_grid) const;
 
