@@ -3,7 +3,8 @@
 # ll3d_align_bag (config/aligner.yaml, gravity from the bag's local_utm tf), scored by
 # scripts/ll3d_accuracy_report against the simulator's truth. One line per run:
 #   drive  variant  sweeps  distance  rel.translation  rel.rotation  ATE  max|z|  max tilt  rejected resets
-#   NEES (the mean normalized error of each step against its published covariance; honest: 6)
+#   NEES, tNEES (the mean normalized error of each step's pose, of each sweep's twist, against
+#   the published covariance; honest: 6)
 #
 #   benchmarks/drives.sh [WS (.ws)] [DRIVE[:VARIANT] ...]
 #
@@ -26,8 +27,8 @@ if [ ${#RUNS[@]} -eq 0 ]; then
         drops gnss gnss:hint cold-start-10 cold-start-20 standstill raw:off raw:auto hard-raw:off
         hard-raw:auto)
 fi
-printf "%-14s %-6s %6s %8s %10s %12s %8s %8s %9s %9s %6s\n" drive variant sweeps "dist[m]" "rel.t[%]" \
-  "rel.r[°/100m]" "ATE[m]" "|z|[m]" "tilt[°]" "rej/reset" "NEES"
+printf "%-14s %-6s %6s %8s %10s %12s %8s %8s %9s %9s %6s %6s\n" drive variant sweeps "dist[m]" \
+  "rel.t[%]" "rel.r[°/100m]" "ATE[m]" "|z|[m]" "tilt[°]" "rej/reset" "NEES" "tNEES"
 for run in "${RUNS[@]}"; do
   drive=${run%%:*}
   variant=plain
@@ -58,9 +59,11 @@ resets = sum(1 for row in rows if row["reset"] == "1")
 ap = r["first_pose_aligned"]
 tilt = max(ap["max_pitch_err_deg"], ap["max_roll_err_deg"])
 nees = r.get("covariance", {}).get("pose", {}).get("mean")
-print("%-14s %-6s %6d %8.0f %10.3f %12.3f %8.3f %8.3f %9.3f %5d/%d %6s" % (
+tnees = r.get("twist_covariance", {}).get("twist", {}).get("mean")
+print("%-14s %-6s %6d %8.0f %10.3f %12.3f %8.3f %8.3f %9.3f %5d/%d %6s %6s" % (
     sys.argv[3], sys.argv[4], r["poses"]["matched"], r["distance_m"],
     r["relative"]["trans_err_pct"], r["relative"]["rot_err_deg_per_100m"], r["ate"]["rmse_m"],
-    ap["max_abs_z_err_m"], tilt, rejected, resets, "%.2f" % nees if nees is not None else "-"))
+    ap["max_abs_z_err_m"], tilt, rejected, resets, "%.2f" % nees if nees is not None else "-",
+    "%.2f" % tnees if tnees is not None else "-"))
 EOF
 done

@@ -460,6 +460,83 @@ def read_step_covariances(path):
     return out
 
 
+def read_twists(path):
+    """The `twist` and `twist_cov` columns of an `ll3d_align_bag --trace` CSV: {stamp: (twist (6,),
+    covariance (6, 6))}, twist = (omega, v) of the cloud frame in its own axes, for the rows whose
+    covariance is finite and non-zero. {} for a trace without the columns (an older version)."""
+    import csv
+    out = {}
+    try:
+        f = open(path, newline="")
+    except OSError as e:
+        raise TrajectoryError("cannot read %s: %s" % (path, e.strerror))
+    with f:
+        rows = csv.DictReader(f)
+        if rows.fieldnames is None or "twist" not in rows.fieldnames or "twist_cov" not in rows.fieldnames:
+            return out
+        iu = np.triu_indices(6)
+        for n, r in enumerate(rows, 2):
+            try:
+                stamp = float(r["stamp"])
+                w = np.array([float(x) for x in (r["twist"] or "").split()])
+                v = [float(x) for x in (r["twist_cov"] or "").split()]
+            except ValueError:
+                raise TrajectoryError("%s:%d: not a number in twist or twist_cov" % (path, n))
+            if len(w) != 6 or len(v) != 21:
+                raise TrajectoryError("%s:%d: twist has %d values (6), twist_cov %d (21)" % (path, n, len(w), len(v)))
+            C = np.zeros((6, 6))
+            C[iu] = v
+            C = C + C.T - np.diag(np.diag(C))
+            if np.all(np.isfinite(C)) and np.any(C) and np.all(np.isfinite(w)):
+                out[stamp] = (w, C)
+    return out
+
+
+def true_twists(gt_stamps, gt_poses):
+    """The body twist (omega, v) of each interior GT pose k by central difference over k-1, k+1:
+    omega = Log(R_{k-1}^T R_{k+1}) / (t_{k+1} - t_{k-1}), v = R_k^T (p_{k+1} - p_{k-1}) /
+    (t_{k+1} - t_{k-1}) (exact for a constant twist up to (omega dt)^2 / 6 in v)."""
+    out = {}
+    for k in range(1, len(gt_stamps) - 1):
+        span = gt_stamps[k + 1] - gt_stamps[k - 1]
+        if not span > 0:
+            continue
+        Ra, Rk, Rb = gt_poses[k - 1][:3, :3], gt_poses[k][:3, :3], gt_poses[k + 1][:3, :3]
+        w = rot_log(Ra.T @ Rb) / span
+        v = Rk.T @ (gt_poses[k + 1][:3, 3] - gt_poses[k - 1][:3, 3]) / span
+        out[k] = np.concatenate([w, v])
+    return out
+
+
+def twist_nees(gt_stamps, gt_poses, twists, max_dt=0.02):
+    """How honest the twist covariances are: for each traced twist whose stamp matches an interior
+    GT pose within max_dt, e = true - estimated (true_twists), NEES = e^T C^-1 e; 6 dof, angular
+    and linear alone 3 (summaries as step_nees)."""
+    truth = true_twists(gt_stamps, gt_poses)
+    gs = np.asarray(gt_stamps)
+    full, ang, lin = [], [], []
+    for stamp, (w, C) in sorted(twists.items()):
+        k = int(np.argmin(np.abs(gs - stamp)))
+        if abs(gs[k] - stamp) > max_dt or k not in truth:
+            continue
+        e = truth[k] - w
+        try:
+            full.append(float(e @ np.linalg.solve(C, e)))
+            ang.append(float(e[:3] @ np.linalg.solve(C[:3, :3], e[:3])))
+            lin.append(float(e[3:] @ np.linalg.solve(C[3:, 3:], e[3:])))
+        except np.linalg.LinAlgError:
+            continue
+
+    def summary(x, dof):
+        if not x:
+            return {"steps": 0, "mean": None, "median": None, "above_95": None, "dof": dof}
+        x = np.asarray(x)
+        return {"steps": int(len(x)), "mean": float(x.mean()), "median": float(np.median(x)),
+                "above_95": float(np.mean(x > CHI2_95[dof])), "dof": dof}
+
+    return {"twist": summary(full, 6), "angular": summary(ang, 3), "linear": summary(lin, 3)}
+
+
 def step_nees(est_stamps, est_poses, gt_stamps, gt_poses, cov_by_stamp, max_dt=0.02):
     """How honest the step covariances are. For each pair of consecutive EST poses (k-1, k),
     both matched to GT, with a covariance C_k for pose k: the reference ref = EST_{k-1}

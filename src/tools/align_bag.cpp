@@ -46,8 +46,9 @@ void usage() {
       "  --trace TRACE.csv: one line per sweep: what the tracker did (status, search, gates);\n"
       "    H = the alignment's information, step_cov = the pose's published covariance given the\n"
       "    previous sweep's ((dtheta, dp), grid frame), S = the alignment's residual scatter (its\n"
-      "    pull summed by surfel, in H's units), each its 21 upper-triangle values row by row\n"
-      "    (ll3d_accuracy_report --trace checks step_cov against the truth).\n");
+      "    pull summed by surfel, in H's units), each its 21 upper-triangle values row by row;\n"
+      "    twist = (omega, v) in the cloud frame [rad/s, m/s], twist_cov its covariance (21)\n"
+      "    (ll3d_accuracy_report --trace checks step_cov and twist_cov against the truth).\n");
 }
 
 int fail(const std::string& m) { return tools::fail("ll3d_align_bag", m); }
@@ -206,10 +207,12 @@ int main(int argc, char** argv) {
     trace_file.emplace(trace_path);
     trace.open(trace_file->temp());
     if (!trace) return fail("cannot write '" + trace_path + "'");
-    trace << "stamp,status,skip,wide,hypotheses,mahalanobis2,inlier_fraction,residual_rms,"
-             "iterations,position_sigma,rotation_sigma_deg,v_x,v_y,v_z,w_z,weak,gravity_refused,"
-             "hint_refused,reset,icp_tx,icp_ty,icp_tz,icp_qx,icp_qy,icp_qz,icp_qw,H,step_cov,S,"
-             "message\n";
+    trace
+        << "stamp,status,skip,wide,hypotheses,mahalanobis2,inlier_fraction,residual_rms,"
+           "iterations,position_sigma,rotation_sigma_deg,v_x,v_y,v_z,w_z,weak,gravity_refused,"
+           "hint_refused,reset,icp_tx,icp_ty,icp_tz,icp_qx,icp_qy,icp_qz,icp_qw,H,step_cov,S,twist,"
+           "twist_cov,"
+           "message\n";
     trace.precision(9);
   }
   rosbag::View clouds(bag, rosbag::TopicQuery(topic));
@@ -301,6 +304,11 @@ int main(int argc, char** argv) {
           for (int i = 0; i < 6; ++i)
             for (int j = i; j < 6; ++j)
               trace << (i + j ? " " : "") << r.alignment.residual_scatter(i, j);
+          trace << ',';
+          for (int i = 0; i < 6; ++i) trace << (i ? " " : "") << r.twist(i);
+          trace << ',';
+          for (int i = 0; i < 6; ++i)
+            for (int j = i; j < 6; ++j) trace << (i + j ? " " : "") << r.twist_covariance(i, j);
           trace << ',' << msg << '\n';
         }
         if (!res.publish) continue;

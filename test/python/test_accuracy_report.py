@@ -421,6 +421,57 @@ def trace_option_reports_the_nees():
 
 
 @test
+def twist_nees_is_exact():
+    """A GT of constant body twist (a helix: omega, v fixed), an estimated twist off by A u_k with
+    covariance A A^T: NEES_k = |u_k|^2 (central differences are exact for the rotation, and for v
+    within (omega dt)^2 / 6 relative)."""
+    n, dt = 30, 0.1
+    w0, v0 = np.array([0.01, -0.02, 0.3]), np.array([10.0, 0.0, 0.1])
+    s = np.arange(n) * dt
+    gt = [np.eye(4)]
+    # A constant body twist over dt: the SE(3) exponential, translation J_l(w dt) v dt.
+    phi = w0 * dt
+    a = np.linalg.norm(phi)
+    K = np.array([[0, -phi[2], phi[1]], [phi[2], 0, -phi[0]], [-phi[1], phi[0], 0]])
+    J = np.eye(3) + (1 - np.cos(a)) / a ** 2 * K + (a - np.sin(a)) / a ** 3 * K @ K
+    step = tr.make_pose(tr.rot_exp(phi), J @ v0 * dt)
+    for _ in range(n - 1):
+        gt.append(gt[-1] @ step)
+    truth = tr.true_twists(s, gt)
+    assert len(truth) == n - 2
+    w_true = truth[5]
+    assert np.allclose(w_true[:3], w0, atol=1e-12), w_true
+    # v by the central difference of a constant-twist arc: the chord of 2 steps, v0 within
+    # (|w| dt)^2 / 6 relative
+    assert np.allclose(w_true[3:], v0, rtol=0, atol=np.linalg.norm(v0) * (a * a / 6 + 1e-9)), w_true
+    rng = np.random.default_rng(3)
+    A = np.tril(rng.normal(size=(6, 6))) * 1e-3 + np.diag([1e-3, 1e-3, 2e-3, 5e-2, 2e-2, 1e-2])
+    C = A @ A.T
+    iu = np.triu_indices(6)
+    trace = os.path.join(TMP, "twist_trace.csv")
+    expected = []
+    with open(trace, "w") as f:
+        f.write("stamp,status,twist,twist_cov,message\n")
+        for k in range(1, n - 1):
+            u = rng.normal(size=6)
+            expected.append(float(u @ u))
+            w = truth[k] - A @ u
+            f.write("%.9f,1,%s,%s,\n" % (s[k], " ".join("%.17g" % x for x in w),
+                                        " ".join("%.17g" % x for x in C[iu])))
+    tw = tr.read_twists(trace)
+    assert len(tw) == n - 2, len(tw)
+    r = tr.twist_nees(s, gt, tw)
+    assert r["twist"]["steps"] == n - 2, r
+    check_close("mean twist NEES", r["twist"]["mean"], float(np.mean(expected)), 1e-6)
+    assert r["angular"]["dof"] == 3 and r["linear"]["steps"] == n - 2
+    # An older trace without the columns: no twist check, no error.
+    old = os.path.join(TMP, "old_trace.csv")
+    with open(old, "w") as f:
+        f.write("stamp,status,step_cov,message\n1,1,%s,\n" % " ".join(["0"] * 21))
+    assert tr.read_twists(old) == {}
+
+
+@test
 def step_errors_are_exact():
     s, gt = curvy_drive(n=50)
     est = to_grid(gt, gt[0])
