@@ -43,7 +43,7 @@ alignment_bias: 0.0007           # ... its bias along a direction of unit curvat
 alignment_min_sigma: 0.01        # ... floor of its residual sigma [m] ([0.0001, 1])
 covariance_scale: 4.0            # published covariance: the alignment's residual (sandwich) covariance times this ([1, 10000])
 covariance_bias: 0.0001          # ... and its floor along a direction of unit curvature (H/N eigenvalue) [m] ([0, 1])
-gravity_sigma: 0.00035           # ... the gravity direction's noise about each tilt axis (0.02 deg: a good GNSS/INS) [rad] ([0, 1])
+gravity_sigma: 0.00035           # ... the gravity direction's noise about each tilt axis (raised to what it is seen to be; 0.02 deg: a good GNSS/INS) [rad] ([0, 1])
 odom_velocity_sigma: 0.3         # odometry hint: sigma of its velocity (raised to what it is seen to be) [m/s] ([0.0001, 100])
 odom_angular_velocity_sigma: 0.02 # ... of its angular velocity [rad/s] ([1e-05, 10])
 fine_search_sigma: 0.15          # above this predicted position sigma the sweep is aligned coarse-to-fine [m] ([0, 100])

@@ -8,6 +8,7 @@
 #include <cmath>
 #include <cstdio>
 #include <limits>
+#include <random>
 
 #include "ll3d_aligner/core/motion_model.hpp"
 #include "ll3d_aligner/core/tracker.hpp"
@@ -281,6 +282,31 @@ TEST_F(Drive, TracksTheDriveStartingLevel) {
   EXPECT_EQ(tracker.sweepsAligned(), sweeps_.size() - 1);
   // The twist is the vehicle's: 10 m/s along its x axis.
   EXPECT_NEAR(tracker.motion().twist()(3), 10.0, 0.2);
+}
+
+TEST_F(Drive, GravityNoiseIsLearnedForThePublishedCovariance) {
+  // The gravity direction tilted by white noise of 0.2° per axis, ten times what gravity_sigma
+  // says: the published covariance takes the noise as seen (σ_g² plus the geometry's own tilt
+  // variance) once ten sweeps have shown it. With the exact gravity it stays near the parameter.
+  std::mt19937 rng(5);
+  std::normal_distribution<double> n01(0.0, 1.0);
+  Tracker noisy{GridParams(), AlignerParams(), TrackerParams()}, exact = noisy;
+  const double sigma = 0.2 * kDeg;
+  for (std::size_t k = 0; k < sweeps_.size(); ++k) {
+    const Eigen::Vector3d up = upInCloud(truth_[k]);
+    const Eigen::Vector3d tilted = Eigen::AngleAxisd(sigma * n01(rng), Eigen::Vector3d::UnitX()) *
+                                   Eigen::AngleAxisd(sigma * n01(rng), Eigen::Vector3d::UnitY()) *
+                                   up;
+    EXPECT_NE(noisy.process(sweeps_[k], 0.1 * k, tilted).status, SweepResult::Status::kRejected)
+        << k;
+    exact.process(sweeps_[k], 0.1 * k, up);
+  }
+  std::printf("gravity sigma as seen: noisy %.4f deg, exact %.4f deg\n",
+              noisy.gravitySigma() / kDeg, exact.gravitySigma() / kDeg);
+  EXPECT_GT(noisy.gravitySigma(), 0.1 * kDeg);
+  EXPECT_LT(noisy.gravitySigma(), 0.4 * kDeg);
+  EXPECT_GE(exact.gravitySigma(), TrackerParams().gravity_sigma);
+  EXPECT_LT(exact.gravitySigma(), 0.05 * kDeg);
 }
 
 TEST(ColdStart, AtTwentyMetresASecondTheSecondSweepIsRight) {

@@ -116,7 +116,8 @@ std::vector<ParamSpec> makeTable() {
                  "... and its floor along a direction of unit curvature (H/N eigenvalue)"),
       LL3D_PARAM(
           tracker, "tracker", gravity_sigma, kDouble, "rad", 0.0, false, 1.0, false, "",
-          "... the gravity direction's noise about each tilt axis (0.02 deg: a good GNSS/INS)"),
+          "... the gravity direction's noise about each tilt axis (raised to what it is seen to "
+          "be; 0.02 deg: a good GNSS/INS)"),
       LL3D_PARAM(tracker, "tracker", odom_velocity_sigma, kDouble, "m/s", 0.0001, false, 100.0,
                  false, "",
                  "odometry hint: sigma of its velocity (raised to what it is seen to be)"),

@@ -6,6 +6,7 @@
 #include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <iomanip>
 #include <iostream>
 #include <sstream>
@@ -32,6 +33,8 @@ constexpr double kVoteDistance = 0.3;
 constexpr double kUnknownHintScale = 10.0;
 // Sweeps over which the odometry hint's noise is averaged (Tracker::learnHintNoise).
 constexpr double kHintNoiseWindow = 50.0;
+// Sweeps of gravity seen before its noise as seen is trusted (Tracker::gravitySigma).
+constexpr int kGravityNoiseMinSweeps = 10;
 
 // The sweep's structure: the points of its own voxels (a grid of the sweep alone, in its own
 // frame) that are not ground: voxels whose plane is within 30° of level, and voxels too sparse to
@@ -155,6 +158,11 @@ void Tracker::applyKinematics() {
   cov.diagonal() << kInf, kInf, kInf, kInf, 0.0, 0.0;
   cov(4, 4) = cov(5, 5) = params_.lateral_velocity_sigma * params_.lateral_velocity_sigma;
   model_.updateTwist(Vector6d::Zero(), cov);
+}
+
+double Tracker::gravitySigma() const {
+  if (gravity_seen_ < kGravityNoiseMinSweeps) return params_.gravity_sigma;
+  return std::max(params_.gravity_sigma, std::sqrt(gravity_noise_));
 }
 
 Matrix6d Tracker::measurementCovariance(const AlignResult& a) const {
@@ -645,12 +653,32 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
           measuredAlignmentCovariance(best.a.information, best.a.residual_scatter,
                                       params_.covariance_scale, params_.covariance_bias,
                                       best.a.regularized ? aligner_params_.pitch_roll_weight : 0.0,
-                                      params_.gravity_sigma, kInformationLength) +
+                                      gravitySigma(), kInformationLength) +
           (R - measurementCovariance(best.a));
       reported.updatePose(best.a.grid_from_cloud, measured);
       reported_covariance = reported.poseCovariance();
     }
+    out.gravity_sigma = gravitySigma();
     model_.updatePose(best.a.grid_from_cloud, R);
+    // The gravity direction's noise as seen: the tilt of its up in the posterior grid frame,
+    // scaled back by the share 1 − k the regularizer left to the geometry (k = g / (λ + g), λ the
+    // information about the tilt axes; it then measures σ_g² plus the geometry's own tilt
+    // variance); a running mean of the squares over ordinary sweeps.
+    if (gravity && best.a.regularized && was_known && !out.maneuver && !out.down_weighted &&
+        !out.wide_search) {
+      const Eigen::Vector3d up_grid = model_.pose().linear() * gravity->normalized();
+      const double g =
+          aligner_params_.pitch_roll_weight / (2.0 * kInformationLength * kInformationLength);
+      const double l = 0.5 * (best.a.information(0, 0) + best.a.information(1, 1));
+      const double share = l / (l + g);
+      if (share > 0.0) {
+        const double r2 =
+            0.5 * (up_grid.x() * up_grid.x() + up_grid.y() * up_grid.y()) / (share * share);
+        const double a = 1.0 / kHintNoiseWindow;
+        gravity_noise_ = gravity_seen_ > 0 ? (1.0 - a) * gravity_noise_ + a * r2 : r2;
+        ++gravity_seen_;
+      }
+    }
     if (std::isfinite(dt)) motion_known_ = true;
     if (out.time_gap > 0.0) {
       // The motion over a gap is its average over seconds, not the motion now: the next sweep

@@ -47,7 +47,8 @@ void usage() {
       "    H = the alignment's information, step_cov = the pose's published covariance given the\n"
       "    previous sweep's ((dtheta, dp), grid frame), S = the alignment's residual scatter (its\n"
       "    pull summed by surfel, in H's units), each its 21 upper-triangle values row by row;\n"
-      "    twist = (omega, v) in the cloud frame [rad/s, m/s], twist_cov its covariance (21)\n"
+      "    twist = (omega, v) in the cloud frame [rad/s, m/s], twist_cov its covariance (21);\n"
+      "    gravity_sigma = the gravity noise step_cov assumed [rad]\n"
       "    (ll3d_accuracy_report --trace checks step_cov and twist_cov against the truth).\n");
 }
 
@@ -211,8 +212,7 @@ int main(int argc, char** argv) {
         << "stamp,status,skip,wide,hypotheses,mahalanobis2,inlier_fraction,residual_rms,"
            "iterations,position_sigma,rotation_sigma_deg,v_x,v_y,v_z,w_z,weak,gravity_refused,"
            "hint_refused,reset,icp_tx,icp_ty,icp_tz,icp_qx,icp_qy,icp_qz,icp_qw,H,step_cov,S,twist,"
-           "twist_cov,"
-           "message\n";
+           "twist_cov,gravity_sigma,message\n";
     trace.precision(9);
   }
   rosbag::View clouds(bag, rosbag::TopicQuery(topic));
@@ -309,7 +309,7 @@ int main(int argc, char** argv) {
           trace << ',';
           for (int i = 0; i < 6; ++i)
             for (int j = i; j < 6; ++j) trace << (i + j ? " " : "") << r.twist_covariance(i, j);
-          trace << ',' << msg << '\n';
+          trace << ',' << r.gravity_sigma << ',' << msg << '\n';
         }
         if (!res.publish) continue;
         const Eigen::Isometry3d& T = r.grid_from_cloud;

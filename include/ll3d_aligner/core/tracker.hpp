@@ -53,9 +53,9 @@ struct TrackerParams {
   double covariance_scale = 4.0;
   /// b: its floor along a direction of unit curvature (where the residuals show nothing) [m].
   double covariance_bias = 0.0001;
-  /// σ_g: the noise of the gravity direction (gravity_frame's z) about each tilt axis [rad]
-  /// (0.02°: a survey-grade GNSS/INS, as the built-in drives simulate; a low-cost one 0.05°, an
-  /// IMU's gravity alone ~0.5°).
+  /// σ_g: the noise of the gravity direction (gravity_frame's z) about each tilt axis, at least
+  /// (raised to the noise as seen, Tracker::gravitySigma) [rad] (0.02°: a survey-grade GNSS/INS,
+  /// as the built-in drives simulate; a low-cost one 0.05°, an IMU's gravity alone ~0.5°).
   double gravity_sigma = 0.00035;
   // ---- an odometry hint (a measurement of the twist, never adopted as it is) ----
   double odom_velocity_sigma = 0.3;           ///< σ of the hint's velocity [m/s]
@@ -121,16 +121,19 @@ struct SweepResult {
   Skip skip = Skip::kNone;
   bool restarted = false;        ///< sweeps kept coming earlier: a restart (reset) before this one
   bool gravity_refused = false;  ///< the gravity direction disagreed with the grid's up
-  bool hint_refused = false;     ///< the odometry hint disagreed with the prediction
-  bool wide_search = false;      ///< aligned coarse-to-fine / from several hypotheses
-  bool maneuver = false;         ///< accepted against the maneuvering motion model
-  bool down_weighted = false;    ///< accepted, down-weighted along an unsure innovation
-  bool deskewed = false;         ///< a raw sweep, deskewed with the predicted twist
-  bool redeskewed = false;       ///< ... and again with the aligned one
-  bool reseeded = false;      ///< the map rebuilt from the first raw sweep deskewed (second sweep)
-  int hypotheses = 0;         ///< alignments tried
-  double mahalanobis2 = 0.0;  ///< of the kept alignment against the prediction
-  double time_gap = 0.0;      ///< > 0: predicted over a gap of this many seconds
+  /// σ_g the published covariance took for the gravity direction (TrackerParams::gravity_sigma,
+  /// or its noise as seen when larger) [rad]; 0 unless aligned.
+  double gravity_sigma = 0.0;
+  bool hint_refused = false;   ///< the odometry hint disagreed with the prediction
+  bool wide_search = false;    ///< aligned coarse-to-fine / from several hypotheses
+  bool maneuver = false;       ///< accepted against the maneuvering motion model
+  bool down_weighted = false;  ///< accepted, down-weighted along an unsure innovation
+  bool deskewed = false;       ///< a raw sweep, deskewed with the predicted twist
+  bool redeskewed = false;     ///< ... and again with the aligned one
+  bool reseeded = false;       ///< the map rebuilt from the first raw sweep deskewed (second sweep)
+  int hypotheses = 0;          ///< alignments tried
+  double mahalanobis2 = 0.0;   ///< of the kept alignment against the prediction
+  double time_gap = 0.0;       ///< > 0: predicted over a gap of this many seconds
   /// Directions (ξ = (ω·L, τ), see AlignResult::information) the posterior takes mostly from the
   /// prediction (the alignment's variance there exceeds the prediction's).
   std::vector<Vector6d> weak_directions;
@@ -179,6 +182,9 @@ class Tracker {
   /// The last sweep's points as inserted, moved to its stamp's instant (valid while its
   /// SweepResult::deskewed is true; until the next process()).
   const PointVector& deskewedPoints() const { return deskewed_; }
+  /// σ_g of the published covariance: `gravity_sigma`, raised to the gravity direction's noise as
+  /// seen once it has been seen for a few sweeps [rad].
+  double gravitySigma() const;
   std::uint64_t sweepsAligned() const { return aligned_; }
   std::uint64_t sweepsRejected() const { return rejected_; }
   std::uint64_t resets() const { return resets_; }
@@ -234,6 +240,8 @@ class Tracker {
   // The odometry hint of the sweep in progress, and what its noise has been seen to be.
   Eigen::Isometry3d hint_pose_ = Eigen::Isometry3d::Identity();
   Vector6d hint_noise_ = Vector6d::Zero();  // [rad²/s², m²/s²]
+  double gravity_noise_ = 0.0;              // [rad²] per tilt axis, as seen (see process())
+  int gravity_seen_ = 0;
   Eigen::Matrix<bool, 6, 1> hint_seen_ = Eigen::Matrix<bool, 6, 1>::Constant(false);
   int consecutive_failures_ = 0;
   double mean_inlier_fraction_ = 0.0;  // running mean over accepted sweeps (0 = none yet)
