@@ -427,6 +427,33 @@ def evaluate(est_stamps, est_poses, gt_stamps, gt_poses, max_dt=0.02, step=10):
 CHI2_95 = {3: 7.814727903251178, 6: 12.591587243743977}
 
 
+def _sym6(values):
+    """The symmetric 6x6 matrix whose upper triangle, row by row, is `values` (21 numbers)."""
+    C = np.zeros((6, 6))
+    C[np.triu_indices(6)] = values
+    return C + C.T - np.diag(np.diag(C))
+
+
+def _split_nees(e, C):
+    """(e^T C^-1 e, the same over the first three components, over the last three), or None when
+    C (or a block) is singular."""
+    try:
+        return (float(e @ np.linalg.solve(C, e)),
+                float(e[:3] @ np.linalg.solve(C[:3, :3], e[:3])),
+                float(e[3:] @ np.linalg.solve(C[3:, 3:], e[3:])))
+    except np.linalg.LinAlgError:
+        return None
+
+
+def _nees_summary(x, dof):
+    """Count, mean, median and the share above the chi^2 95 % quantile of NEES values `x`."""
+    if not x:
+        return {"steps": 0, "mean": None, "median": None, "above_95": None, "dof": dof}
+    x = np.asarray(x)
+    return {"steps": int(len(x)), "mean": float(x.mean()), "median": float(np.median(x)),
+            "above_95": float(np.mean(x > CHI2_95[dof])), "dof": dof}
+
+
 def read_step_covariances(path):
     """The `step_cov` column of an `ll3d_align_bag --trace` CSV: {stamp: 6x6 covariance of the
     pose given the previous sweep's, (dtheta, dp) in the grid frame}, for the rows that have one
@@ -442,7 +469,6 @@ def read_step_covariances(path):
         if rows.fieldnames is None or "stamp" not in rows.fieldnames or "step_cov" not in rows.fieldnames:
             raise TrajectoryError("%s: no stamp and step_cov columns (a trace of ll3d_align_bag --trace "
                                   "of this version is needed)" % path)
-        iu = np.triu_indices(6)
         for n, r in enumerate(rows, 2):
             vals = (r["step_cov"] or "").split()
             try:
@@ -452,9 +478,7 @@ def read_step_covariances(path):
                 raise TrajectoryError("%s:%d: not a number in stamp or step_cov" % (path, n))
             if len(v) != 21:
                 raise TrajectoryError("%s:%d: step_cov has %d values, expected 21" % (path, n, len(v)))
-            C = np.zeros((6, 6))
-            C[iu] = v
-            C = C + C.T - np.diag(np.diag(C))
+            C = _sym6(v)
             if np.all(np.isfinite(C)) and np.any(C):
                 out[stamp] = C
     return out
@@ -474,7 +498,6 @@ def read_twists(path):
         rows = csv.DictReader(f)
         if rows.fieldnames is None or "twist" not in rows.fieldnames or "twist_cov" not in rows.fieldnames:
             return out
-        iu = np.triu_indices(6)
         for n, r in enumerate(rows, 2):
             try:
                 stamp = float(r["stamp"])
@@ -484,9 +507,7 @@ def read_twists(path):
                 raise TrajectoryError("%s:%d: not a number in twist or twist_cov" % (path, n))
             if len(w) != 6 or len(v) != 21:
                 raise TrajectoryError("%s:%d: twist has %d values (6), twist_cov %d (21)" % (path, n, len(w), len(v)))
-            C = np.zeros((6, 6))
-            C[iu] = v
-            C = C + C.T - np.diag(np.diag(C))
+            C = _sym6(v)
             if np.all(np.isfinite(C)) and np.any(C) and np.all(np.isfinite(w)):
                 out[stamp] = (w, C)
     return out
@@ -519,22 +540,15 @@ def twist_nees(gt_stamps, gt_poses, twists, max_dt=0.02):
         k = int(np.argmin(np.abs(gs - stamp)))
         if abs(gs[k] - stamp) > max_dt or k not in truth:
             continue
-        e = truth[k] - w
-        try:
-            full.append(float(e @ np.linalg.solve(C, e)))
-            ang.append(float(e[:3] @ np.linalg.solve(C[:3, :3], e[:3])))
-            lin.append(float(e[3:] @ np.linalg.solve(C[3:, 3:], e[3:])))
-        except np.linalg.LinAlgError:
+        n = _split_nees(truth[k] - w, C)
+        if n is None:
             continue
+        full.append(n[0])
+        ang.append(n[1])
+        lin.append(n[2])
 
-    def summary(x, dof):
-        if not x:
-            return {"steps": 0, "mean": None, "median": None, "above_95": None, "dof": dof}
-        x = np.asarray(x)
-        return {"steps": int(len(x)), "mean": float(x.mean()), "median": float(np.median(x)),
-                "above_95": float(np.mean(x > CHI2_95[dof])), "dof": dof}
-
-    return {"twist": summary(full, 6), "angular": summary(ang, 3), "linear": summary(lin, 3)}
+    return {"twist": _nees_summary(full, 6), "angular": _nees_summary(ang, 3),
+            "linear": _nees_summary(lin, 3)}
 
 
 def step_nees(est_stamps, est_poses, gt_stamps, gt_poses, cov_by_stamp, max_dt=0.02):
@@ -560,18 +574,12 @@ def step_nees(est_stamps, est_poses, gt_stamps, gt_poses, cov_by_stamp, max_dt=0
         C = cov_by_stamp[keys[j]]
         ref = est[m - 1] @ between(gt[m - 1], gt[m])
         e = np.concatenate([rot_log(ref[:3, :3] @ est[m][:3, :3].T), ref[:3, 3] - est[m][:3, 3]])
-        try:
-            full.append(float(e @ np.linalg.solve(C, e)))
-            rot.append(float(e[:3] @ np.linalg.solve(C[:3, :3], e[:3])))
-            trans.append(float(e[3:] @ np.linalg.solve(C[3:, 3:], e[3:])))
-        except np.linalg.LinAlgError:
+        n = _split_nees(e, C)
+        if n is None:
             continue
+        full.append(n[0])
+        rot.append(n[1])
+        trans.append(n[2])
 
-    def summary(x, dof):
-        if not x:
-            return {"steps": 0, "mean": None, "median": None, "above_95": None, "dof": dof}
-        x = np.asarray(x)
-        return {"steps": int(len(x)), "mean": float(x.mean()), "median": float(np.median(x)),
-                "above_95": float(np.mean(x > CHI2_95[dof])), "dof": dof}
-
-    return {"pose": summary(full, 6), "rotation": summary(rot, 3), "translation": summary(trans, 3)}
+    return {"pose": _nees_summary(full, 6), "rotation": _nees_summary(rot, 3),
+            "translation": _nees_summary(trans, 3)}

@@ -418,9 +418,11 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
   // most). If it is not (a slide along a weakly constrained direction), it is down-weighted along
   // the innovation: R + c·ννᵀ with c such that the distance is the gate's
   // (νᵀ(S + cννᵀ)⁻¹ν = d²/(1 + c·d²)), the other directions kept. Returns true when accepted.
-  Matrix6d R;
+  // R_added: what the down-weighting (below) added to measurementCovariance.
+  Matrix6d R = Matrix6d::Zero(), R_added = Matrix6d::Zero();
   auto resolve = [&](Candidate* c) {
     R = measurementCovariance(c->a);
+    R_added.setZero();
     if (c->why.empty()) return true;
     if (!c->innovation_only) return false;
     const Vector6d nu = model_.poseInnovation(c->a.grid_from_cloud);
@@ -437,7 +439,8 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
       out.maneuver = true;
     } else {
       const double d2 = c->d2, g = params_.innovation_gate;
-      R += ((d2 - g) / (g * d2)) * nu * nu.transpose();
+      R_added = ((d2 - g) / (g * d2)) * nu * nu.transpose();
+      R += R_added;
       c->d2 = g;
       out.down_weighted = true;
     }
@@ -587,6 +590,7 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
       again.a.iterations += best.a.iterations;
       best = std::move(again);
       R = measurementCovariance(best.a);
+      R_added.setZero();
       out.alignment = best.a;
       out.mahalanobis2 = best.d2;
       out.down_weighted = false;
@@ -654,7 +658,7 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
                                       params_.covariance_scale, params_.covariance_bias,
                                       best.a.regularized ? aligner_params_.pitch_roll_weight : 0.0,
                                       gravitySigma(), kInformationLength) +
-          (R - measurementCovariance(best.a));
+          R_added;
       reported.updatePose(best.a.grid_from_cloud, measured);
       reported_covariance = reported.poseCovariance();
     }
