@@ -44,7 +44,10 @@ add_library(ll3d_aligner_core STATIC
   src/core/params.cpp
   src/core/map_io.cpp)
 target_include_directories(ll3d_aligner_core PUBLIC
-  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> ${EIGEN3_INCLUDE_DIRS})
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
+# Eigen as a system header: GCC 12's -Wmaybe-uninitialized false positive in Eigen's
+# SelfadjointMatrixVector.h (the 4x4 eigen-solver's tridiagonalization) is not ours to fix.
+target_include_directories(ll3d_aligner_core SYSTEM PUBLIC ${EIGEN3_INCLUDE_DIRS})
 target_link_libraries(ll3d_aligner_core PUBLIC Threads::Threads)
 
 # ---- ROS-free simulator (tests, benchmarks, sample drive) ----
