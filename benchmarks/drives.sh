@@ -11,6 +11,13 @@
 # VARIANT: plain (default), hint (--odom-frame local_utm: the bag's INS / GNSS tf as the motion
 # hint), off (deskew off), auto (deskew auto). Without drives: the table of docs/results.md.
 # The bags are generated once into .cache/drives/ (the simulator is deterministic per seed).
+#
+# Environment:
+#   JOBS=N         runs N runs at a time (default: the number of cores; each run is one thread,
+#                  the figures do not depend on N, the table keeps the order of the runs).
+#   BASELINE=FILE  a table this script printed before: adds a column, rel.t over the baseline's
+#                  for the same run, and a last line with the geometric mean of those ratios and
+#                  both sums of rel.t (A/B of a change over every drive at once).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WS=${1:-.ws}
@@ -21,36 +28,58 @@ BIN="$WS/install/ll3d_aligner/lib/ll3d_aligner"
 PY=/usr/bin/python3
 CACHE=.cache/drives
 mkdir -p "$CACHE"
+JOBS=${JOBS:-$(nproc 2>/dev/null || echo 1)}
+[[ $JOBS =~ ^[1-9][0-9]*$ ]] || { echo "JOBS=$JOBS: a positive integer is needed" >&2; exit 2; }
+BASELINE=${BASELINE:-}
+[ -z "$BASELINE" ] || [ -r "$BASELINE" ] || { echo "BASELINE=$BASELINE: not readable" >&2; exit 2; }
 RUNS=("$@")
 if [ ${#RUNS[@]} -eq 0 ]; then
   RUNS=(default default:hint hard hard-short hard-short:hint traffic vegetation calibration field
         drops gnss gnss:hint cold-start-10 cold-start-20 standstill raw:off raw:auto hard-raw:off
         hard-raw:auto)
 fi
-printf "%-14s %-6s %6s %8s %10s %12s %8s %8s %9s %9s %6s %6s\n" drive variant sweeps "dist[m]" \
-  "rel.t[%]" "rel.r[°/100m]" "ATE[m]" "|z|[m]" "tilt[°]" "rej/reset" "NEES" "tNEES"
+for run in "${RUNS[@]}"; do
+  [[ $run == *:* ]] || continue
+  case ${run#*:} in
+    plain | hint | off | auto) ;;
+    *) echo "unknown variant '${run#*:}' (plain, hint, off, auto)" >&2; exit 2 ;;
+  esac
+done
+
+# The bags first, each once (two runs of one drive must not write its bag at the same time).
+declare -A generated=()
 for run in "${RUNS[@]}"; do
   drive=${run%%:*}
-  variant=plain
-  [[ $run == *:* ]] && variant=${run#*:}
+  [ -n "${generated[$drive]:-}" ] && continue
+  generated[$drive]=1
   bag="$CACHE/$drive.bag" truth="$CACHE/$drive.tum"
   if [ ! -s "$bag" ] || [ ! -s "$truth" ]; then
-    "$BIN/ll3d_simulate_drive" --drive "$drive" --bag "$bag" --truth "$truth" >/dev/null 2>&1
+    "$BIN/ll3d_simulate_drive" --drive "$drive" --bag "$bag" --truth "$truth" >/dev/null 2>&1 ||
+      echo "$drive: ll3d_simulate_drive failed" >&2
   fi
-  args=()
+done
+
+# One run: its line of the table into $CACHE/DRIVE.VARIANT.line.
+one_run() {
+  local run=$1 drive variant=plain
+  drive=${run%%:*}
+  [[ $run == *:* ]] && variant=${run#*:}
+  local bag="$CACHE/$drive.bag" truth="$CACHE/$drive.tum" out="$CACHE/$drive.$variant"
+  local args=()
   case $variant in
-    plain) ;;
     hint) args+=(--odom-frame local_utm) ;;
     off) args+=(--set deskew=off) ;;
     auto) args+=(--set deskew=auto) ;;
-    *) echo "unknown variant '$variant' (plain, hint, off, auto)" >&2; exit 2 ;;
   esac
-  out="$CACHE/$drive.$variant"
-  "$BIN/ll3d_align_bag" "$bag" --out "$out.tum" --trace "$out.csv" --quiet "${args[@]}" \
-    >"$out.log" 2>&1 || { echo "$drive $variant: ll3d_align_bag failed (see $out.log)"; continue; }
+  rm -f "$out.line"
+  if ! "$BIN/ll3d_align_bag" "$bag" --out "$out.tum" --trace "$out.csv" --quiet "${args[@]}" \
+    >"$out.log" 2>&1; then
+    echo "$drive $variant: ll3d_align_bag failed (see $out.log)" >"$out.line"
+    return 0
+  fi
   $PY scripts/ll3d_accuracy_report --est "$out.tum" --gt "$truth" --trace "$out.csv" \
     --json "$out.json" >/dev/null
-  $PY - "$out.json" "$out.csv" "$drive" "$variant" <<'EOF'
+  $PY - "$out.json" "$out.csv" "$drive" "$variant" >"$out.line" <<'EOF'
 import csv, json, sys
 r = json.load(open(sys.argv[1]))
 rows = list(csv.DictReader(open(sys.argv[2])))
@@ -66,4 +95,60 @@ print("%-14s %-6s %6d %8.0f %10.3f %12.3f %8.3f %8.3f %9.3f %5d/%d %6s %6s" % (
     ap["max_abs_z_err_m"], tilt, rejected, resets, "%.2f" % nees if nees is not None else "-",
     "%.2f" % tnees if tnees is not None else "-"))
 EOF
+}
+
+# At most JOBS runs at a time.
+for run in "${RUNS[@]}"; do
+  while [ "$(jobs -rp | wc -l)" -ge "$JOBS" ]; do wait -n || true; done
+  one_run "$run" &
 done
+wait
+
+printf "%-14s %-6s %6s %8s %10s %12s %8s %8s %9s %9s %6s %6s%s\n" drive variant sweeps "dist[m]" \
+  "rel.t[%]" "rel.r[°/100m]" "ATE[m]" "|z|[m]" "tilt[°]" "rej/reset" "NEES" "tNEES" \
+  "${BASELINE:+  ×base}"
+for run in "${RUNS[@]}"; do
+  drive=${run%%:*}
+  variant=plain
+  [[ $run == *:* ]] && variant=${run#*:}
+  if [ -s "$CACHE/$drive.$variant.line" ]; then
+    cat "$CACHE/$drive.$variant.line"
+  else
+    echo "$drive $variant: no result (see $CACHE/$drive.$variant.log)"
+  fi
+done | $PY -c '
+import math, sys
+baseline = sys.argv[1]
+base = {}
+if baseline:
+    for line in open(baseline):
+        f = line.split()
+        try:
+            base[(f[0], f[1])] = float(f[4])
+        except (IndexError, ValueError):
+            pass  # the header, a failed run, the summary line
+logs, total, total_base = [], 0.0, 0.0
+for line in sys.stdin:
+    line = line.rstrip("\n")
+    f = line.split()
+    try:
+        key, new = (f[0], f[1]), float(f[4])
+    except (IndexError, ValueError):
+        print(line)
+        continue
+    if not baseline:
+        print(line)
+    elif key not in base:
+        print(line + "      -")
+    else:
+        ratio = new / base[key] if base[key] > 0 else float("inf")
+        print(line + " %6.2f" % ratio)
+        if math.isfinite(ratio) and ratio > 0:
+            logs.append(math.log(ratio))
+            total += new
+            total_base += base[key]
+if baseline and logs:
+    print("%d runs against %s: geometric mean of the rel.t ratios %.3f; sum of rel.t %.3f "
+          "(baseline %.3f)" % (len(logs), baseline, math.exp(sum(logs) / len(logs)), total,
+                               total_base))
+' "$BASELINE"
