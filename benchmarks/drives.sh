@@ -6,11 +6,13 @@
 #   NEES, tNEES (the mean normalized error of each step's pose, of each sweep's twist, against
 #   the published covariance; honest: 6)
 #
-#   benchmarks/drives.sh [WS (.ws)] [DRIVE[:VARIANT] ...]
+#   benchmarks/drives.sh [WS (.ws)] [DRIVE[:VARIANT][@SEED] ...]
 #
 # VARIANT: plain (default), hint (--odom-frame local_utm: the bag's INS / GNSS tf as the motion
-# hint), off (deskew off), auto (deskew auto). Without drives: the table of docs/results.md.
-# The bags are generated once into .cache/drives/ (the simulator is deterministic per seed).
+# hint), off (deskew off), auto (deskew auto). SEED: the simulator's --seed (default 1, the
+# drive as named; another seed is the same kind of drive with its own scene, noise and traffic:
+# a figure that moves a lot between seeds is not one to tune on). Without drives: the table of
+# docs/results.md. The bags are generated once into .cache/drives/ (deterministic per seed).
 #
 # Environment:
 #   JOBS=N         runs N runs at a time (default: the number of cores; each run is one thread,
@@ -38,33 +40,47 @@ if [ ${#RUNS[@]} -eq 0 ]; then
         drops gnss gnss:hint cold-start-10 cold-start-20 standstill raw:off raw:auto hard-raw:off
         hard-raw:auto)
 fi
+# parse RUN: sets drive, variant, seed and name (the drive's name in files and the table).
+parse() {
+  local r=$1
+  seed=1
+  if [[ $r == *@* ]]; then
+    seed=${r##*@}
+    r=${r%@*}
+  fi
+  drive=${r%%:*}
+  variant=plain
+  [[ $r == *:* ]] && variant=${r#*:}
+  name=$drive
+  [ "$seed" = 1 ] || name="$drive@$seed"
+}
 for run in "${RUNS[@]}"; do
-  [[ $run == *:* ]] || continue
-  case ${run#*:} in
+  parse "$run"
+  case $variant in
     plain | hint | off | auto) ;;
-    *) echo "unknown variant '${run#*:}' (plain, hint, off, auto)" >&2; exit 2 ;;
+    *) echo "unknown variant '$variant' (plain, hint, off, auto)" >&2; exit 2 ;;
   esac
+  [[ $seed =~ ^[0-9]+$ ]] || { echo "seed '$seed' of '$run': a non-negative integer is needed" >&2; exit 2; }
 done
 
 # The bags first, each once (two runs of one drive must not write its bag at the same time).
 declare -A generated=()
 for run in "${RUNS[@]}"; do
-  drive=${run%%:*}
-  [ -n "${generated[$drive]:-}" ] && continue
-  generated[$drive]=1
-  bag="$CACHE/$drive.bag" truth="$CACHE/$drive.tum"
+  parse "$run"
+  [ -n "${generated[$name]:-}" ] && continue
+  generated[$name]=1
+  bag="$CACHE/$name.bag" truth="$CACHE/$name.tum"
   if [ ! -s "$bag" ] || [ ! -s "$truth" ]; then
-    "$BIN/ll3d_simulate_drive" --drive "$drive" --bag "$bag" --truth "$truth" >/dev/null 2>&1 ||
-      echo "$drive: ll3d_simulate_drive failed" >&2
+    "$BIN/ll3d_simulate_drive" --drive "$drive" --seed "$seed" --bag "$bag" --truth "$truth" \
+      >/dev/null 2>&1 || echo "$name: ll3d_simulate_drive failed" >&2
   fi
 done
 
 # One run: its line of the table into $CACHE/DRIVE.VARIANT.line.
 one_run() {
-  local run=$1 drive variant=plain
-  drive=${run%%:*}
-  [[ $run == *:* ]] && variant=${run#*:}
-  local bag="$CACHE/$drive.bag" truth="$CACHE/$drive.tum" out="$CACHE/$drive.$variant"
+  local drive variant seed name
+  parse "$1"
+  local bag="$CACHE/$name.bag" truth="$CACHE/$name.tum" out="$CACHE/$name.$variant"
   local args=()
   case $variant in
     hint) args+=(--odom-frame local_utm) ;;
@@ -74,12 +90,12 @@ one_run() {
   rm -f "$out.line"
   if ! "$BIN/ll3d_align_bag" "$bag" --out "$out.tum" --trace "$out.csv" --quiet "${args[@]}" \
     >"$out.log" 2>&1; then
-    echo "$drive $variant: ll3d_align_bag failed (see $out.log)" >"$out.line"
+    echo "$name $variant: ll3d_align_bag failed (see $out.log)" >"$out.line"
     return 0
   fi
   $PY scripts/ll3d_accuracy_report --est "$out.tum" --gt "$truth" --trace "$out.csv" \
     --json "$out.json" >/dev/null
-  $PY - "$out.json" "$out.csv" "$drive" "$variant" >"$out.line" <<'EOF'
+  $PY - "$out.json" "$out.csv" "$name" "$variant" >"$out.line" <<'EOF'
 import csv, json, sys
 r = json.load(open(sys.argv[1]))
 rows = list(csv.DictReader(open(sys.argv[2])))
@@ -108,13 +124,11 @@ printf "%-14s %-6s %6s %8s %10s %12s %8s %8s %9s %9s %6s %6s%s\n" drive variant 
   "rel.t[%]" "rel.r[°/100m]" "ATE[m]" "|z|[m]" "tilt[°]" "rej/reset" "NEES" "tNEES" \
   "${BASELINE:+  ×base}"
 for run in "${RUNS[@]}"; do
-  drive=${run%%:*}
-  variant=plain
-  [[ $run == *:* ]] && variant=${run#*:}
-  if [ -s "$CACHE/$drive.$variant.line" ]; then
-    cat "$CACHE/$drive.$variant.line"
+  parse "$run"
+  if [ -s "$CACHE/$name.$variant.line" ]; then
+    cat "$CACHE/$name.$variant.line"
   else
-    echo "$drive $variant: no result (see $CACHE/$drive.$variant.log)"
+    echo "$name $variant: no result (see $CACHE/$name.$variant.log)"
   fi
 done | $PY -c '
 import math, sys
