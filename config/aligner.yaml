@@ -58,6 +58,7 @@ max_consecutive_failures: 10     # rejected sweeps in a row before the grid is r
 max_stamp_gap: 1.0               # a longer forward stamp gap is believed once the next sweep follows it; 0 = always [s] ([0, 3600])
 restart_sweeps: 3                # this many sweeps in a row stamped before the last one restart the grid [count] ([1, 1000])
 redeskew: true                   # a raw sweep deskewed with the predicted motion is deskewed again with the aligned one and aligned once more (true|false)
+measured_pose: true              # on an ordinary sweep the pose and angular velocity come from the update with the alignment's measured covariance, the velocity from the filter's wide one (true|false)
 
 # ---- the node and the tools (NodeSettings) ----
 grid_frame: "grid"               # frame of the grid; the tf parent this node publishes [frame id] (string)

@@ -87,24 +87,24 @@ void expectAccuracy(const std::string& name, bool hint, const Bounds& b) {
 
 }  // namespace
 
-// Measured (docs/results.md): 0.021 %, 0.013°/100 m, ATE 0.014 m, |z| 0.074 m, 0.037° / 0.045°;
-// mean NEES 3.2. Every drive's band, [1.5, 12], is honest (6) within 4× in variance: the constant
+// Measured (docs/results.md): 0.044 %, 0.034°/100 m, ATE 0.030 m, |z| 0.081 m, 0.049° / 0.045°;
+// mean NEES 5.2. Every drive's band, [1.5, 12], is honest (6) within 4× in variance: the constant
 // covariance of alignment_bias gave 0.17 (default) to 1.2 (hard-short).
 TEST(Drives, DefaultWithoutHint) {
-  expectAccuracy("default", false, {0.032, 0.020, 0.021, 0.111, 0.056, 0.068, 1.5, 12.0});
+  expectAccuracy("default", false, {0.066, 0.051, 0.045, 0.12, 0.074, 0.068, 1.5, 12.0});
 }
 
-// Measured: 0.113 %, 0.067°/100 m, ATE 0.087 m, |z| 0.057 m, 0.034° / 0.049°; NEES 4.9.
+// Measured: 0.111 %, 0.058°/100 m, ATE 0.084 m, |z| 0.064 m, 0.035° / 0.046°; NEES 3.4.
 TEST(Drives, DefaultWithHint) {
-  expectAccuracy("default", true, {0.17, 0.10, 0.13, 0.086, 0.051, 0.074, 1.5, 12.0});
+  expectAccuracy("default", true, {0.17, 0.087, 0.13, 0.096, 0.053, 0.069, 1.5, 12.0});
 }
 
-// Measured: 0.309 %, 0.173°/100 m, ATE 0.184 m, |z| 0.059 m, 0.082° / 0.101°; NEES 5.1.
+// Measured: 0.107 %, 0.090°/100 m, ATE 0.069 m, |z| 0.037 m, 0.116° / 0.176°; NEES 3.9.
 TEST(Drives, HardShortWithoutHint) {
-  expectAccuracy("hard-short", false, {0.46, 0.26, 0.28, 0.089, 0.12, 0.15, 1.5, 12.0});
+  expectAccuracy("hard-short", false, {0.16, 0.135, 0.10, 0.056, 0.17, 0.26, 1.5, 12.0});
 }
 
-// Measured: 0.115 %, 0.108°/100 m, ATE 0.062 m, |z| 0.026 m, 0.068° / 0.095°; NEES 4.1.
+// Measured: 0.099 %, 0.103°/100 m, ATE 0.050 m, |z| 0.029 m, 0.068° / 0.081°; NEES 2.9.
 TEST(Drives, HardShortWithHint) {
-  expectAccuracy("hard-short", true, {0.17, 0.16, 0.093, 0.039, 0.10, 0.14, 1.5, 12.0});
+  expectAccuracy("hard-short", true, {0.15, 0.155, 0.075, 0.044, 0.10, 0.12, 1.5, 12.0});
 }

@@ -162,6 +162,38 @@ TEST(MotionModel, PoseUpdateIsTheKalmanUpdate) {
   EXPECT_NEAR(m.twistCovariance()(0, 0), 1e-6, 1e-15);
 }
 
+TEST(MotionModel, TakesPoseAndAngularVelocityFromTheOtherUpdate) {
+  // One prediction updated twice, with a wide and a tight covariance: the combination has the
+  // tight update's pose, angular velocity and their covariance block (states 0-8), the wide
+  // update's linear velocity, acceleration and theirs (9-14), and no correlation between the two.
+  MotionModel a;
+  Vector6d twist;
+  twist << 0.0, 0.0, 0.2, 10.0, 0.0, 0.0;
+  a.reset(Eigen::Isometry3d::Identity(), Matrix6d::Zero(), twist, Matrix6d::Identity() * 0.01);
+  ProcessNoise q;
+  q.acceleration = q.lateral_acceleration = q.angular_acceleration = 0.5;
+  a.predict(0.1, q);
+  MotionModel b = a;
+  Eigen::Isometry3d z = a.pose();
+  z.translation() += Eigen::Vector3d(0.02, -0.01, 0.003);
+  z.linear() = expSO3(Eigen::Vector3d(0.001, -0.002, 0.004)) * z.linear();
+  a.updatePose(z, Matrix6d::Identity() * 1e-2);  // wide
+  b.updatePose(z, Matrix6d::Identity() * 1e-6);  // tight
+  MotionModel c = a;
+  c.takePoseAndAngularVelocity(b);
+  EXPECT_TRUE(c.pose().isApprox(b.pose(), 1e-15));
+  EXPECT_EQ(c.twist().head<3>(), b.twist().head<3>());
+  EXPECT_EQ(c.twist().tail<3>(), a.twist().tail<3>());
+  EXPECT_EQ(c.acceleration(), a.acceleration());
+  EXPECT_EQ((c.covariance().topLeftCorner<9, 9>()), (b.covariance().topLeftCorner<9, 9>()));
+  EXPECT_EQ((c.covariance().bottomRightCorner<6, 6>()), (a.covariance().bottomRightCorner<6, 6>()));
+  EXPECT_EQ((c.covariance().topRightCorner<9, 6>().norm()), 0.0);
+  EXPECT_EQ((c.covariance().bottomLeftCorner<6, 9>().norm()), 0.0);
+  // The two updates differ where it matters: the tight one moved the pose nearly all the way.
+  EXPECT_NEAR(b.pose().translation().x(), z.translation().x(), 1e-4);
+  EXPECT_GT((a.pose().translation() - z.translation()).norm(), 1e-3);
+}
+
 TEST(MotionModel, TwistUpdateMeasuresOnlyTheFiniteComponents) {
   MotionModel m;
   Vector6d twist;

@@ -151,6 +151,15 @@ double MotionModel::updateTwist(const Vector6d& z, const Matrix6d& cov, bool app
   return update(nu, H, C, apply);
 }
 
+void MotionModel::takePoseAndAngularVelocity(const MotionModel& other) {
+  constexpr int kTaken = 9;  // rotation, position, ω: the first nine states
+  pose_ = other.pose_;
+  twist_.head<3>() = other.twist_.head<3>();
+  P_.topLeftCorner<kTaken, kTaken>() = other.P_.topLeftCorner<kTaken, kTaken>();
+  P_.topRightCorner<kTaken, kStates - kTaken>().setZero();
+  P_.bottomLeftCorner<kStates - kTaken, kTaken>().setZero();
+}
+
 void MotionModel::anchorPose() {
   P_.topRows<6>().setZero();
   P_.leftCols<6>().setZero();

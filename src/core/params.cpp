@@ -153,6 +153,9 @@ std::vector<ParamSpec> makeTable() {
       LL3D_PARAM(tracker, "tracker", redeskew, kBool, "bool", kNone, false, kNone, false, "",
                  "a raw sweep deskewed with the predicted motion is deskewed again with the "
                  "aligned one and aligned once more"),
+      LL3D_PARAM(tracker, "tracker", measured_pose, kBool, "bool", kNone, false, kNone, false, "",
+                 "on an ordinary sweep the pose and angular velocity come from the update with "
+                 "the alignment's measured covariance, the velocity from the filter's wide one"),
       // ---- the node and the tools (NodeSettings) ----
       LL3D_PARAM(node, "node", grid_frame, kString, "frame id", kNone, false, kNone, false, "",
                  "frame of the grid; the tf parent this node publishes"),

@@ -651,8 +651,8 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
     // gained above its own measurementCovariance (a slide down-weighted along its innovation)
     // is kept.
     Matrix6d reported_covariance;
+    MotionModel reported = model_;
     {
-      MotionModel reported = model_;
       const Matrix6d measured =
           measuredAlignmentCovariance(best.a.information, best.a.residual_scatter,
                                       params_.covariance_scale, params_.covariance_bias,
@@ -664,6 +664,14 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
     }
     out.gravity_sigma = gravitySigma();
     model_.updatePose(best.a.grid_from_cloud, R);
+    // On an ordinary sweep the pose and the turn rate are the measured covariance's (the pose
+    // inserted and published as its residuals say it is known: the tilt of a well-seen ground is
+    // not pulled towards the prediction; the turn rate follows a turn at once); the linear
+    // velocity and acceleration keep the wide R's slower update: they carry the dead reckoning
+    // through weakly constrained stretches, where one sweep's error must not become the speed.
+    // At a start, a maneuver, a slide or a wide search the filter's own update stands.
+    const bool ordinary = was_known && !out.maneuver && !out.down_weighted && !out.wide_search;
+    if (params_.measured_pose && ordinary) model_.takePoseAndAngularVelocity(reported);
     // The gravity direction's noise as seen: the tilt of its up in the posterior grid frame,
     // scaled back by the share 1 − k the regularizer left to the geometry (k = g / (λ + g), λ the
     // information about the tilt axes; it then measures σ_g² plus the geometry's own tilt

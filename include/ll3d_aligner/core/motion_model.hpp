@@ -80,6 +80,11 @@ class MotionModel {
   /// it is defined by that pose: what matters for the next alignment is the motion since.
   void anchorPose();
 
+  /// Takes from `other` the pose (rotation and position) and the angular velocity: their means
+  /// and covariance; their correlation with the states kept (v, a) is dropped. (Two updates of
+  /// one prediction with different measurement covariances, combined.)
+  void takePoseAndAngularVelocity(const MotionModel& other);
+
   /// Widens the twist's uncertainty to at least `twist_cov`'s diagonal (its mean kept; a widened
   /// component loses its correlations): after a stretch where the twist was not observed, or to
   /// forget it.

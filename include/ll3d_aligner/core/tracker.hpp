@@ -95,6 +95,11 @@ struct TrackerParams {
   /// A raw sweep deskewed with the predicted twist is deskewed again with the motion its
   /// alignment gives, and aligned once more.
   bool redeskew = true;
+  /// On an ordinary sweep (the motion known, no maneuver, no down-weighting, no wide search) the
+  /// pose and the angular velocity are taken from the update with the alignment's measured
+  /// covariance (what is published), the linear velocity and acceleration from the update with
+  /// the filter's wide R (see Tracker::process).
+  bool measured_pose = true;
 };
 
 std::string validate(const TrackerParams& p);
