@@ -112,6 +112,37 @@ TEST(FuzzRegressions, QuaternionsOfAnyScaleGiveTheSameRotation) {
   EXPECT_FALSE(ll3d_aligner::toEigen(zero).matrix().allFinite());
 }
 
+// Found by fuzz_map (fuzz/regressions/fuzz_map/pose_not_orthonormal_to_1e-9): decodeMap accepts
+// a stored rotation within 1e-6 of orthonormal, and a tracker resumed at it published poses 2.6e-9
+// off a rotation. The decoded pose is now the nearest rotation; an orthonormal one is kept bit
+// for bit. Fixed in src/core/map_io.cpp.
+TEST(FuzzRegressions, DecodedMapPoseIsARotation) {
+  using namespace ll3d_aligner;
+  VoxelGrid grid(fuzz::fuzzGridParams());
+  grid.insert(fuzz::syntheticScene(7, 0.0f, 0.0f, 0.0f), Eigen::Isometry3d::Identity());
+  for (const double eps : {0.0, 3e-8, 4e-7}) {
+    MapInfo info;
+    info.frame_id = "grid";
+    info.has_pose = true;
+    info.grid_from_sensor.linear() =
+        Eigen::AngleAxisd(0.3, Eigen::Vector3d(1, 2, 3).normalized()).toRotationMatrix();
+    info.grid_from_sensor.linear()(0, 1) += eps;  // off a rotation by ~eps
+    info.grid_from_sensor.translation() << 0.3, -1.0, 2.0;
+    std::vector<std::uint8_t> bytes;
+    ASSERT_TRUE(encodeMap(grid, info, &bytes).ok);
+    VoxelGrid loaded(fuzz::fuzzGridParams());
+    MapInfo out;
+    ASSERT_TRUE(decodeMap(bytes.data(), bytes.size(), fuzz::fuzzGridParams(), &loaded, &out).ok)
+        << "eps " << eps;
+    const Eigen::Matrix3d R = out.grid_from_sensor.linear();
+    EXPECT_LT((R * R.transpose() - Eigen::Matrix3d::Identity()).norm(), 1e-14) << "eps " << eps;
+    EXPECT_LT((R - info.grid_from_sensor.linear()).norm(), 2.0 * eps + 1e-15) << "eps " << eps;
+    if (eps == 0.0) {
+      EXPECT_EQ(R, info.grid_from_sensor.linear());
+    }
+  }
+}
+
 // Found by fuzz_sweep (fuzz/regressions/fuzz_sweep/levelling_antiparallel_gravity): for gravity
 // within ~1e-5 rad of straight down, levellingRotation (Eigen's FromTwoVectors) was up to 1e-4 off
 // a rotation, and the first sweep's pose and the map built under it were sheared. Fixed in

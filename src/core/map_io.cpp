@@ -24,6 +24,8 @@
 // caller's.
 #include "ll3d_aligner/core/map_io.hpp"
 
+#include <Eigen/SVD>
+
 #include <dirent.h>
 #include <fcntl.h>
 #include <signal.h>
@@ -410,6 +412,13 @@ MapStatus decodeMap(const std::uint8_t* data, std::size_t size, const GridParams
       (R.transpose() * R - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff() > 1e-6 ||
       R.determinant() < 0.0) {
     return fail("the stored pose is not a rigid transform: corrupt header");
+  }
+  // Within the tolerance above but not a rotation to double precision (a pose written by another
+  // tool, or rounded): the nearest rotation (polar decomposition, U Vᵀ), so that every pose
+  // derived from it is rigid. A pose this package wrote (orthonormal to ~1e-16) is kept as it is.
+  if ((R.transpose() * R - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff() > 1e-12) {
+    const Eigen::JacobiSVD<Eigen::Matrix3d> svd(R, Eigen::ComputeFullU | Eigen::ComputeFullV);
+    R = svd.matrixU() * svd.matrixV().transpose();
   }
   in.grid_from_sensor.linear() = R;
   in.grid_from_sensor.translation() = t;
