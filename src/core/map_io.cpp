@@ -408,15 +408,15 @@ MapStatus decodeMap(const std::uint8_t* data, std::size_t size, const GridParams
     for (int c = 0; c < 3; ++c) R(r, c) = getF64(data + 80 + 8 * (3 * r + c));
   }
   for (int i = 0; i < 3; ++i) t[i] = getF64(data + 152 + 8 * i);
-  if (!R.allFinite() || !t.allFinite() ||
-      (R.transpose() * R - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff() > 1e-6 ||
-      R.determinant() < 0.0) {
+  const double off_orthonormal =
+      (R.transpose() * R - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff();
+  if (!R.allFinite() || !t.allFinite() || !(off_orthonormal <= 1e-6) || R.determinant() < 0.0) {
     return fail("the stored pose is not a rigid transform: corrupt header");
   }
   // Within the tolerance above but not a rotation to double precision (a pose written by another
   // tool, or rounded): the nearest rotation (polar decomposition, U Vᵀ), so that every pose
   // derived from it is rigid. A pose this package wrote (orthonormal to ~1e-16) is kept as it is.
-  if ((R.transpose() * R - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff() > 1e-12) {
+  if (off_orthonormal > 1e-12) {
     const Eigen::JacobiSVD<Eigen::Matrix3d> svd(R, Eigen::ComputeFullU | Eigen::ComputeFullV);
     R = svd.matrixU() * svd.matrixV().transpose();
   }

@@ -650,18 +650,15 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
     // sweeps, and a filter taking it as white noise would let it into the velocity). Whatever R
     // gained above its own measurementCovariance (a slide down-weighted along its innovation)
     // is kept.
-    Matrix6d reported_covariance;
+    const Matrix6d measured =
+        measuredAlignmentCovariance(best.a.information, best.a.residual_scatter,
+                                    params_.covariance_scale, params_.covariance_bias,
+                                    best.a.regularized ? aligner_params_.pitch_roll_weight : 0.0,
+                                    gravitySigma(), kInformationLength) +
+        R_added;
     MotionModel reported = model_;
-    {
-      const Matrix6d measured =
-          measuredAlignmentCovariance(best.a.information, best.a.residual_scatter,
-                                      params_.covariance_scale, params_.covariance_bias,
-                                      best.a.regularized ? aligner_params_.pitch_roll_weight : 0.0,
-                                      gravitySigma(), kInformationLength) +
-          R_added;
-      reported.updatePose(best.a.grid_from_cloud, measured);
-      reported_covariance = reported.poseCovariance();
-    }
+    reported.updatePose(best.a.grid_from_cloud, measured);
+    const Matrix6d reported_covariance = reported.poseCovariance();
     out.gravity_sigma = gravitySigma();
     model_.updatePose(best.a.grid_from_cloud, R);
     // On an ordinary sweep the pose and the turn rate are the measured covariance's (the pose
@@ -676,8 +673,7 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
     // scaled back by the share 1 − k the regularizer left to the geometry (k = g / (λ + g), λ the
     // information about the tilt axes; it then measures σ_g² plus the geometry's own tilt
     // variance); a running mean of the squares over ordinary sweeps.
-    if (gravity && best.a.regularized && was_known && !out.maneuver && !out.down_weighted &&
-        !out.wide_search) {
+    if (gravity && best.a.regularized && ordinary) {
       const Eigen::Vector3d up_grid = model_.pose().linear() * gravity->normalized();
       const double g =
           aligner_params_.pitch_roll_weight / (2.0 * kInformationLength * kInformationLength);
@@ -701,7 +697,7 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
     // per component (body frame of the previous sweep), where the alignment is much surer than
     // the hint (so that the posterior is the alignment's, not the hint's own); a running mean of
     // the squares, on ordinary sweeps only (not at a maneuver or after a slide).
-    if (hint_ok && was_known && !out.maneuver && !out.down_weighted && !out.wide_search) {
+    if (hint_ok && ordinary) {
       Matrix6d B = Matrix6d::Zero();
       B.topLeftCorner<3, 3>() = B.bottomRightCorner<3, 3>() = previous.linear().transpose();
       Vector6d r;
