@@ -12,6 +12,7 @@
 
 #include "ll3d_aligner/core/motion_model.hpp"
 #include "ll3d_aligner/core/tracker.hpp"
+#include "ll3d_aligner/sim/drive.hpp"
 #include "ll3d_aligner/sim/scene.hpp"
 #include "test_geometry.hpp"
 
@@ -194,6 +195,32 @@ TEST(MotionModel, TakesPoseAndAngularVelocityFromTheOtherUpdate) {
   EXPECT_GT((a.pose().translation() - z.translation()).norm(), 1e-3);
 }
 
+TEST(MotionModel, FrameChangeMovesThePoseAndRotatesItsCovariance) {
+  MotionModel m;
+  Eigen::Isometry3d pose = Eigen::Isometry3d::Identity();
+  pose.linear() = expSO3(Eigen::Vector3d(0.1, -0.2, 0.3));
+  pose.translation() = Eigen::Vector3d(1.0, 2.0, 3.0);
+  Vector6d twist;
+  twist << 0.01, 0.02, 0.3, 9.0, 0.1, -0.05;
+  Matrix6d pose_cov = Matrix6d::Identity() * 1e-4, twist_cov = Matrix6d::Identity() * 0.01;
+  pose_cov(0, 4) = pose_cov(4, 0) = 3e-5;
+  m.reset(pose, pose_cov, twist, twist_cov);
+  m.predict(0.1, ProcessNoise());  // cross terms between the pose and the twist
+  const MotionModel before = m;
+  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+  T.linear() = Eigen::AngleAxisd(0.7, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+  T.translation() = Eigen::Vector3d(-4.0, 5.0, 0.5);
+  m.transformFrame(T);
+  EXPECT_TRUE(m.pose().isApprox(T * before.pose(), 1e-15));
+  EXPECT_EQ(m.twist(), before.twist());
+  EXPECT_EQ(m.acceleration(), before.acceleration());
+  // δθ and δp are grid-frame vectors: both rotate with the frame, the body-frame rest does not.
+  MatrixS J = MatrixS::Identity();
+  J.topLeftCorner<3, 3>() = J.block<3, 3>(3, 3) = T.linear();
+  EXPECT_TRUE(m.covariance().isApprox(J * before.covariance() * J.transpose(), 1e-15));
+  EXPECT_TRUE(m.twistCovariance().isApprox(before.twistCovariance(), 1e-15));
+}
+
 TEST(MotionModel, TwistUpdateMeasuresOnlyTheFiniteComponents) {
   MotionModel m;
   Vector6d twist;
@@ -367,6 +394,66 @@ TEST(ColdStart, AtTwentyMetresASecondTheSecondSweepIsRight) {
     }
   }
   EXPECT_NEAR(tracker.motion().twist()(3), 20.0, 0.3);
+}
+
+TEST(ColdStart, StartHypothesesKeepTheSpeedTheNextSweepsFit) {
+  // The hard-short drive of seed 2 (traffic, vegetation, beam calibration error) at 10 m/s: on
+  // its second sweep the search (votes, then the structure's cost, against a one-sweep map) takes
+  // ~16.5 m/s. With start_hypotheses the search's other distinct poses are followed too; over the
+  // next three sweeps the 10 m/s hypothesis fits its map best and is kept, re-based so that the
+  // published pose continues where the followed one was.
+  sim::DriveParams p;
+  ASSERT_TRUE(sim::namedDrive("hard-short", &p));
+  p.seed = 2;
+  const sim::Drive d = sim::makeDrive(p);
+  TrackerParams single;
+  single.start_hypotheses = 1;
+  Tracker one{GridParams(), AlignerParams(), single};
+  Tracker three{GridParams(), AlignerParams(), TrackerParams()};
+  int switched_at = -1;
+  Eigen::Isometry3d G = Eigen::Isometry3d::Identity(), previous = G;
+  const int n = 9;
+  for (int k = 0; k < n; ++k) {
+    const PointVector points = sim::sweepPoints(sim::simulateDriveSweep(d, k));
+    const Eigen::Vector3d up = upInCloud(d.world_from_sensor[k]);
+    const SweepResult a = one.process(points, d.stamps[k], up);
+    const SweepResult b = three.process(points, d.stamps[k], up);
+    ASSERT_NE(b.status, SweepResult::Status::kRejected) << k << ": " << b.message;
+    if (k == 0) G = b.grid_from_cloud * d.world_from_sensor[0].inverse();
+    if (b.hypothesis_switched) {
+      EXPECT_EQ(switched_at, -1) << k;
+      switched_at = k;
+      // tf continues: the position exactly where the followed hypothesis put it, the tilt within
+      // what the hypotheses differ by.
+      EXPECT_LT((b.grid_from_cloud.translation() - a.grid_from_cloud.translation()).norm(), 1e-9);
+      EXPECT_LT(rotationError(b.grid_from_cloud, a.grid_from_cloud), 0.1 * kDeg);
+    } else if (switched_at < 0) {
+      // Until the choice the published pose is the search's, bit for bit; the covariance also
+      // holds the hypotheses' spread.
+      EXPECT_EQ(b.grid_from_cloud.matrix(), a.grid_from_cloud.matrix()) << k;
+      if (k >= 2) {
+        EXPECT_GT(b.pose_covariance(3, 3), a.pose_covariance(3, 3) + 0.01) << k;
+      }
+    } else {
+      // After it: the steps are the truth's, within 5 cm and 0.1°.
+      const Eigen::Isometry3d step = previous.inverse() * b.grid_from_cloud;
+      const Eigen::Isometry3d truth = d.world_from_sensor[k - 1].inverse() * d.world_from_sensor[k];
+      EXPECT_LT((step.translation() - truth.translation()).norm(), 0.05) << k;
+      EXPECT_LT(rotationError(step, truth), 0.1 * kDeg) << k;
+    }
+    previous = b.grid_from_cloud;
+  }
+  const double speed =
+      (d.world_from_sensor[n - 1].translation() - d.world_from_sensor[n - 2].translation()).norm() /
+      (d.stamps[n - 1] - d.stamps[n - 2]);
+  std::printf("truth %.2f m/s; the search alone %.2f m/s; with the hypotheses %.2f m/s\n", speed,
+              one.motion().twist()(3), three.motion().twist()(3));
+  // The case this test is about: the search alone is wrong here (if it no longer is, this drive
+  // does not test the hypotheses: choose another).
+  ASSERT_GT(std::abs(one.motion().twist()(3) - speed), 3.0);
+  EXPECT_EQ(switched_at, 1 + TrackerParams().start_hypothesis_sweeps);
+  EXPECT_NEAR(three.motion().twist()(3), speed, 0.3);
+  EXPECT_EQ(three.hypothesisSwitches(), 1u);
 }
 
 TEST_F(Drive, TeleportedSweepIsRejectedAndTheMapIsUnchanged) {

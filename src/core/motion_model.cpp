@@ -165,6 +165,15 @@ void MotionModel::anchorPose() {
   P_.leftCols<6>().setZero();
 }
 
+void MotionModel::transformFrame(const Eigen::Isometry3d& T) {
+  pose_ = T * pose_;
+  pose_.makeAffine();
+  MatrixS J = MatrixS::Identity();
+  J.topLeftCorner<3, 3>() = T.linear();
+  J.block<3, 3>(3, 3) = T.linear();
+  P_ = J * P_ * J.transpose();
+}
+
 void MotionModel::inflateTwist(const Matrix6d& twist_cov) {
   // A component widened is forgotten: uncorrelated with the rest (a correlation kept while its
   // variance grows would let a later measurement of another component move it far).

@@ -156,6 +156,11 @@ std::vector<ParamSpec> makeTable() {
       LL3D_PARAM(tracker, "tracker", measured_pose, kBool, "bool", kNone, false, kNone, false, "",
                  "on an ordinary sweep the pose and angular velocity come from the update with "
                  "the alignment's measured covariance, the velocity from the filter's wide one"),
+      LL3D_PARAM(tracker, "tracker", start_hypotheses, kInt, "count", 1, false, 8, false, "",
+                 "when the motion is unknown, this many of the search's distinct poses are "
+                 "followed, each with its own map, and the best fitting kept; 1 = the search's"),
+      LL3D_PARAM(tracker, "tracker", start_hypothesis_sweeps, kInt, "count", 1, false, 20, false,
+                 "", "sweeps over which the start hypotheses are compared"),
       // ---- the node and the tools (NodeSettings) ----
       LL3D_PARAM(node, "node", grid_frame, kString, "frame id", kNone, false, kNone, false, "",
                  "frame of the grid; the tf parent this node publishes"),

@@ -27,6 +27,10 @@ constexpr double kSpeedStep = 5.0;
 constexpr std::size_t kMinStructurePoints = 300;
 // Structure costs within this fraction of each other do not tell candidates apart.
 constexpr double kStructureTie = 0.01;
+// A start hypothesis replaces the one followed only if its summed fit is lower by this fraction
+// (on the drives of docs/results.md the right one was 10-50 % better, a wrong one never better
+// than 1 % worse).
+constexpr double kHypothesisMargin = 0.05;
 /// Candidates closer than this (rotations scaled by kInformationLength) reached the same minimum.
 constexpr double kVoteDistance = 0.3;
 // See Tracker::process: the hint's σ while the motion is unknown, in multiples of odom_*_sigma.
@@ -57,6 +61,34 @@ PointVector structureOf(const PointVector& points, const Eigen::Vector3d& up,
       if (!m || m->count < params.min_points) continue;
     }
     out.push_back(points[i]);
+  }
+  return out;
+}
+
+// Poses closer than kVoteDistance (rotations scaled by kInformationLength): the same minimum.
+bool samePose(const Eigen::Isometry3d& A, const Eigen::Isometry3d& B) {
+  return (A.translation() - B.translation()).norm() < kVoteDistance &&
+         Eigen::AngleAxisd(A.linear() * B.linear().transpose()).angle() <
+             kVoteDistance / kInformationLength;
+}
+
+// The sweep one point per voxel: the mean of each voxel of a grid of the sweep alone holding
+// min_points or more; with `structure`, only those structureOf keeps (not level ground). Each
+// voxel counts once however many points it holds: a vehicle close by holds many points in few
+// voxels, the static scene fewer in many.
+PointVector voxelMeansOf(const PointVector& points, const Eigen::Vector3d& up,
+                         const GridParams& params, bool structure) {
+  VoxelGrid self(params);
+  self.insert(points, Eigen::Isometry3d::Identity());
+  PointVector out;
+  const double level = std::cos(30.0 * M_PI / 180.0);
+  for (const VoxelMoments& v : self.allVoxels()) {
+    if (v.count < params.min_points || !v.mean.allFinite()) continue;
+    if (structure && v.has_surfel) {
+      const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(v.covariance);
+      if (std::abs(es.eigenvectors().col(0).dot(up)) > level) continue;
+    }
+    out.push_back(v.mean.cast<float>());
   }
   return out;
 }
@@ -113,6 +145,7 @@ void Tracker::reset() {
   earlier_run_ = 0;
   consecutive_failures_ = 0;
   mean_inlier_fraction_ = 0.0;
+  endHypotheses();
   ++resets_;
 }
 
@@ -227,8 +260,10 @@ void Tracker::start(const PointVector& points, double stamp,
     T.linear() = levellingRotation(*up).toRotationMatrix();
   }
   grid_.clear();
+  endHypotheses();
+  logging_ = params_.start_hypotheses > 1 && !is_alternate_;
   grid_.recenter(T.translation());
-  out->inserted = grid_.insert(points, T);
+  out->inserted = insertLogged(points, T);
   if (out->inserted == 0) {
     out->status = SweepResult::Status::kSkipped;
     out->skip = SweepResult::Skip::kNoPoints;
@@ -257,11 +292,176 @@ void Tracker::start(const PointVector& points, double stamp,
   out->grid_from_cloud = out->prediction = T;
 }
 
-SweepResult Tracker::process(const PointVector& raw_points, double stamp,
+std::size_t Tracker::insertLogged(const PointVector& points, const Eigen::Isometry3d& pose) {
+  if (logging_) log_.emplace_back(points, pose);
+  return grid_.insert(points, pose);
+}
+
+void Tracker::endHypotheses() {
+  logging_ = false;
+  decltype(log_)().swap(log_);
+  alternates_.clear();
+  alternate_costs_.clear();
+  start_choices_.clear();
+  hypothesis_sweeps_left_ = 0;
+}
+
+double Tracker::fitOf(const PointVector& points, const std::optional<Eigen::Vector3d>& up) const {
+  const Eigen::Vector3d u = up ? up->normalized() : Eigen::Vector3d::UnitZ();
+  PointVector means = voxelMeansOf(points, u, grid_params_, true);
+  if (means.size() < kMinStructurePoints) means = voxelMeansOf(points, u, grid_params_, false);
+  if (means.empty()) return grid_.diagonalSquared();
+  return Aligner::costOf(grid_, means, model_.pose()) / static_cast<double>(means.size());
+}
+
+void Tracker::rebase(const Eigen::Isometry3d& pose) {
+  // A rotation about the grid's z only (the grid frame stays level: its z is gravity's up, as
+  // the regularizer has it); the position is the published one exactly, the tilt the
+  // hypothesis's own.
+  const Eigen::Matrix3d M = pose.linear() * model_.pose().linear().transpose();
+  Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+  T.linear() =
+      Eigen::AngleAxisd(std::atan2(M(1, 0) - M(0, 1), M(0, 0) + M(1, 1)), Eigen::Vector3d::UnitZ())
+          .toRotationMatrix();
+  T.translation() = pose.translation() - T.linear() * model_.pose().translation();
+  grid_.clear();
+  for (auto& [points, at] : log_) {
+    at = T * at;
+    grid_.recenter(at.translation());
+    grid_.insert(points, at);
+  }
+  model_.transformFrame(T);
+  Matrix6d J = Matrix6d::Zero();
+  J.topLeftCorner<3, 3>() = J.bottomRightCorner<3, 3>() = T.linear();
+  drift_ = J * drift_ * J.transpose();
+  anchor_ = T * anchor_;
+  seed_pose_ = T * seed_pose_;
+}
+
+SweepResult Tracker::process(const PointVector& points, double stamp,
                              const std::optional<Eigen::Vector3d>& up,
                              const std::optional<Eigen::Isometry3d>& hint,
                              const std::vector<float>* times) {
+  // The start hypotheses (TrackerParams::start_hypotheses). The second sweep after a start: the
+  // search's pose is followed (and published) as before; its other distinct poses are each
+  // followed by a copy of the tracker as it was before this sweep, which takes that pose. Over
+  // the next start_hypothesis_sweeps sweeps every hypothesis aligns each sweep to its own map,
+  // and each accepted sweep's fit (its structure's mean cost, eq. 5, against the map before it
+  // is inserted; a rejected sweep costs the most a point can) is summed. With one sweep in the
+  // map its cost cannot tell a speed from its ring-aliased neighbours; a map of two or more
+  // sweeps placed at a wrong speed is itself inconsistent, and the next sweeps show it. The
+  // hypothesis that fits best is kept; if it is not the published one, its map and motion are
+  // re-based so that its current pose is the published one (rebase): tf continues, the steps
+  // from then on are the better hypothesis's.
+  const bool may_start = params_.start_hypotheses > 1 && !is_alternate_ && logging_ && started_ &&
+                         !motion_known_ && alternates_.empty();
+  std::optional<Tracker> before;
+  if (may_start) before.emplace(*this);
+  const double last_stamp = last_stamp_;
+  SweepResult out = processOne(points, stamp, up, hint, times);
+  // While hypotheses are followed, the published covariances include their spread about the
+  // published one: the pose is one of them (its spread, grid frame), the twist one of theirs, the
+  // step one of their steps (their twists' spread over the interval, rotated into the grid frame).
+  auto widen = [&]() {
+    if (alternates_.empty()) return;
+    const double n = static_cast<double>(alternates_.size() + 1);
+    const double dt = std::isfinite(last_stamp) ? stamp - last_stamp : 0.0;
+    Matrix6d J = Matrix6d::Zero();
+    J.topLeftCorner<3, 3>() = J.bottomRightCorner<3, 3>() = model_.pose().linear();
+    for (const Tracker& alt : alternates_) {
+      Vector6d d;
+      d.head<3>() = logSO3(alt.model_.pose().linear() * model_.pose().linear().transpose());
+      d.tail<3>() = alt.model_.pose().translation() - model_.pose().translation();
+      out.pose_covariance += d * d.transpose() / n;
+      const Vector6d w = alt.model_.twist() - model_.twist();
+      out.twist_covariance += w * w.transpose() / n;
+      if (out.status != SweepResult::Status::kAligned) continue;
+      const Vector6d e = J * w * dt;
+      out.step_covariance += e * e.transpose() / n;
+    }
+  };
+  if (is_alternate_) return out;
+  if (may_start) {
+    if (out.status == SweepResult::Status::kAligned && motion_known_) {
+      for (Candidate& c : start_choices_) {
+        Tracker alt = *before;
+        alt.is_alternate_ = true;
+        alt.forced_ = std::move(c);
+        const SweepResult r = alt.processOne(points, stamp, up, hint, times);
+        alt.forced_.reset();
+        // One that converged to where another already is (a raw sweep's re-deskew brings
+        // neighbours together) is the same hypothesis.
+        bool distinct = r.status == SweepResult::Status::kAligned;
+        for (std::size_t k = 0; distinct && k <= alternates_.size(); ++k) {
+          const Eigen::Isometry3d& B =
+              k == alternates_.size() ? model_.pose() : alternates_[k].model_.pose();
+          distinct = !samePose(alt.model_.pose(), B);
+        }
+        if (distinct) alternates_.push_back(std::move(alt));
+      }
+    }
+    start_choices_.clear();
+    if (alternates_.empty()) {
+      if (motion_known_) endHypotheses();
+    } else {
+      alternate_costs_.assign(alternates_.size(), 0.0);
+      own_cost_ = 0.0;
+      hypothesis_sweeps_left_ = std::max(1, params_.start_hypothesis_sweeps);
+      widen();
+    }
+    return out;
+  }
+  if (alternates_.empty()) return out;
+  if (out.reset || !started_) {
+    endHypotheses();
+    return out;
+  }
+  const double worst = grid_.diagonalSquared();
+  auto cost = [&](const SweepResult& r, double fit) {
+    return r.status == SweepResult::Status::kAligned && std::isfinite(fit) ? fit : worst;
+  };
+  const bool counted =
+      out.status == SweepResult::Status::kAligned || out.status == SweepResult::Status::kRejected;
+  if (counted) own_cost_ += cost(out, last_fit_);
+  for (std::size_t i = 0; i < alternates_.size(); ++i) {
+    const SweepResult r = alternates_[i].processOne(points, stamp, up, hint, times);
+    if (r.reset || !alternates_[i].started_) alternate_costs_[i] = kInf;
+    if (counted) alternate_costs_[i] += cost(r, alternates_[i].last_fit_);
+  }
+  if (!counted || --hypothesis_sweeps_left_ > 0) {
+    widen();
+    return out;
+  }
+  std::size_t best = alternates_.size();
+  double best_cost = own_cost_;
+  for (std::size_t i = 0; i < alternates_.size(); ++i) {
+    if (alternate_costs_[i] < best_cost * (1.0 - kHypothesisMargin)) {
+      best = i;
+      best_cost = alternate_costs_[i];
+    }
+  }
+  if (best < alternates_.size()) {
+    Tracker chosen = std::move(alternates_[best]);
+    chosen.rebase(model_.pose());
+    chosen.is_alternate_ = false;
+    chosen.hypothesis_switches_ = hypothesis_switches_ + 1;
+    *this = std::move(chosen);
+    out.hypothesis_switched = true;
+    out.grid_from_cloud = model_.pose();
+    out.twist = model_.twist();
+    out.pose_covariance = drift_ + model_.poseCovariance();
+    out.twist_covariance = model_.twistCovariance();
+  }
+  endHypotheses();
+  return out;
+}
+
+SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
+                                const std::optional<Eigen::Vector3d>& up,
+                                const std::optional<Eigen::Isometry3d>& hint,
+                                const std::vector<float>* times) {
   SweepResult out;
+  last_fit_ = std::numeric_limits<double>::quiet_NaN();
   // A raw sweep is deskewed with the predicted twist once the prediction is made (below); until
   // then, and without times, the points are used as they are.
   const bool raw = times != nullptr && !times->empty() && times->size() == raw_points.size();
@@ -459,7 +659,13 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
     out.hypotheses = 1;
     wide = !resolve(&best);  // the first try failed: look wider
   }
-  if (wide) {
+  if (wide && forced_) {
+    // A start hypothesis followed beside the published one (process): the search's pose it was
+    // made from.
+    out.wide_search = true;
+    best = *forced_;
+    resolve(&best);
+  } else if (wide) {
     out.wide_search = true;
     int levels = 0;
     if (params_.coarse_levels > 0) {
@@ -531,11 +737,7 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
         if (!candidates[i].why.empty()) continue;
         for (std::size_t j = 0; j < candidates.size(); ++j) {
           if (!candidates[j].why.empty()) continue;
-          const Eigen::Isometry3d& A = candidates[i].a.grid_from_cloud;
-          const Eigen::Isometry3d& B = candidates[j].a.grid_from_cloud;
-          if ((A.translation() - B.translation()).norm() < kVoteDistance &&
-              Eigen::AngleAxisd(A.linear() * B.linear().transpose()).angle() <
-                  kVoteDistance / kInformationLength)
+          if (samePose(candidates[i].a.grid_from_cloud, candidates[j].a.grid_from_cloud))
             ++votes[i];
         }
       }
@@ -566,6 +768,27 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
         if (distance(candidates[i].a.grid_from_cloud) <
             distance(candidates[pick].a.grid_from_cloud))
           pick = i;
+      }
+    }
+    // The other distinct poses passing the gates, best first: the start hypotheses (process).
+    start_choices_.clear();
+    if (!motion_known_ && logging_ && !is_alternate_ && params_.start_hypotheses > 1 &&
+        candidates[pick].why.empty()) {
+      std::vector<std::size_t> order;
+      for (std::size_t i = 0; i < candidates.size(); ++i)
+        if (candidates[i].why.empty()) order.push_back(i);
+      std::stable_sort(order.begin(), order.end(),
+                       [&](std::size_t i, std::size_t j) { return score[i] < score[j]; });
+      std::vector<std::size_t> kept = {pick};
+      for (std::size_t i : order) {
+        if (static_cast<int>(kept.size()) >= params_.start_hypotheses) break;
+        bool distinct = true;
+        for (std::size_t k : kept)
+          if (samePose(candidates[i].a.grid_from_cloud, candidates[k].a.grid_from_cloud))
+            distinct = false;
+        if (!distinct) continue;
+        kept.push_back(i);
+        start_choices_.push_back(candidates[i]);
       }
     }
     best = candidates[pick];
@@ -621,6 +844,7 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
       // accepted ends it, with the map of the last accepted pass (or the smeared one).
       VoxelGrid fallback = grid_;  // the map of the last accepted pass (the smeared one first)
       bool current_accepted = false;
+      PointVector candidate_seed, kept_seed;  // the seed of the pass tried, of the last accepted
       for (int pass = 0; pass < 2; ++pass) {
         MotionModel trial = model_;
         trial.updatePose(best.a.grid_from_cloud, R);
@@ -633,14 +857,17 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
         grid_.clear();
         grid_.recenter(seed_pose_.translation());
         grid_.insert(seed, seed_pose_);
+        if (logging_ && !log_.empty()) candidate_seed = seed;
         Candidate again = align(again_points, best.a.grid_from_cloud, 0, gravity, P);
         if (!again.why.empty()) break;
         adopt(std::move(again));
         deskewed_ = std::move(again_points);
         out.reseeded = true;
         current_accepted = true;
+        kept_seed = std::move(candidate_seed);
       }
       if (!current_accepted) grid_ = std::move(fallback);
+      if (out.reseeded && logging_ && !log_.empty()) log_.front().first = std::move(kept_seed);
     }
     seed_pending_ = false;
     PointVector().swap(seed_points_);
@@ -724,8 +951,9 @@ SweepResult Tracker::process(const PointVector& raw_points, double stamp,
     mean_inlier_fraction_ = mean_inlier_fraction_ > 0.0
                                 ? 0.9 * mean_inlier_fraction_ + 0.1 * best.a.inlier_fraction
                                 : best.a.inlier_fraction;
+    if (is_alternate_ || !alternates_.empty()) last_fit_ = fitOf(points, gravity);
     grid_.recenter(model_.pose().translation());
-    out.inserted = grid_.insert(points, model_.pose());
+    out.inserted = insertLogged(points, model_.pose());
     // The map now holds this sweep at this pose: the next one is predicted from it. Its
     // uncertainty joins the drift of the pose against the world.
     out.step_covariance = reported_covariance;

@@ -79,6 +79,9 @@ class MotionModel {
   /// twist) is dropped, the twist's kept. After a sweep is inserted at the pose, the map around
   /// it is defined by that pose: what matters for the next alignment is the motion since.
   void anchorPose();
+  /// The grid frame changed by T (poses p ↦ T·p): the pose moved, its covariance rotated (δθ and
+  /// δp are grid-frame vectors); the twist and acceleration are body-frame and unchanged.
+  void transformFrame(const Eigen::Isometry3d& T);
 
   /// Takes from `other` the pose (rotation and position) and the angular velocity: their means
   /// and covariance; their correlation with the states kept (v, a) is dropped. (Two updates of

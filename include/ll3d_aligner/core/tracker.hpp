@@ -100,6 +100,13 @@ struct TrackerParams {
   /// covariance (what is published), the linear velocity and acceleration from the update with
   /// the filter's wide R (see Tracker::process).
   bool measured_pose = true;
+  /// When the motion is unknown (the second sweep after a start or a reset) the search's best
+  /// distinct poses are each followed as a hypothesis, with its own map and motion, over the next
+  /// start_hypothesis_sweeps sweeps; the one whose sweeps then fit its map best is kept (the
+  /// published pose stays continuous: see Tracker::process). 1 = the search's choice alone.
+  int start_hypotheses = 3;
+  /// Sweeps after the second over which the start hypotheses are compared [count].
+  int start_hypothesis_sweeps = 3;
 };
 
 std::string validate(const TrackerParams& p);
@@ -136,9 +143,12 @@ struct SweepResult {
   bool deskewed = false;       ///< a raw sweep, deskewed with the predicted twist
   bool redeskewed = false;     ///< ... and again with the aligned one
   bool reseeded = false;       ///< the map rebuilt from the first raw sweep deskewed (second sweep)
-  int hypotheses = 0;          ///< alignments tried
-  double mahalanobis2 = 0.0;   ///< of the kept alignment against the prediction
-  double time_gap = 0.0;       ///< > 0: predicted over a gap of this many seconds
+  /// The start hypotheses were compared on this sweep and another than the one followed so far
+  /// was kept (its map and motion re-based so that the published pose continues).
+  bool hypothesis_switched = false;
+  int hypotheses = 0;         ///< alignments tried
+  double mahalanobis2 = 0.0;  ///< of the kept alignment against the prediction
+  double time_gap = 0.0;      ///< > 0: predicted over a gap of this many seconds
   /// Directions (ξ = (ω·L, τ), see AlignResult::information) the posterior takes mostly from the
   /// prediction (the alignment's variance there exceeds the prediction's).
   std::vector<Vector6d> weak_directions;
@@ -193,6 +203,8 @@ class Tracker {
   std::uint64_t sweepsAligned() const { return aligned_; }
   std::uint64_t sweepsRejected() const { return rejected_; }
   std::uint64_t resets() const { return resets_; }
+  /// Starts at which another start hypothesis than the search's was kept.
+  std::uint64_t hypothesisSwitches() const { return hypothesis_switches_; }
 
  private:
   bool relative_gate_ = true;  // min_relative_inlier_fraction applies to this sweep
@@ -207,6 +219,19 @@ class Tracker {
   Candidate align(const PointVector& points, const Eigen::Isometry3d& from, int levels,
                   const std::optional<Eigen::Vector3d>& gravity, const Matrix6d& pose_cov);
   std::string gates(const AlignResult& a, double d2) const;
+  SweepResult processOne(const PointVector& points_in_cloud, double stamp,
+                         const std::optional<Eigen::Vector3d>& gravity_up_in_cloud,
+                         const std::optional<Eigen::Isometry3d>& motion_hint,
+                         const std::vector<float>* times);
+  // Inserts into grid_, and into log_ while logging_.
+  std::size_t insertLogged(const PointVector& points, const Eigen::Isometry3d& pose);
+  // This hypothesis, moved so that its current pose is `pose`: the map rebuilt from log_ and
+  // the motion model re-based (the grid frame changes by a rigid transform).
+  void rebase(const Eigen::Isometry3d& pose);
+  // Stops following start hypotheses and logging.
+  void endHypotheses();
+  // The fit of `points` at the current pose against grid_ (process: the start hypotheses).
+  double fitOf(const PointVector& points, const std::optional<Eigen::Vector3d>& up) const;
   Matrix6d measurementCovariance(const AlignResult& a) const;
   void start(const PointVector& points, double stamp, const std::optional<Eigen::Vector3d>& up,
              SweepResult* out, const std::vector<float>* times);
@@ -251,6 +276,20 @@ class Tracker {
   int consecutive_failures_ = 0;
   double mean_inlier_fraction_ = 0.0;  // running mean over accepted sweeps (0 = none yet)
   std::uint64_t aligned_ = 0, rejected_ = 0, resets_ = 0;
+  // ---- start hypotheses (TrackerParams::start_hypotheses) ----
+  // While the grid holds only sweeps since a start (logging_), each insertion is kept in log_, so
+  // that the map can be rebuilt in another grid frame (rebase).
+  bool logging_ = false;
+  std::vector<std::pair<PointVector, Eigen::Isometry3d>> log_;
+  bool is_alternate_ = false;             // a hypothesis followed beside the published one
+  std::optional<Candidate> forced_;       // the alignment an alternate takes at its start
+  std::vector<Candidate> start_choices_;  // the search's other distinct poses (processOne)
+  std::vector<Tracker> alternates_;
+  std::vector<double> alternate_costs_;  // the hypotheses' fit so far (lower is better)
+  double own_cost_ = 0.0;
+  int hypothesis_sweeps_left_ = 0;
+  double last_fit_ = std::numeric_limits<double>::quiet_NaN();  // of the sweep just processed
+  std::uint64_t hypothesis_switches_ = 0;
 };
 
 }  // namespace ll3d_aligner
