@@ -428,11 +428,12 @@ TEST(ColdStart, StartHypothesesKeepTheSpeedTheNextSweepsFit) {
       EXPECT_LT((b.grid_from_cloud.translation() - a.grid_from_cloud.translation()).norm(), 1e-9);
       EXPECT_LT(rotationError(b.grid_from_cloud, a.grid_from_cloud), 0.1 * kDeg);
     } else if (switched_at < 0) {
-      // Until the choice the published pose is the search's, bit for bit; the covariance also
-      // holds the hypotheses' spread.
+      // Until the choice the published pose is the search's, bit for bit; the covariances also
+      // hold the hypotheses' spread (~7 m/s, 0.7 m a step).
       EXPECT_EQ(b.grid_from_cloud.matrix(), a.grid_from_cloud.matrix()) << k;
-      if (k >= 2) {
-        EXPECT_GT(b.pose_covariance(3, 3), a.pose_covariance(3, 3) + 0.01) << k;
+      if (k >= 1) {
+        EXPECT_GT(b.step_covariance(3, 3), a.step_covariance(3, 3) + 0.05) << k;
+        EXPECT_GT(b.twist_covariance(3, 3), a.twist_covariance(3, 3) + 5.0) << k;
       }
     } else {
       // After it: the steps are the truth's, within 5 cm and 0.1°.

@@ -28,8 +28,7 @@ constexpr std::size_t kMinStructurePoints = 300;
 // Structure costs within this fraction of each other do not tell candidates apart.
 constexpr double kStructureTie = 0.01;
 // A start hypothesis replaces the one followed only if its summed fit is lower by this fraction
-// (on the drives of docs/results.md the right one was 10-50 % better, a wrong one never better
-// than 1 % worse).
+// (docs/design.md 6.5b: on the drives the right one was 10-50 % lower, a wrong one at most 0.3 %).
 constexpr double kHypothesisMargin = 0.05;
 /// Candidates closer than this (rotations scaled by kInformationLength) reached the same minimum.
 constexpr double kVoteDistance = 0.3;
@@ -306,10 +305,15 @@ void Tracker::endHypotheses() {
   hypothesis_sweeps_left_ = 0;
 }
 
-double Tracker::fitOf(const PointVector& points, const std::optional<Eigen::Vector3d>& up) const {
+PointVector Tracker::fitPointsOf(const PointVector& points,
+                                 const std::optional<Eigen::Vector3d>& up) const {
   const Eigen::Vector3d u = up ? up->normalized() : Eigen::Vector3d::UnitZ();
   PointVector means = voxelMeansOf(points, u, grid_params_, true);
   if (means.size() < kMinStructurePoints) means = voxelMeansOf(points, u, grid_params_, false);
+  return means;
+}
+
+double Tracker::fitOf(const PointVector& means) const {
   if (means.empty()) return grid_.diagonalSquared();
   return Aligner::costOf(grid_, means, model_.pose()) / static_cast<double>(means.size());
 }
@@ -358,27 +362,30 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   std::optional<Tracker> before;
   if (may_start) before.emplace(*this);
   const double last_stamp = last_stamp_;
+  const Matrix6d drift_before = drift_;
+  fit_points_.clear();
   SweepResult out = processOne(points, stamp, up, hint, times);
   // While hypotheses are followed, the published covariances include their spread about the
-  // published one: the pose is one of them (its spread, grid frame), the twist one of theirs, the
-  // step one of their steps (their twists' spread over the interval, rotated into the grid frame).
+  // published one: the twist is one of theirs, the step one of their steps (their twists' spread
+  // over the interval, rotated into the grid frame), which joins the drift as a step's
+  // uncertainty does (pose_covariance stays the sum of the steps').
   auto widen = [&]() {
     if (alternates_.empty()) return;
     const double n = static_cast<double>(alternates_.size() + 1);
     const double dt = std::isfinite(last_stamp) ? stamp - last_stamp : 0.0;
     Matrix6d J = Matrix6d::Zero();
     J.topLeftCorner<3, 3>() = J.bottomRightCorner<3, 3>() = model_.pose().linear();
+    Matrix6d step = Matrix6d::Zero();
     for (const Tracker& alt : alternates_) {
-      Vector6d d;
-      d.head<3>() = logSO3(alt.model_.pose().linear() * model_.pose().linear().transpose());
-      d.tail<3>() = alt.model_.pose().translation() - model_.pose().translation();
-      out.pose_covariance += d * d.transpose() / n;
       const Vector6d w = alt.model_.twist() - model_.twist();
       out.twist_covariance += w * w.transpose() / n;
-      if (out.status != SweepResult::Status::kAligned) continue;
       const Vector6d e = J * w * dt;
-      out.step_covariance += e * e.transpose() / n;
+      step += e * e.transpose() / n;
     }
+    if (out.status != SweepResult::Status::kAligned) return;
+    out.step_covariance += step;
+    drift_ = drift_before + out.step_covariance;
+    out.pose_covariance = drift_ + model_.poseCovariance();
   };
   if (is_alternate_) return out;
   if (may_start) {
@@ -424,6 +431,10 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
       out.status == SweepResult::Status::kAligned || out.status == SweepResult::Status::kRejected;
   if (counted) own_cost_ += cost(out, last_fit_);
   for (std::size_t i = 0; i < alternates_.size(); ++i) {
+    // A sweep without times is the same points for every hypothesis: its voxel means are made
+    // once; a raw one is deskewed by each hypothesis's own motion.
+    alternates_[i].fit_points_.clear();
+    if (times == nullptr) alternates_[i].fit_points_ = fit_points_;
     const SweepResult r = alternates_[i].processOne(points, stamp, up, hint, times);
     if (r.reset || !alternates_[i].started_) alternate_costs_[i] = kInf;
     if (counted) alternate_costs_[i] += cost(r, alternates_[i].last_fit_);
@@ -951,7 +962,10 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
     mean_inlier_fraction_ = mean_inlier_fraction_ > 0.0
                                 ? 0.9 * mean_inlier_fraction_ + 0.1 * best.a.inlier_fraction
                                 : best.a.inlier_fraction;
-    if (is_alternate_ || !alternates_.empty()) last_fit_ = fitOf(points, gravity);
+    if (is_alternate_ || !alternates_.empty()) {
+      if (fit_points_.empty()) fit_points_ = fitPointsOf(points, gravity);
+      last_fit_ = fitOf(fit_points_);
+    }
     grid_.recenter(model_.pose().translation());
     out.inserted = insertLogged(points, model_.pose());
     // The map now holds this sweep at this pose: the next one is predicted from it. Its

@@ -370,8 +370,8 @@ int main(int argc, char** argv) {
       "\nll3d_align_bag: %zu sweeps in %.1f s (%.1f sweeps/s); per sweep median %.2f ms, "
       "p95 %.2f ms, p99 %.2f ms, max %.2f ms; aligned %llu, rejected by the quality gate %llu, "
       "messages rejected %llu, "
-      "without gravity %zu, grid resets %llu, skipped %llu, deskewed %llu, time fields refused "
-      "%zu; %zu tf messages -> %s\n",
+      "without gravity %zu, grid resets %llu, start hypotheses switched %llu, skipped %llu, "
+      "deskewed %llu, time fields refused %zu; %zu tf messages -> %s\n",
       done, el, done / std::max(1e-9, el), ms.empty() ? 0.0 : ms[ms.size() / 2],
       ms.empty() ? 0.0 : ms[std::min(ms.size() - 1, ms.size() * 95 / 100)],
       ms.empty() ? 0.0 : ms[std::min(ms.size() - 1, ms.size() * 99 / 100)],
@@ -379,6 +379,7 @@ int main(int argc, char** argv) {
       static_cast<unsigned long long>(session.counters().predicted),
       static_cast<unsigned long long>(session.counters().refused), no_gravity,
       static_cast<unsigned long long>(session.counters().resets),
+      static_cast<unsigned long long>(session.counters().hypothesis_switches),
       static_cast<unsigned long long>(session.counters().skipped),
       static_cast<unsigned long long>(session.counters().deskewed), time_errors, tf_msgs,
       out.c_str());

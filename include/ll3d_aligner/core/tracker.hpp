@@ -230,8 +230,11 @@ class Tracker {
   void rebase(const Eigen::Isometry3d& pose);
   // Stops following start hypotheses and logging.
   void endHypotheses();
-  // The fit of `points` at the current pose against grid_ (process: the start hypotheses).
-  double fitOf(const PointVector& points, const std::optional<Eigen::Vector3d>& up) const;
+  // The points whose fit judges the start hypotheses (a sweep's voxel means), and their fit at
+  // the current pose against grid_ (process).
+  PointVector fitPointsOf(const PointVector& points,
+                          const std::optional<Eigen::Vector3d>& up) const;
+  double fitOf(const PointVector& means) const;
   Matrix6d measurementCovariance(const AlignResult& a) const;
   void start(const PointVector& points, double stamp, const std::optional<Eigen::Vector3d>& up,
              SweepResult* out, const std::vector<float>* times);
@@ -289,6 +292,7 @@ class Tracker {
   double own_cost_ = 0.0;
   int hypothesis_sweeps_left_ = 0;
   double last_fit_ = std::numeric_limits<double>::quiet_NaN();  // of the sweep just processed
+  PointVector fit_points_;  // its fitPointsOf (empty: not made yet)
   std::uint64_t hypothesis_switches_ = 0;
 };
 
