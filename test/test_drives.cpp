@@ -1,9 +1,10 @@
 // Accuracy on the built-in drives, end to end through the tools a user runs
 // (ll3d_simulate_drive → ll3d_align_bag → ll3d_accuracy_report), with bounds at ~1.5× what is
 // measured (docs/results.md): a regression from 0.1 % to 0.2 %, or one confined to heading, z or
-// tilt, fails here. Two drives long enough for 100 m segments: `default` (300 sweeps, 299 m: the
+// tilt, fails here. Drives long enough for 100 m segments: `default` (300 sweeps, 299 m: the
 // hill, the crest, two turns, the open stretch) and `hard-short` (200 sweeps: traffic, vegetation,
-// beam calibration error), each without and with the INS-like odometry hint.
+// beam calibration error), each without and with the INS-like odometry hint; `gnss` of seed 2
+// (a turn ending at the open stretch) without.
 //
 // Deterministic: the drives are generated from a seed and the aligner runs one thread, so the
 // figures are the same on every run of the same build. Not built under the sanitizers (~10×
@@ -33,22 +34,23 @@ struct Bounds {
   double nees_lo = 0.0, nees_hi = std::numeric_limits<double>::infinity();
 };
 
-// The drive generated once per test binary run.
-std::string drive(const std::string& name) {
-  const std::string bag = kTmp + "/" + name + ".bag", truth = kTmp + "/" + name + ".tum";
+// The drive (of the simulator's seed `seed`) generated once per test binary run.
+std::string drive(const std::string& name, int seed) {
+  const std::string stem = kTmp + "/" + name + (seed == 1 ? "" : "@" + std::to_string(seed));
+  const std::string bag = stem + ".bag", truth = stem + ".tum";
   if (!std::ifstream(truth).good()) {
     std::string out;
-    EXPECT_EQ(runTool(std::string(LL3D_SIMULATE_DRIVE) + " --drive " + name + " --bag " + bag +
-                          " --truth " + truth,
+    EXPECT_EQ(runTool(std::string(LL3D_SIMULATE_DRIVE) + " --drive " + name + " --seed " +
+                          std::to_string(seed) + " --bag " + bag + " --truth " + truth,
                       &out),
               0)
         << out;
   }
-  return kTmp + "/" + name;
+  return stem;
 }
 
-void expectAccuracy(const std::string& name, bool hint, const Bounds& b) {
-  const std::string base = drive(name), tag = base + (hint ? "_hint" : "_cv");
+void expectAccuracy(const std::string& name, bool hint, const Bounds& b, int seed = 1) {
+  const std::string base = drive(name, seed), tag = base + (hint ? "_hint" : "_cv");
   std::string out;
   ASSERT_EQ(runTool(std::string(LL3D_ALIGN_BAG) + " " + base + ".bag --out " + tag +
                         ".tum --params " + LL3D_CONFIG + " --quiet --trace " + tag + ".csv" +
@@ -87,8 +89,8 @@ void expectAccuracy(const std::string& name, bool hint, const Bounds& b) {
 
 }  // namespace
 
-// Measured (docs/results.md): 0.044 %, 0.034°/100 m, ATE 0.030 m, |z| 0.081 m, 0.049° / 0.045°;
-// mean NEES 5.2. Every drive's band, [1.5, 12], is honest (6) within 4× in variance: the constant
+// Measured (docs/results.md): 0.044 %, 0.027°/100 m, ATE 0.032 m, |z| 0.075 m, 0.036° / 0.045°;
+// mean NEES 3.1. Every drive's band, [1.5, 12], is honest (6) within 4× in variance: the constant
 // covariance of alignment_bias gave 0.17 (default) to 1.2 (hard-short).
 TEST(Drives, DefaultWithoutHint) {
   expectAccuracy("default", false, {0.066, 0.051, 0.045, 0.12, 0.074, 0.068, 1.5, 12.0});
@@ -107,4 +109,13 @@ TEST(Drives, HardShortWithoutHint) {
 // Measured: 0.099 %, 0.103°/100 m, ATE 0.050 m, |z| 0.029 m, 0.068° / 0.081°; NEES 2.9.
 TEST(Drives, HardShortWithHint) {
   expectAccuracy("hard-short", true, {0.15, 0.155, 0.075, 0.044, 0.10, 0.12, 1.5, 12.0});
+}
+
+// The gnss drive of seed 2 (the default drive's town, its gravity reference the GNSS/INS-like
+// one), without a hint: a turn ends where the open stretch begins, and the rotation about the up
+// axis is hardly constrained there. The alignment from the prediction went on turning (1.5° a
+// step; 4.45 %, heading 14.7° off at the end) until the turn-ended alignment was tried beside it.
+// Measured: 0.059 %, 0.046°/100 m, ATE 0.037 m, |z| 0.087 m, 0.061° / 0.077°; NEES 4.7.
+TEST(Drives, GnssSeed2TurnEndingInTheOpen) {
+  expectAccuracy("gnss", false, {0.09, 0.07, 0.055, 0.13, 0.091, 0.115, 1.5, 12.0}, 2);
 }

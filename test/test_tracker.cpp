@@ -412,6 +412,7 @@ TEST(ColdStart, StartHypothesesKeepTheSpeedTheNextSweepsFit) {
   Tracker three{GridParams(), AlignerParams(), TrackerParams()};
   int switched_at = -1;
   Eigen::Isometry3d G = Eigen::Isometry3d::Identity(), previous = G;
+  Matrix6d previous_cov = Matrix6d::Zero();
   const int n = 9;
   for (int k = 0; k < n; ++k) {
     const PointVector points = sim::sweepPoints(sim::simulateDriveSweep(d, k));
@@ -420,9 +421,15 @@ TEST(ColdStart, StartHypothesesKeepTheSpeedTheNextSweepsFit) {
     const SweepResult b = three.process(points, d.stamps[k], up);
     ASSERT_NE(b.status, SweepResult::Status::kRejected) << k << ": " << b.message;
     if (k == 0) G = b.grid_from_cloud * d.world_from_sensor[0].inverse();
+    // The pose's covariance is the sum of the steps' throughout, the switch included.
+    if (k > 0) {
+      EXPECT_EQ(b.pose_covariance, previous_cov + b.step_covariance) << k;
+    }
+    previous_cov = b.pose_covariance;
     if (b.hypothesis_switched) {
       EXPECT_EQ(switched_at, -1) << k;
       switched_at = k;
+      EXPECT_NE(b.message.find("start hypothesis switched"), std::string::npos) << b.message;
       // tf continues: the position exactly where the followed hypothesis put it, the tilt within
       // what the hypotheses differ by.
       EXPECT_LT((b.grid_from_cloud.translation() - a.grid_from_cloud.translation()).norm(), 1e-9);

@@ -30,6 +30,12 @@ constexpr double kStructureTie = 0.01;
 // A start hypothesis replaces the one followed only if its summed fit is lower by this fraction
 // (docs/design.md 6.5b: on the drives the right one was 10-50 % lower, a wrong one at most 0.3 %).
 constexpr double kHypothesisMargin = 0.05;
+// A turn (|ω_z| above this [rad/s]) in a scene whose information about the rotation about the
+// up axis is below kWeakTurnRatio of the largest: the turn-ended alignment is tried too, and kept
+// if its cost is lower by kTurnEndedMargin.
+constexpr double kTurningRate = 0.05;
+constexpr double kWeakTurnRatio = 0.1;
+constexpr double kTurnEndedMargin = 0.05;
 /// Candidates closer than this (rotations scaled by kInformationLength) reached the same minimum.
 constexpr double kVoteDistance = 0.3;
 // See Tracker::process: the hint's σ while the motion is unknown, in multiples of odom_*_sigma.
@@ -350,9 +356,9 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   // search's pose is followed (and published) as before; its other distinct poses are each
   // followed by a copy of the tracker as it was before this sweep, which takes that pose. Over
   // the next start_hypothesis_sweeps sweeps every hypothesis aligns each sweep to its own map,
-  // and each accepted sweep's fit (its structure's mean cost, eq. 5, against the map before it
-  // is inserted; a rejected sweep costs the most a point can) is summed. With one sweep in the
-  // map its cost cannot tell a speed from its ring-aliased neighbours; a map of two or more
+  // and each accepted sweep's fit (the mean cost, eq. 5, of its voxel means against the map
+  // before it is inserted; a rejected sweep costs the most a point can) is summed. With one sweep
+  // in the map its cost cannot tell a speed from its ring-aliased neighbours; a map of two or more
   // sweeps placed at a wrong speed is itself inconsistent, and the next sweeps show it. The
   // hypothesis that fits best is kept; if it is not the published one, its map and motion are
   // re-based so that its current pose is the published one (rebase): tf continues, the steps
@@ -439,10 +445,8 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     if (r.reset || !alternates_[i].started_) alternate_costs_[i] = kInf;
     if (counted) alternate_costs_[i] += cost(r, alternates_[i].last_fit_);
   }
-  if (!counted || --hypothesis_sweeps_left_ > 0) {
-    widen();
-    return out;
-  }
+  widen();
+  if (!counted || --hypothesis_sweeps_left_ > 0) return out;
   std::size_t best = alternates_.size();
   double best_cost = own_cost_;
   for (std::size_t i = 0; i < alternates_.size(); ++i) {
@@ -452,12 +456,20 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     }
   }
   if (best < alternates_.size()) {
+    // The drift goes on from the published one: the steps published so far are this
+    // hypothesis's, their uncertainty (with the hypotheses' spread) stays.
     Tracker chosen = std::move(alternates_[best]);
     chosen.rebase(model_.pose());
     chosen.is_alternate_ = false;
     chosen.hypothesis_switches_ = hypothesis_switches_ + 1;
+    chosen.drift_ = drift_;
+    const double followed_speed = model_.twist()(3);
     *this = std::move(chosen);
     out.hypothesis_switched = true;
+    std::ostringstream m;
+    m << "start hypothesis switched: " << followed_speed << " -> " << model_.twist()(3)
+      << " m/s forward, its map re-based to the published pose";
+    out.message = out.message.empty() ? m.str() : out.message + "; " + m.str();
     out.grid_from_cloud = model_.pose();
     out.twist = model_.twist();
     out.pose_covariance = drift_ + model_.poseCovariance();
@@ -668,6 +680,39 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
   if (!wide) {
     best = align(points, out.prediction, 0, gravity, P);
     out.hypotheses = 1;
+    // A turn in a scene that hardly constrains the rotation about the up axis (an open stretch):
+    // the alignment stays where the prediction put it, and if the turn has ended it goes on
+    // turning. The prediction with the turn ended (ω = 0) is aligned too, and kept if its cost
+    // (eq. 5, every 10th point) is lower by kTurnEndedMargin.
+    if (std::abs(before.twist()(2)) > kTurningRate && best.why.empty()) {
+      const Eigen::Vector3d u =
+          gravity ? Eigen::Vector3d(best.a.grid_from_cloud.linear() * gravity->normalized())
+                  : Eigen::Vector3d::UnitZ();
+      Vector6d axis = Vector6d::Zero();
+      axis.head<3>() = u;
+      const double yaw_info = axis.dot(best.a.information * axis);
+      const double max_info =
+          Eigen::SelfAdjointEigenSolver<Matrix6d>(best.a.information).eigenvalues().maxCoeff();
+      if (yaw_info < kWeakTurnRatio * max_info) {
+        MotionModel ended = before;
+        Matrix6d c = Matrix6d::Zero();
+        c.diagonal() << 1e-12, 1e-12, 1e-12, kInf, kInf, kInf;
+        ended.updateTwist(Vector6d::Zero(), c);
+        ended.predict(dt_pred, processNoise());
+        Candidate e = align(points, ended.pose(), 0, gravity, P);
+        ++out.hypotheses;
+        if (e.why.empty()) {
+          PointVector sample;
+          for (std::size_t i = 0; i < points.size(); i += 10) sample.push_back(points[i]);
+          const double ce = Aligner::costOf(grid_, sample, e.a.grid_from_cloud);
+          const double cb = Aligner::costOf(grid_, sample, best.a.grid_from_cloud);
+          if (ce < (1.0 - kTurnEndedMargin) * cb) {
+            best = std::move(e);
+            out.turn_ended = true;
+          }
+        }
+      }
+    }
     wide = !resolve(&best);  // the first try failed: look wider
   }
   if (wide && forced_) {

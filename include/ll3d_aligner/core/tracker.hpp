@@ -140,9 +140,12 @@ struct SweepResult {
   bool wide_search = false;    ///< aligned coarse-to-fine / from several hypotheses
   bool maneuver = false;       ///< accepted against the maneuvering motion model
   bool down_weighted = false;  ///< accepted, down-weighted along an unsure innovation
-  bool deskewed = false;       ///< a raw sweep, deskewed with the predicted twist
-  bool redeskewed = false;     ///< ... and again with the aligned one
-  bool reseeded = false;       ///< the map rebuilt from the first raw sweep deskewed (second sweep)
+  /// A turn in a scene weak about the up axis: aligned from the prediction with the turn ended
+  /// too, and that one kept (its cost lower).
+  bool turn_ended = false;
+  bool deskewed = false;    ///< a raw sweep, deskewed with the predicted twist
+  bool redeskewed = false;  ///< ... and again with the aligned one
+  bool reseeded = false;    ///< the map rebuilt from the first raw sweep deskewed (second sweep)
   /// The start hypotheses were compared on this sweep and another than the one followed so far
   /// was kept (its map and motion re-based so that the published pose continues).
   bool hypothesis_switched = false;
