@@ -1,6 +1,7 @@
 #include "ll3d_aligner/core/aligner.hpp"
 
 #include <Eigen/Eigenvalues>
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <sstream>
@@ -355,12 +356,14 @@ double Aligner::cost(const VoxelGrid& grid, const Eigen::Isometry3d& grid_from_c
   return a.cost;
 }
 
-double Aligner::costOf(const VoxelGrid& grid, const PointVector& points,
-                       const Eigen::Isometry3d& T) {
+double Aligner::costOf(const VoxelGrid& grid, const PointVector& points, const Eigen::Isometry3d& T,
+                       std::size_t stride) {
   const Eigen::Matrix3f R = T.linear().cast<float>();
   const Eigen::Vector3f t = (T.translation() - grid.localOrigin()).cast<float>();
   double cost = 0.0;
-  for (const Eigen::Vector3f& p : points) {
+  stride = std::max<std::size_t>(stride, 1);
+  for (std::size_t i = 0; i < points.size(); i += stride) {
+    const Eigen::Vector3f& p = points[i];
     if (!p.allFinite()) continue;
     const Eigen::Vector3f q = R * p + t;
     const Surfel* s = grid.surfelAtLocal(q);

@@ -8,7 +8,6 @@
 #include <cmath>
 #include <cstdlib>
 #include <iomanip>
-#include <iostream>
 #include <sstream>
 
 namespace ll3d_aligner {
@@ -45,8 +44,14 @@ constexpr double kHintNoiseWindow = 50.0;
 // Sweeps of gravity seen before its noise as seen is trusted (Tracker::gravitySigma).
 constexpr int kGravityNoiseMinSweeps = 10;
 
+// A plane within 30° of level (ground, not structure), its unit normal and up given.
+bool levelPlane(const Eigen::Vector3d& normal, const Eigen::Vector3d& up) {
+  static const double level = std::cos(30.0 * M_PI / 180.0);
+  return std::abs(normal.dot(up)) > level;
+}
+
 // The sweep's structure: the points of its own voxels (a grid of the sweep alone, in its own
-// frame) that are not ground: voxels whose plane is within 30° of level, and voxels too sparse to
+// frame) that are not ground: voxels whose plane is level (levelPlane), and voxels too sparse to
 // tell (far ground rings), are left out; walls, poles, cars and clutter stay. Every `stride`-th
 // point is looked at. With one sweep in the map, the ground makes "no motion" a minimum of eq. 5
 // (a sweep's rings fall where the previous sweep's did); the structure does not alias so.
@@ -55,12 +60,11 @@ PointVector structureOf(const PointVector& points, const Eigen::Vector3d& up,
   VoxelGrid self(params);
   self.insert(points, Eigen::Isometry3d::Identity());
   PointVector out;
-  const double level = std::cos(30.0 * M_PI / 180.0);
   for (std::size_t i = 0; i < points.size(); i += stride) {
     const Eigen::Vector3d p = points[i].cast<double>();
     if (!p.allFinite()) continue;
     if (const std::optional<Eigen::Vector4d> plane = self.surfelPlaneAt(p)) {
-      if (std::abs(plane->head<3>().dot(up)) > level) continue;
+      if (levelPlane(plane->head<3>(), up)) continue;
     } else {
       const std::optional<VoxelMoments> m = self.moments(self.keyOf(p));
       if (!m || m->count < params.min_points) continue;
@@ -78,22 +82,25 @@ bool samePose(const Eigen::Isometry3d& A, const Eigen::Isometry3d& B) {
 }
 
 // The sweep one point per voxel: the mean of each voxel of a grid of the sweep alone holding
-// min_points or more; with `structure`, only those structureOf keeps (not level ground). Each
-// voxel counts once however many points it holds: a vehicle close by holds many points in few
-// voxels, the static scene fewer in many.
-PointVector voxelMeansOf(const PointVector& points, const Eigen::Vector3d& up,
-                         const GridParams& params, bool structure) {
+// min_points or more. `structure`: those whose surfel is not level (levelPlane), as structureOf
+// keeps; `all`: every one. Each voxel counts once however many points it holds: a vehicle close
+// by holds many points in few voxels, the static scene fewer in many.
+struct VoxelMeans {
+  PointVector structure, all;
+};
+VoxelMeans voxelMeansOf(const PointVector& points, const Eigen::Vector3d& up,
+                        const GridParams& params) {
   VoxelGrid self(params);
   self.insert(points, Eigen::Isometry3d::Identity());
-  PointVector out;
-  const double level = std::cos(30.0 * M_PI / 180.0);
+  VoxelMeans out;
   for (const VoxelMoments& v : self.allVoxels()) {
     if (v.count < params.min_points || !v.mean.allFinite()) continue;
-    if (structure && v.has_surfel) {
-      const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(v.covariance);
-      if (std::abs(es.eigenvectors().col(0).dot(up)) > level) continue;
+    out.all.push_back(v.mean.cast<float>());
+    if (v.has_surfel) {
+      const std::optional<Eigen::Vector4d> plane = self.surfelPlaneAt(v.mean);
+      if (plane && levelPlane(plane->head<3>(), up)) continue;
     }
-    out.push_back(v.mean.cast<float>());
+    out.structure.push_back(v.mean.cast<float>());
   }
   return out;
 }
@@ -314,9 +321,9 @@ void Tracker::endHypotheses() {
 PointVector Tracker::fitPointsOf(const PointVector& points,
                                  const std::optional<Eigen::Vector3d>& up) const {
   const Eigen::Vector3d u = up ? up->normalized() : Eigen::Vector3d::UnitZ();
-  PointVector means = voxelMeansOf(points, u, grid_params_, true);
-  if (means.size() < kMinStructurePoints) means = voxelMeansOf(points, u, grid_params_, false);
-  return means;
+  VoxelMeans means = voxelMeansOf(points, u, grid_params_);
+  return means.structure.size() >= kMinStructurePoints ? std::move(means.structure)
+                                                       : std::move(means.all);
 }
 
 double Tracker::fitOf(const PointVector& means) const {
@@ -341,9 +348,6 @@ void Tracker::rebase(const Eigen::Isometry3d& pose) {
     grid_.insert(points, at);
   }
   model_.transformFrame(T);
-  Matrix6d J = Matrix6d::Zero();
-  J.topLeftCorner<3, 3>() = J.bottomRightCorner<3, 3>() = T.linear();
-  drift_ = J * drift_ * J.transpose();
   anchor_ = T * anchor_;
   seed_pose_ = T * seed_pose_;
 }
@@ -393,7 +397,6 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     drift_ = drift_before + out.step_covariance;
     out.pose_covariance = drift_ + model_.poseCovariance();
   };
-  if (is_alternate_) return out;
   if (may_start) {
     if (out.status == SweepResult::Status::kAligned && motion_known_) {
       for (Candidate& c : start_choices_) {
@@ -702,10 +705,8 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
         Candidate e = align(points, ended.pose(), 0, gravity, P);
         ++out.hypotheses;
         if (e.why.empty()) {
-          PointVector sample;
-          for (std::size_t i = 0; i < points.size(); i += 10) sample.push_back(points[i]);
-          const double ce = Aligner::costOf(grid_, sample, e.a.grid_from_cloud);
-          const double cb = Aligner::costOf(grid_, sample, best.a.grid_from_cloud);
+          const double ce = Aligner::costOf(grid_, points, e.a.grid_from_cloud, 10);
+          const double cb = Aligner::costOf(grid_, points, best.a.grid_from_cloud, 10);
           if (ce < (1.0 - kTurnEndedMargin) * cb) {
             best = std::move(e);
             out.turn_ended = true;

@@ -113,9 +113,10 @@ class Aligner {
   /// C(T) of eq. 5 for the alignment subset of the last call (for tests and tools).
   double cost(const VoxelGrid& grid, const Eigen::Isometry3d& grid_from_cloud) const;
 
-  /// C(T) of eq. 5 over all of `points` (non-finite ones skipped), independent of any call.
+  /// C(T) of eq. 5 over every `stride`-th of `points` (0 and 1: all; non-finite ones skipped),
+  /// independent of any call.
   static double costOf(const VoxelGrid& grid, const PointVector& points,
-                       const Eigen::Isometry3d& grid_from_cloud);
+                       const Eigen::Isometry3d& grid_from_cloud, std::size_t stride = 1);
 
  private:
   struct Association {

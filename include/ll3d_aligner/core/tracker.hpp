@@ -229,7 +229,8 @@ class Tracker {
   // Inserts into grid_, and into log_ while logging_.
   std::size_t insertLogged(const PointVector& points, const Eigen::Isometry3d& pose);
   // This hypothesis, moved so that its current pose is `pose`: the map rebuilt from log_ and
-  // the motion model re-based (the grid frame changes by a rigid transform).
+  // the motion model re-based (the grid frame changes by a rigid transform). The drift (drift_)
+  // is left as it is: the caller gives it the published one's.
   void rebase(const Eigen::Isometry3d& pose);
   // Stops following start hypotheses and logging.
   void endHypotheses();
