@@ -20,6 +20,8 @@
 #   BASELINE=FILE  a table this script printed before: adds a column, rel.t over the baseline's
 #                  for the same run, and a last line with the geometric mean of those ratios and
 #                  both sums of rel.t (A/B of a change over every drive at once).
+#   SET="NAME=VALUE ..."  parameters given to every run (ll3d_align_bag --set), after the
+#                  variant's (A/B of a parameter without a build).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WS=${1:-.ws}
@@ -87,6 +89,8 @@ one_run() {
     off) args+=(--set deskew=off) ;;
     auto) args+=(--set deskew=auto) ;;
   esac
+  local kv
+  for kv in ${SET:-}; do args+=(--set "$kv"); done
   rm -f "$out.line"
   if ! "$BIN/ll3d_align_bag" "$bag" --out "$out.tum" --trace "$out.csv" --quiet "${args[@]}" \
     >"$out.log" 2>&1; then
