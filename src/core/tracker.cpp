@@ -449,7 +449,11 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     if (counted) alternate_costs_[i] += cost(r, alternates_[i].last_fit_);
   }
   widen();
-  if (!counted || --hypothesis_sweeps_left_ > 0) return out;
+  if (!counted) return out;
+  // The choice is made on an aligned sweep: a switch replaces the map, and a sweep the gates
+  // rejected leaves the map as it was. A window that ends on a rejected sweep waits for the next
+  // aligned one (its sweeps counted too).
+  if (--hypothesis_sweeps_left_ > 0 || out.status != SweepResult::Status::kAligned) return out;
   std::size_t best = alternates_.size();
   double best_cost = own_cost_;
   for (std::size_t i = 0; i < alternates_.size(); ++i) {
