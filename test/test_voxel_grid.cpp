@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 
 #include <Eigen/Eigenvalues>
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <random>
@@ -230,6 +231,53 @@ TEST(VoxelGrid, CountCapKeepsVoxelsAdapting) {
   const auto plane = grid.surfelPlaneAt(Eigen::Vector3d(0.25, 0.25, 0.25));
   ASSERT_TRUE(plane.has_value());
   EXPECT_NEAR(std::abs(plane->w()), 0.4, 1e-3);
+}
+
+// The points of one insert enter a voxel with equal weights, whatever their order: a voxel that
+// one sweep saturates holds the whole of what the sweep saw in it, not the strip its last points
+// (in the sensor's column order) cover.
+TEST(VoxelGrid, OneInsertsPointsWeighEquallyWhateverTheirOrder) {
+  GridParams p;
+  p.max_points_per_voxel = 50;
+  std::mt19937 rng(3);
+  // A wall (normal x) across voxel 0, 400 points sorted along y as a spinning sensor sees them.
+  PointVector wall =
+      planarPointsInVoxel(rng, Eigen::Vector3d::Zero(), 0.5, Eigen::Vector3d(0.25, 0.25, 0.25),
+                          Eigen::Vector3d::UnitX(), 400, 0.002);
+  std::sort(wall.begin(), wall.end(),
+            [](const Eigen::Vector3f& a, const Eigen::Vector3f& b) { return a.y() < b.y(); });
+  PointVector reversed(wall.rbegin(), wall.rend());
+  // Their sample moments.
+  Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+  for (const Eigen::Vector3f& q : wall) mean += q.cast<double>();
+  mean /= static_cast<double>(wall.size());
+  Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
+  for (const Eigen::Vector3f& q : wall) {
+    const Eigen::Vector3d d = q.cast<double>() - mean;
+    cov += d * d.transpose();
+  }
+  cov /= static_cast<double>(wall.size());
+  for (const PointVector* pts : {&wall, &reversed}) {
+    VoxelGrid grid(p);
+    grid.insert(*pts, Eigen::Isometry3d::Identity());
+    const auto m = grid.moments(Eigen::Vector3i::Zero());
+    ASSERT_TRUE(m.has_value());
+    EXPECT_FLOAT_EQ(m->count, 50.0);  // capped; the moments are all 400 points'
+    EXPECT_LT((m->mean - mean).norm(), 1e-6);
+    EXPECT_LT((m->covariance - cov).norm(), 1e-6);
+    // The wall's extent along y: uniform over the voxel (0.5²/12 ≈ 0.021 m²), not a strip.
+    EXPECT_GT(m->covariance(1, 1), 0.015);
+    EXPECT_TRUE(grid.surfelPlaneAt(Eigen::Vector3d(0.25, 0.25, 0.25)).has_value());
+  }
+  // A second insert weighs against the first as one point at a time would: 100 points past the
+  // cap leave the old ones (1 − 1/50)^100 of the weight.
+  VoxelGrid grid(p);
+  grid.insert(wall, Eigen::Isometry3d::Identity());
+  const PointVector shifted(100, Eigen::Vector3f(0.4f, 0.25f, 0.25f));
+  grid.insert(shifted, Eigen::Isometry3d::Identity());
+  const double keep = std::pow(1.0 - 1.0 / 50.0, 100.0);
+  EXPECT_NEAR(grid.moments(Eigen::Vector3i::Zero())->mean.x(), keep * mean.x() + (1.0 - keep) * 0.4,
+              1e-5);  // (the float moments; a weight of 400:100 would give 0.28)
 }
 
 TEST(VoxelGrid, SkipsNonFiniteAndOutsidePoints) {

@@ -70,6 +70,7 @@ std::int32_t VoxelGrid::allocateVoxel() {
     v = static_cast<std::int32_t>(voxels_.size());
     voxels_.emplace_back();
     surfels_.emplace_back();
+    batch_.emplace_back();
   }
   surfels_[static_cast<std::size_t>(v)].normal.x() = std::numeric_limits<float>::quiet_NaN();
   return v;
@@ -79,6 +80,7 @@ void VoxelGrid::clear() {
   std::fill(slot_to_voxel_.begin(), slot_to_voxel_.end(), -1);
   voxels_.clear();
   surfels_.clear();
+  batch_.clear();
   free_.clear();
   dirty_.clear();
   tentative_.clear();
@@ -213,7 +215,6 @@ std::size_t VoxelGrid::insertImpl(const PointVector& points,
   const auto t0 = Clock::now();
   const Eigen::Matrix3f R = grid_from_cloud.linear().cast<float>();
   const Eigen::Vector3f t = (grid_from_cloud.translation() - origin_).cast<float>();
-  const float cap = static_cast<float>(params_.max_points_per_voxel);
   const float s = static_cast<float>(s_), inv_s = inv_s_;
   const float fnx = fnx_, fny = fny_, fnz = fnz_;
   std::size_t inserted = 0;
@@ -299,23 +300,27 @@ std::size_t VoxelGrid::insertImpl(const PointVector& points,
       ++num_confirmed_;
       vox.pending = vox.count;
     }
-    float count = vox.count;
+    // This insert's points of the voxel are gathered apart (batch_), exactly, and merged into
+    // it after the loop (mergeBatch): a sweep's points enter with equal weights whatever their
+    // order in the cloud.
+    Batch& bat = batch_[static_cast<std::size_t>(v)];
+    float count = bat.count;
     const std::int32_t run_slot = slot;
     const std::size_t run_start = i;
-    // Welford / exponential update relative to the voxel centre: with w = 1/n,
-    // mean += w·δ and C ← (1 − w)(C + w·δδᵀ); for n ≤ cap this is the exact sample covariance.
+    // Welford's update relative to the voxel centre: with w = 1/n, mean += w·δ and
+    // C ← (1 − w)(C + w·δδᵀ), the exact sample moments of the batch.
     if constexpr (kSimd) {
 #if defined(__SSE2__)
       const __m128 centre = _mm_and_ps(
           _mm_mul_ps(_mm_add_ps(_mm_cvtepi32_ps(_mm_setr_epi32(ix, iy, iz, 0)), _mm_set1_ps(0.5f)),
                      _mm_set1_ps(s)),
           xyz);
-      __m128 mean = _mm_and_ps(_mm_loadu_ps(vox.mean.data()), xyz);  // (lane 3: cov[0], masked)
-      __m128 ca = _mm_loadu_ps(vox.cov);                             // xx xy xz yy
-      __m128 cb = _mm_loadl_pi(_mm_setzero_ps(), reinterpret_cast<const __m64*>(vox.cov + 4));
+      __m128 mean = _mm_and_ps(_mm_loadu_ps(bat.mean), xyz);  // (lane 3: cov[0], masked)
+      __m128 ca = _mm_loadu_ps(bat.cov);                      // xx xy xz yy
+      __m128 cb = _mm_loadl_pi(_mm_setzero_ps(), reinterpret_cast<const __m64*>(bat.cov + 4));
       do {
         const __m128 x = _mm_sub_ps(q4, centre);
-        count = std::min(count + 1.f, cap);
+        count = count + 1.f;
         const float w = 1.f / count;
         const __m128 d = _mm_sub_ps(x, mean);
         const __m128 bd = _mm_mul_ps(_mm_set1_ps(w), d);
@@ -331,21 +336,21 @@ std::size_t VoxelGrid::insertImpl(const PointVector& points,
         ++inserted;
         ++i;
       } while (i < n && (slot = locate(i)) == run_slot);
-      _mm_storel_pi(reinterpret_cast<__m64*>(vox.mean.data()), mean);
-      _mm_store_ss(vox.mean.data() + 2, _mm_movehl_ps(mean, mean));
-      _mm_storeu_ps(vox.cov, ca);
-      _mm_storel_pi(reinterpret_cast<__m64*>(vox.cov + 4), cb);
+      _mm_storel_pi(reinterpret_cast<__m64*>(bat.mean), mean);
+      _mm_store_ss(bat.mean + 2, _mm_movehl_ps(mean, mean));
+      _mm_storeu_ps(bat.cov, ca);
+      _mm_storel_pi(reinterpret_cast<__m64*>(bat.cov + 4), cb);
 #endif
     } else {
       const float cx = (static_cast<float>(ix) + 0.5f) * s,
                   cy = (static_cast<float>(iy) + 0.5f) * s,
                   cz = (static_cast<float>(iz) + 0.5f) * s;
-      float mx = vox.mean.x(), my = vox.mean.y(), mz = vox.mean.z();
+      float mx = bat.mean[0], my = bat.mean[1], mz = bat.mean[2];
       float c[6];
-      std::copy(std::begin(vox.cov), std::end(vox.cov), c);
+      std::copy(std::begin(bat.cov), std::end(bat.cov), c);
       do {
         const float xx = qx - cx, xy = qy - cy, xz = qz - cz;
-        count = std::min(count + 1.f, cap);
+        count = count + 1.f;
         const float w = 1.f / count;
         const float dx = xx - mx, dy = xy - my, dz = xz - mz;
         const float bx = w * dx, by = w * dy, bz = w * dz;
@@ -360,16 +365,17 @@ std::size_t VoxelGrid::insertImpl(const PointVector& points,
         ++inserted;
         ++i;
       } while (i < n && (slot = locate(i)) == run_slot);
-      vox.mean = Eigen::Vector3f(mx, my, mz);
-      std::copy(c, c + 6, std::begin(vox.cov));
+      bat.mean[0] = mx, bat.mean[1] = my, bat.mean[2] = mz;
+      std::copy(c, c + 6, std::begin(bat.cov));
     }
-    vox.count = count;
+    bat.count = count;
     vox.pending += static_cast<float>(i - run_start);
     if (!vox.dirty) {
       vox.dirty = true;
       dirty_.push_back(v);
     }
   }
+  for (const std::int32_t v : dirty_) mergeBatch(static_cast<std::size_t>(v));
   const auto t1 = Clock::now();
   const float lazy = static_cast<float>(params_.surfel_refresh_fraction);
   std::size_t refreshed = 0;
@@ -405,6 +411,35 @@ template std::size_t VoxelGrid::insertImpl<false>(const PointVector&, const Eige
 #if defined(__SSE2__)
 template std::size_t VoxelGrid::insertImpl<true>(const PointVector&, const Eigen::Isometry3d&);
 #endif
+
+void VoxelGrid::mergeBatch(std::size_t v) {
+  Voxel& vox = voxels_[v];
+  Batch& b = batch_[v];
+  const double m = b.count;
+  if (!(m > 0.0)) return;
+  // n points of weight in the voxel, m new ones, cap c: one by one, the first k = min(m, c − n)
+  // new points would fill the voxel exactly and each further one enter with weight 1/c, leaving
+  // the old points n/(n + k)·(1 − 1/c)^(m − k) of the weight. Here the new points share the rest
+  // equally (the union of two sample sets, mean and covariance by the parallel-axis rule). Up to
+  // the cap this is the exact union.
+  const double cap = params_.max_points_per_voxel, n = vox.count;
+  const double k = std::min(m, std::max(0.0, cap - n)), extra = m - k;
+  double keep = n + k > 0.0 ? n / (n + k) : 0.0;
+  if (extra > 0.0) keep *= std::pow(1.0 - 1.0 / cap, extra);
+  const double add = 1.0 - keep;
+  double d[3];
+  for (int j = 0; j < 3; ++j) {
+    d[j] = static_cast<double>(b.mean[j]) - static_cast<double>(vox.mean[j]);
+    vox.mean[j] = static_cast<float>(vox.mean[j] + add * d[j]);
+  }
+  const int row[6] = {0, 0, 0, 1, 1, 2}, col[6] = {0, 1, 2, 1, 2, 2};
+  for (int j = 0; j < 6; ++j) {
+    vox.cov[j] =
+        static_cast<float>(keep * vox.cov[j] + add * b.cov[j] + keep * add * d[row[j]] * d[col[j]]);
+  }
+  vox.count = static_cast<float>(std::min(cap, n + m));
+  b = Batch();
+}
 
 void VoxelGrid::refreshSurfel(std::size_t v) {
   Voxel& vox = voxels_[v];
@@ -553,7 +588,7 @@ std::vector<VoxelMoments> VoxelGrid::allVoxels() const {
 
 std::size_t VoxelGrid::memoryBytes() const {
   return slot_to_voxel_.capacity() * sizeof(std::int32_t) + voxels_.capacity() * sizeof(Voxel) +
-         surfels_.capacity() * sizeof(Surfel) +
+         surfels_.capacity() * sizeof(Surfel) + batch_.capacity() * sizeof(Batch) +
          (free_.capacity() + dirty_.capacity() + tentative_.capacity()) * sizeof(std::int32_t);
 }
 

@@ -25,7 +25,11 @@ struct GridParams {
   double max_planarity_ratio = 0.1;
   /// Cap on the points a voxel counts. Past it each new point enters with weight
   /// 1/max_points_per_voxel (an exponential moving average), so a voxel keeps adapting to a
-  /// changing world instead of freezing after its first thousand points.
+  /// changing world instead of freezing after its first thousand points. The points of one
+  /// insert enter together with equal weights (in all, the weight they would have one by one):
+  /// the moments do not depend on the order of the points in the cloud. (One by one, a voxel one
+  /// sweep saturates would hold only that sweep's last points: in the sensor's column order, a
+  /// narrow strip of a wall or of the ground.)
   int max_points_per_voxel = 100;
   /// Lazy surfel refresh: a voxel's plane is refitted when the points added since its last fit
   /// reach this fraction of its weight (young voxels at every insert, saturated far ones every
@@ -279,6 +283,7 @@ class VoxelGrid {
   std::int32_t allocateVoxel();  // from the free list, else a new one
   template <bool kSimd>
   std::size_t insertImpl(const PointVector& points, const Eigen::Isometry3d& grid_from_cloud);
+  void mergeBatch(std::size_t v);  // batch_[v] into voxel v (GridParams::max_points_per_voxel)
   void refreshSurfel(std::size_t v);
   void setWindow(int kx0, int ky0);
 
@@ -294,6 +299,14 @@ class VoxelGrid {
   std::vector<std::int32_t> slot_to_voxel_;
   std::vector<Voxel> voxels_;
   std::vector<Surfel> surfels_;  // parallel to voxels_
+  // The moments of one insert's points of a voxel (count, mean relative to the voxel centre,
+  // covariance xx xy xz yy yz zz), merged into it at the end of the insert; zero between inserts.
+  struct Batch {
+    float count = 0.f;
+    float mean[3] = {0.f, 0.f, 0.f};
+    float cov[6] = {0.f, 0.f, 0.f, 0.f, 0.f, 0.f};
+  };
+  std::vector<Batch> batch_;  // parallel to voxels_
   std::vector<std::int32_t> free_;
   std::vector<std::int32_t> dirty_;
   std::vector<std::int32_t> tentative_;  // unconfirmed voxels (GridParams::confirm_sweeps)
