@@ -35,6 +35,15 @@ VoxelGrid::VoxelGrid(const GridParams& params) : params_(params), s_(params.voxe
   slot_to_voxel_.assign(
       static_cast<std::size_t>(tiles_x) * tiles_y_ * tiles_z_ << (kTileX + kTileY + kTileZ), -1);
   setWindow(-half, -half);
+  // (1 − 1/cap)^e for the e < 1024 points past the cap that one insert puts in a voxel at most,
+  // nearly always (mergeBatch; std::pow was a tenth of an insert).
+  decay_.resize(1024);
+  const double keep = 1.0 - 1.0 / params_.max_points_per_voxel;
+  double f = 1.0;
+  for (double& d : decay_) {
+    d = f;
+    f *= keep;
+  }
 }
 
 void VoxelGrid::setWindow(int kx0, int ky0) {
@@ -375,12 +384,12 @@ std::size_t VoxelGrid::insertImpl(const PointVector& points,
       dirty_.push_back(v);
     }
   }
-  for (const std::int32_t v : dirty_) mergeBatch(static_cast<std::size_t>(v));
   const auto t1 = Clock::now();
   const float lazy = static_cast<float>(params_.surfel_refresh_fraction);
   std::size_t refreshed = 0;
   for (const std::int32_t v : dirty_) {
     Voxel& vox = voxels_[static_cast<std::size_t>(v)];
+    mergeBatch(static_cast<std::size_t>(v));
     vox.dirty = false;  // a skipped voxel is queued again by its next point
     if (vox.pending >= lazy * vox.count) {
       refreshSurfel(static_cast<std::size_t>(v));
@@ -425,7 +434,10 @@ void VoxelGrid::mergeBatch(std::size_t v) {
   const double cap = params_.max_points_per_voxel, n = vox.count;
   const double k = std::min(m, std::max(0.0, cap - n)), extra = m - k;
   double keep = n + k > 0.0 ? n / (n + k) : 0.0;
-  if (extra > 0.0) keep *= std::pow(1.0 - 1.0 / cap, extra);
+  if (extra > 0.0) {
+    const std::size_t e = static_cast<std::size_t>(extra);
+    keep *= e < decay_.size() ? decay_[e] : std::pow(1.0 - 1.0 / cap, extra);
+  }
   const double add = 1.0 - keep;
   double d[3];
   for (int j = 0; j < 3; ++j) {
@@ -589,6 +601,7 @@ std::vector<VoxelMoments> VoxelGrid::allVoxels() const {
 std::size_t VoxelGrid::memoryBytes() const {
   return slot_to_voxel_.capacity() * sizeof(std::int32_t) + voxels_.capacity() * sizeof(Voxel) +
          surfels_.capacity() * sizeof(Surfel) + batch_.capacity() * sizeof(Batch) +
+         decay_.capacity() * sizeof(double) +
          (free_.capacity() + dirty_.capacity() + tentative_.capacity()) * sizeof(std::int32_t);
 }
 

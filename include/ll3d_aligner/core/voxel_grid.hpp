@@ -218,8 +218,8 @@ class VoxelGrid {
 
   /// Timing of the last insert() (for benchmarks and diagnostics).
   struct InsertStats {
-    double insert_seconds = 0.0;   ///< moment updates
-    double refresh_seconds = 0.0;  ///< surfel refresh of the changed voxels
+    double insert_seconds = 0.0;   ///< the points' moments, by voxel
+    double refresh_seconds = 0.0;  ///< their merge into the voxels, and the surfel refresh
     std::size_t refreshed = 0;     ///< voxels refreshed
   };
   const InsertStats& lastInsertStats() const { return stats_; }
@@ -306,7 +306,8 @@ class VoxelGrid {
     float mean[3] = {0.f, 0.f, 0.f};
     float cov[6] = {0.f, 0.f, 0.f, 0.f, 0.f, 0.f};
   };
-  std::vector<Batch> batch_;  // parallel to voxels_
+  std::vector<Batch> batch_;   // parallel to voxels_
+  std::vector<double> decay_;  // (1 − 1/max_points_per_voxel)^e, e = 0, 1, ... (mergeBatch)
   std::vector<std::int32_t> free_;
   std::vector<std::int32_t> dirty_;
   std::vector<std::int32_t> tentative_;  // unconfirmed voxels (GridParams::confirm_sweeps)
