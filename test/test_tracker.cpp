@@ -708,6 +708,66 @@ TEST_F(Drive, NoisyHintIsNotAdopted) {
   }
 }
 
+// An INS-like hint whose heading increments are noisy (white, 0.05° a sweep: within its
+// parameters) on a straight drive from a street into open ground, where no point constrains the
+// heading. The prediction has been seen to be far surer than its process noise says (the vehicle
+// drives straight on): the hint is weighed against that, and its heading noise does not become
+// the trajectory's. Weighed by the filter's covariances alone, the heading follows the hint's
+// random walk (0.48° here). The first sweeps of the open ground are left out of the check: there
+// the map behind still holds the street, and the heading moves by ~0.2° once.
+TEST(OpenGround, HintHeadingNoiseIsNotAdoptedWhereTheHeadingIsUnseen) {
+  sim::Scene street, open;
+  street.setFlatGround(0.0);
+  open.setFlatGround(0.0);
+  for (int i = 0; i < 8; ++i) {
+    const double x = -20.0 + 7.0 * i;
+    street.addBox(
+        {Eigen::Vector3d(x, 9.0 + (i % 3), 4.0), Eigen::Vector3d(2.5, 1.5, 4.0), 0.1 * (i % 4)});
+    street.addBox({Eigen::Vector3d(x + 3.0, -10.0 - (i % 2), 3.0), Eigen::Vector3d(2.0, 2.0, 3.0),
+                   -0.15 * (i % 3)});
+  }
+  street.buildIndex();
+  open.buildIndex();
+  const sim::LidarModel lidar;
+  auto truth = [](int k) {
+    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+    T.translation() = Eigen::Vector3d(1.0 * k, 0.0, 1.8);
+    return T;
+  };
+  const int street_sweeps = 25, settled = 30, sweeps = 55;
+  std::mt19937 rng(7);
+  std::normal_distribution<double> g(0.0, 1.0);
+  Tracker tracker{GridParams(), AlignerParams(), TrackerParams()};
+  double hint_heading = 0.0, max_hint_heading = 0.0;  // the hint's own, since `settled`
+  double heading_at_settled = 0.0, max_change = 0.0;
+  for (int k = 0; k < sweeps; ++k) {
+    const sim::Scene& scene = k < street_sweeps ? street : open;
+    const PointVector pts = sim::sweepPoints(
+        sim::simulateSweep(scene, truth(k), lidar, 900 + static_cast<unsigned>(k)));
+    std::optional<Eigen::Isometry3d> hint;
+    if (k > 0) {
+      const double yaw = 0.05 * kDeg * g(rng);
+      Eigen::Isometry3d d = truth(k - 1).inverse() * truth(k);
+      d.linear() = Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+      d.translation() += 0.01 * Eigen::Vector3d(g(rng), g(rng), 0.0);
+      hint = d;
+      if (k > settled) hint_heading += yaw;
+      max_hint_heading = std::max(max_hint_heading, std::abs(hint_heading));
+    }
+    const SweepResult r = tracker.process(pts, 0.1 * k, Eigen::Vector3d::UnitZ(), hint);
+    ASSERT_EQ(r.status, k == 0 ? SweepResult::Status::kStarted : SweepResult::Status::kAligned)
+        << k << ": " << r.message;
+    const Eigen::Matrix3d e = truth(k).linear().transpose() * r.grid_from_cloud.linear();
+    const double heading = std::atan2(e(1, 0), e(0, 0));
+    if (k == settled) heading_at_settled = heading;
+    if (k > settled) max_change = std::max(max_change, std::abs(heading - heading_at_settled));
+  }
+  std::printf("open ground: heading change since sweep %d max %.3f deg; the hint's own %.3f deg\n",
+              settled, max_change / kDeg, max_hint_heading / kDeg);
+  ASSERT_GT(max_hint_heading, 0.3 * kDeg);  // the seed gives a hint worth refusing
+  EXPECT_LT(max_change, 0.1 * kDeg);
+}
+
 // A turn begun from a straight: the yaw rate jumps from 0 to 0.3 rad/s, 1.7° a sweep more than the
 // prediction expects; every sweep is still aligned (no rejection, no dead reckoning).
 TEST(Maneuver, TurnBegunFromAStraightIsFollowed) {

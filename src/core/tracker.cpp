@@ -197,6 +197,57 @@ Matrix6d Tracker::hintCovariance(const Eigen::Matrix3d& R, double dt) const {
   return B * (var * dt * dt).asDiagonal() * B.transpose();
 }
 
+Vector6d Tracker::bodyRates(const Matrix6d& cov, const Eigen::Matrix3d& R, double dt) {
+  Matrix6d B = Matrix6d::Zero();
+  B.topLeftCorner<3, 3>() = B.bottomRightCorner<3, 3>() = R;
+  return (B.transpose() * cov * B).diagonal() / (dt * dt);
+}
+
+Matrix6d Tracker::weighedAgainstPrediction(const Matrix6d& hint_cov, const Eigen::Matrix3d& R,
+                                           const Vector6d& prior) const {
+  // Per component of the motion in the previous sweep's frame (`prior`: the prediction's
+  // variance there, rates²): where the prediction has been seen to be surer than its covariance
+  // says (a vehicle driving straight on: the process noise allows for the turns and the braking it
+  // is not doing), the hint's variance is scaled by that ratio, so that the update weighs the two
+  // as they have been seen to be, s / (s + σ_hint²), not P / (P + σ_hint²). The motion model's
+  // own covariance is not touched.
+  Vector6d f = Vector6d::Ones();
+  for (int i = 0; i < 6; ++i) {
+    if (prediction_seen_(i) && prediction_noise_(i) > 0.0 && prior(i) > prediction_noise_(i))
+      f(i) = std::sqrt(prior(i) / prediction_noise_(i));
+  }
+  Matrix6d B = Matrix6d::Zero();
+  B.topLeftCorner<3, 3>() = B.bottomRightCorner<3, 3>() = R;
+  const Matrix6d D = B * f.asDiagonal() * B.transpose();
+  return D * hint_cov * D.transpose();
+}
+
+void Tracker::learnPredictionNoise(const Eigen::Isometry3d& prediction, const Eigen::Matrix3d& R,
+                                   const Vector6d& prior, const Matrix6d& measurement_cov,
+                                   double dt) {
+  // The motion model's own prediction against where the alignment put the sweep, per component
+  // (body frame of the previous sweep, rates), where the alignment is much surer than the
+  // prediction says it is; a running mean of the squares over kHintNoiseWindow sweeps (it holds
+  // the alignment's error too: the hint's weight errs on the side of the hint's parameters).
+  Matrix6d B = Matrix6d::Zero();
+  B.topLeftCorner<3, 3>() = B.bottomRightCorner<3, 3>() = R.transpose();
+  Vector6d r;
+  r.head<3>() = logSO3(prediction.linear() * model_.pose().linear().transpose());
+  r.tail<3>() = prediction.translation() - model_.pose().translation();
+  r = B * r / dt;
+  const Vector6d meas = bodyRates(measurement_cov, R, dt);
+  const double a = 1.0 / kHintNoiseWindow;
+  for (int i = 0; i < 6; ++i) {
+    if (!(meas(i) < 0.25 * prior(i))) continue;
+    // One sweep moves it by at most a tenth of its value (a sample clipped at 6× the mean square):
+    // a single slide or turn entry must not make the prediction look poor for the next minute.
+    const double r2 =
+        prediction_seen_(i) ? std::min(r(i) * r(i), 6.0 * prediction_noise_(i)) : r(i) * r(i);
+    prediction_noise_(i) = prediction_seen_(i) ? (1.0 - a) * prediction_noise_(i) + a * r2 : r2;
+    prediction_seen_(i) = true;
+  }
+}
+
 void Tracker::applyKinematics() {
   if (!(params_.lateral_velocity_sigma > 0.0)) return;
   Matrix6d cov = Matrix6d::Zero();
@@ -581,6 +632,8 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
   const double dt_pred = std::isfinite(dt) ? std::min(dt, kGapHorizon) : 0.0;
   const bool hint_ok = hint && hint->matrix().allFinite() && dt_pred > 0.0;
   // The constant-velocity prediction, its process noise scaled by `scale`, and the hint.
+  Eigen::Isometry3d motion_prediction = previous;
+  Vector6d prior_rates = Vector6d::Zero();
   auto scaled = [&](double scale) {
     ProcessNoise q = processNoise();
     q.acceleration *= scale;
@@ -594,6 +647,7 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
     model_ = before;
     model_.predict(dt_pred, scaled(scale));
     applyKinematics();
+    motion_prediction = model_.pose();
     out.hint_refused = false;
     if (!hint_ok) return;
     // The hint predicts the pose: previous · hint, with the covariance of its motion over the
@@ -603,7 +657,12 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
     // taken kUnknownHintScale times noisier than the parameters say (and is one of the search's
     // hypotheses besides).
     const double unknown = motion_known_ ? 1.0 : kUnknownHintScale * kUnknownHintScale;
-    const Matrix6d cov = unknown * hintCovariance(previous.linear(), dt_pred);
+    Matrix6d cov = unknown * hintCovariance(previous.linear(), dt_pred);
+    prior_rates = bodyRates(model_.poseCovariance(), previous.linear(), dt_pred);
+    // Weighed against the prediction as it has been seen to do, except at a maneuver (the
+    // prediction is then known to be poor).
+    if (motion_known_ && scale <= 1.0)
+      cov = weighedAgainstPrediction(cov, previous.linear(), prior_rates);
     // Refused only when even a maneuver (the prediction with maneuver_factor) cannot explain it:
     // a hint is most informative exactly when the vehicle does what the prediction did not expect.
     bool consistent = model_.updatePose(hint_pose_, cov, false) <= params_.innovation_gate;
@@ -981,6 +1040,9 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
       // searches as widely as that leaves it uncertain.
       model_.inflateTwist(unknownTwistCovariance());
     }
+    // The prediction's error as seen so far (the hint is weighed against it), on ordinary sweeps.
+    if (hint_ok && ordinary)
+      learnPredictionNoise(motion_prediction, previous.linear(), prior_rates, measured, dt_pred);
     // The hint's noise as seen so far: its disagreement with where the alignment put the sweep,
     // per component (body frame of the previous sweep), where the alignment is much surer than
     // the hint (so that the posterior is the alignment's, not the hint's own); a running mean of

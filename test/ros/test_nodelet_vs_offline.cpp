@@ -150,14 +150,15 @@ TEST_F(NodeletVsOfflineTest, SameTrajectoryAsTheOfflineTool) {
   ASSERT_EQ(nodelet.size(), static_cast<std::size_t>(kSweeps));
 
   // 4. Sweep by sweep, the same grid_from_cloud. The TUM file has 9 significant digits
-  // (≤ 1e-7 m for the ≤ 40 m of this drive, ~1e-9 rad for the quaternion). Measured: up to
-  // 1.4e-6 m, 2e-8 rad (one sweep of 40) — the two runs are not bit-identical (not traced; the
-  // nodelet's gravity goes through tf2 messages and lookups, the tool's through the bag), and ICP
-  // stops when a step is below translation_tolerance (1e-4 m), so a tiny input difference can
-  // move the fixed point it stops at by that much. 1e-5 bounds it; a different computation
-  // (parameters, gravity, order) differs by millimetres or more.
-  constexpr double kTolTranslation = 1e-5;  // m
-  constexpr double kTolRotation = 1e-5;     // rad
+  // (≤ 1e-7 m for the ≤ 40 m of this drive, ~1e-9 rad for the quaternion). Measured: 4.9e-8 m,
+  // 1e-10 rad; raw 1.1e-5 m, 1e-6 rad — the two runs are not bit-identical (not traced; the
+  // nodelet's gravity and hint go through tf2 messages and lookups, the tool's through the bag,
+  // and raw, the per-point times through the conversions), and ICP stops when a step is below
+  // translation_tolerance (1e-4 m), so a tiny input difference can move the fixed point it stops
+  // at by that much. 1e-5 (raw: 5e-5) bounds it; a different computation (parameters, gravity,
+  // order) differs by millimetres or more.
+  const double kTolTranslation = g_raw ? 5e-5 : 1e-5;  // m
+  constexpr double kTolRotation = 1e-5;                // rad
   double max_dt = 0.0, max_dr = 0.0;
   for (std::size_t i = 0; i < nodelet.size(); ++i) {
     const StampedPose& n = nodelet[i];

@@ -245,6 +245,13 @@ class Tracker {
   void applyKinematics();
   // The hint's covariance for the motion over `dt`, rotated by R (the previous sweep's frame).
   Matrix6d hintCovariance(const Eigen::Matrix3d& R, double dt) const;
+  // The diagonal of cov (grid frame) in the body frame of rotation R, divided by dt² (rates²).
+  static Vector6d bodyRates(const Matrix6d& cov, const Eigen::Matrix3d& R, double dt);
+  // The hint's covariance weighed against the prediction as it has been seen to be (process).
+  Matrix6d weighedAgainstPrediction(const Matrix6d& hint_cov, const Eigen::Matrix3d& R,
+                                    const Vector6d& prior) const;
+  void learnPredictionNoise(const Eigen::Isometry3d& prediction, const Eigen::Matrix3d& R,
+                            const Vector6d& prior, const Matrix6d& measurement_cov, double dt);
   Matrix6d unknownTwistCovariance() const;
   ProcessNoise processNoise() const;
 
@@ -280,6 +287,9 @@ class Tracker {
   double gravity_noise_ = 0.0;              // [rad²] per tilt axis, as seen (see process())
   int gravity_seen_ = 0;
   Eigen::Matrix<bool, 6, 1> hint_seen_ = Eigen::Matrix<bool, 6, 1>::Constant(false);
+  // The motion model's prediction error as seen (the hint is weighed against it).
+  Vector6d prediction_noise_ = Vector6d::Zero();  // [rad²/s², m²/s²]
+  Eigen::Matrix<bool, 6, 1> prediction_seen_ = Eigen::Matrix<bool, 6, 1>::Constant(false);
   int consecutive_failures_ = 0;
   double mean_inlier_fraction_ = 0.0;  // running mean over accepted sweeps (0 = none yet)
   std::uint64_t aligned_ = 0, rejected_ = 0, resets_ = 0;
