@@ -41,6 +41,8 @@ constexpr double kVoteDistance = 0.3;
 constexpr double kUnknownHintScale = 10.0;
 // Sweeps over which the odometry hint's noise is averaged (Tracker::learnHintNoise).
 constexpr double kHintNoiseWindow = 50.0;
+// At most this factor on the hint's σ per component (Tracker::weighedAgainstPrediction).
+constexpr double kMaxHintWeighing = 1e4;
 // Sweeps of gravity seen before its noise as seen is trusted (Tracker::gravitySigma).
 constexpr int kGravityNoiseMinSweeps = 10;
 
@@ -213,8 +215,9 @@ Matrix6d Tracker::weighedAgainstPrediction(const Matrix6d& hint_cov, const Eigen
   // own covariance is not touched.
   Vector6d f = Vector6d::Ones();
   for (int i = 0; i < 6; ++i) {
-    if (prediction_seen_(i) && prediction_noise_(i) > 0.0 && prior(i) > prediction_noise_(i))
-      f(i) = std::sqrt(prior(i) / prediction_noise_(i));
+    if (prediction_seen_(i) && prediction_noise_(i) > 0.0 && prior(i) > prediction_noise_(i) &&
+        std::isfinite(prior(i)))
+      f(i) = std::min(std::sqrt(prior(i) / prediction_noise_(i)), kMaxHintWeighing);
   }
   Matrix6d B = Matrix6d::Zero();
   B.topLeftCorner<3, 3>() = B.bottomRightCorner<3, 3>() = R;
@@ -238,7 +241,7 @@ void Tracker::learnPredictionNoise(const Eigen::Isometry3d& prediction, const Ei
   const Vector6d meas = bodyRates(measurement_cov, R, dt);
   const double a = 1.0 / kHintNoiseWindow;
   for (int i = 0; i < 6; ++i) {
-    if (!(meas(i) < 0.25 * prior(i))) continue;
+    if (!(meas(i) < 0.25 * prior(i)) || !std::isfinite(r(i))) continue;
     // One sweep moves it by at most a tenth of its value (a sample clipped at 6× the mean square):
     // a single slide or turn entry must not make the prediction look poor for the next minute.
     const double r2 =
