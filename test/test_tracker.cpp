@@ -709,39 +709,39 @@ TEST_F(Drive, NoisyHintIsNotAdopted) {
 }
 
 // An INS-like hint whose heading increments are noisy (white, 0.05° a sweep: within its
-// parameters) on a straight drive from a street into open ground, where no point constrains the
-// heading. The prediction has been seen to be far surer than its process noise says (the vehicle
-// drives straight on): the hint is weighed against that, and its heading noise does not become
-// the trajectory's. Weighed by the filter's covariances alone, the heading follows the hint's
-// random walk (0.48° here). The first sweeps of the open ground are left out of the check: there
-// the map behind still holds the street, and the heading moves by ~0.2° once.
+// parameters) on a straight drive out of a street into bare ground, with a 30 m sensor: once the
+// street is out of range no point constrains the heading. The prediction has been seen to be far
+// surer than its process noise says (the vehicle drives straight on): the hint is weighed against
+// that, and its heading noise does not become the trajectory's. Weighed by the filter's
+// covariances alone, the heading follows the hint's random walk (measured: 0.301° of its 0.307°;
+// weighed 0.019°; over hint seeds 1–5 weighed 0.02–0.08°, 4–48 % of the hint's walk, and the
+// covariances alone 99 %).
 TEST(OpenGround, HintHeadingNoiseIsNotAdoptedWhereTheHeadingIsUnseen) {
-  sim::Scene street, open;
-  street.setFlatGround(0.0);
-  open.setFlatGround(0.0);
+  sim::Scene scene;
+  scene.setFlatGround(0.0);
   for (int i = 0; i < 8; ++i) {
     const double x = -20.0 + 7.0 * i;
-    street.addBox(
+    scene.addBox(
         {Eigen::Vector3d(x, 9.0 + (i % 3), 4.0), Eigen::Vector3d(2.5, 1.5, 4.0), 0.1 * (i % 4)});
-    street.addBox({Eigen::Vector3d(x + 3.0, -10.0 - (i % 2), 3.0), Eigen::Vector3d(2.0, 2.0, 3.0),
-                   -0.15 * (i % 3)});
+    scene.addBox({Eigen::Vector3d(x + 3.0, -10.0 - (i % 2), 3.0), Eigen::Vector3d(2.0, 2.0, 3.0),
+                  -0.15 * (i % 3)});
   }
-  street.buildIndex();
-  open.buildIndex();
-  const sim::LidarModel lidar;
+  scene.buildIndex();
+  sim::LidarModel lidar;
+  lidar.max_range = 30.0;
   auto truth = [](int k) {
     Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
     T.translation() = Eigen::Vector3d(1.0 * k, 0.0, 1.8);
     return T;
   };
-  const int street_sweeps = 25, settled = 30, sweeps = 55;
-  std::mt19937 rng(7);
+  // The street's last wall ends at x = 36.5: from sweep 67 on nothing but ground is in range.
+  const int settled = 70, sweeps = 100;
+  std::mt19937 rng(1);
   std::normal_distribution<double> g(0.0, 1.0);
   Tracker tracker{GridParams(), AlignerParams(), TrackerParams()};
   double hint_heading = 0.0, max_hint_heading = 0.0;  // the hint's own, since `settled`
   double heading_at_settled = 0.0, max_change = 0.0;
   for (int k = 0; k < sweeps; ++k) {
-    const sim::Scene& scene = k < street_sweeps ? street : open;
     const PointVector pts = sim::sweepPoints(
         sim::simulateSweep(scene, truth(k), lidar, 900 + static_cast<unsigned>(k)));
     std::optional<Eigen::Isometry3d> hint;
@@ -764,7 +764,8 @@ TEST(OpenGround, HintHeadingNoiseIsNotAdoptedWhereTheHeadingIsUnseen) {
   }
   std::printf("open ground: heading change since sweep %d max %.3f deg; the hint's own %.3f deg\n",
               settled, max_change / kDeg, max_hint_heading / kDeg);
-  ASSERT_GT(max_hint_heading, 0.3 * kDeg);  // the seed gives a hint worth refusing
+  ASSERT_GT(max_hint_heading, 0.2 * kDeg);  // the seed gives a hint worth refusing
+  EXPECT_LT(max_change, 0.5 * max_hint_heading);
   EXPECT_LT(max_change, 0.1 * kDeg);
 }
 
