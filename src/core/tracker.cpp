@@ -39,12 +39,36 @@ constexpr double kTurnEndedMargin = 0.05;
 constexpr double kVoteDistance = 0.3;
 // See Tracker::process: the hint's σ while the motion is unknown, in multiples of odom_*_sigma.
 constexpr double kUnknownHintScale = 10.0;
-// Sweeps over which the odometry hint's noise is averaged (Tracker::learnHintNoise).
+// Sweeps over which the odometry hint's noise is averaged (learnNoise).
 constexpr double kHintNoiseWindow = 50.0;
 // At most this factor on the hint's σ per component (Tracker::weighedAgainstPrediction).
 constexpr double kMaxHintWeighing = 1e4;
 // Sweeps of gravity seen before its noise as seen is trusted (Tracker::gravitySigma).
 constexpr int kGravityNoiseMinSweeps = 10;
+
+// diag(R, R): rotates a 6-vector (rotation; translation) or, as B Σ Bᵀ, its covariance.
+Matrix6d blockRotation(const Eigen::Matrix3d& R) {
+  Matrix6d B = Matrix6d::Zero();
+  B.topLeftCorner<3, 3>() = B.bottomRightCorner<3, 3>() = R;
+  return B;
+}
+
+// A noise as seen (Tracker::learnPredictionNoise, the hint's in processOne): per component, a
+// running mean of the squared residual over kHintNoiseWindow sweeps, where the measurement's
+// variance `meas` is below a quarter of the `reference` variance (the posterior is then the
+// measurement's, not the thing judged); non-finite residuals are skipped; once seen, a sample is
+// clipped at `clip` × the mean (kInf: not clipped).
+void learnNoise(const Vector6d& residual, const Vector6d& meas, const Vector6d& reference,
+                double clip, Vector6d* noise, Eigen::Matrix<bool, 6, 1>* seen) {
+  const double a = 1.0 / kHintNoiseWindow;
+  for (int i = 0; i < 6; ++i) {
+    if (!(meas(i) < 0.25 * reference(i)) || !std::isfinite(residual(i))) continue;
+    double r2 = residual(i) * residual(i);
+    if ((*seen)(i) && clip < kInf) r2 = std::min(r2, clip * (*noise)(i));
+    (*noise)(i) = (*seen)(i) ? (1.0 - a) * (*noise)(i) + a * r2 : r2;
+    (*seen)(i) = true;
+  }
+}
 
 // A plane within 30° of level (ground, not structure), its unit normal and up given.
 bool levelPlane(const Eigen::Vector3d& normal, const Eigen::Vector3d& up) {
@@ -194,14 +218,12 @@ Matrix6d Tracker::hintCovariance(const Eigen::Matrix3d& R, double dt) const {
   var.tail<3>().setConstant(params_.odom_velocity_sigma * params_.odom_velocity_sigma);
   for (int i = 0; i < 6; ++i)
     if (hint_seen_(i)) var(i) = std::max(var(i), hint_noise_(i));
-  Matrix6d B = Matrix6d::Zero();
-  B.topLeftCorner<3, 3>() = B.bottomRightCorner<3, 3>() = R;
+  const Matrix6d B = blockRotation(R);
   return B * (var * dt * dt).asDiagonal() * B.transpose();
 }
 
 Vector6d Tracker::bodyRates(const Matrix6d& cov, const Eigen::Matrix3d& R, double dt) {
-  Matrix6d B = Matrix6d::Zero();
-  B.topLeftCorner<3, 3>() = B.bottomRightCorner<3, 3>() = R;
+  const Matrix6d B = blockRotation(R);
   return (B.transpose() * cov * B).diagonal() / (dt * dt);
 }
 
@@ -219,8 +241,7 @@ Matrix6d Tracker::weighedAgainstPrediction(const Matrix6d& hint_cov, const Eigen
         std::isfinite(prior(i)))
       f(i) = std::min(std::sqrt(prior(i) / prediction_noise_(i)), kMaxHintWeighing);
   }
-  Matrix6d B = Matrix6d::Zero();
-  B.topLeftCorner<3, 3>() = B.bottomRightCorner<3, 3>() = R;
+  const Matrix6d B = blockRotation(R);
   const Matrix6d D = B * f.asDiagonal() * B.transpose();
   return D * hint_cov * D.transpose();
 }
@@ -232,23 +253,18 @@ void Tracker::learnPredictionNoise(const Eigen::Isometry3d& prediction, const Ei
   // (body frame of the previous sweep, rates), where the alignment is much surer than the
   // prediction says it is; a running mean of the squares over kHintNoiseWindow sweeps (it holds
   // the alignment's error too: the hint's weight errs on the side of the hint's parameters).
-  Matrix6d B = Matrix6d::Zero();
-  B.topLeftCorner<3, 3>() = B.bottomRightCorner<3, 3>() = R.transpose();
+  // One sweep moves it by at most a tenth of its value (a sample clipped at 6× the mean square):
+  // a single slide or turn entry must not make the prediction look poor for the next minute.
+  learnNoise(rateResidual(prediction, R, dt), bodyRates(measurement_cov, R, dt), prior, 6.0,
+             &prediction_noise_, &prediction_seen_);
+}
+
+Vector6d Tracker::rateResidual(const Eigen::Isometry3d& pose, const Eigen::Matrix3d& R,
+                               double dt) const {
   Vector6d r;
-  r.head<3>() = logSO3(prediction.linear() * model_.pose().linear().transpose());
-  r.tail<3>() = prediction.translation() - model_.pose().translation();
-  r = B * r / dt;
-  const Vector6d meas = bodyRates(measurement_cov, R, dt);
-  const double a = 1.0 / kHintNoiseWindow;
-  for (int i = 0; i < 6; ++i) {
-    if (!(meas(i) < 0.25 * prior(i)) || !std::isfinite(r(i))) continue;
-    // One sweep moves it by at most a tenth of its value (a sample clipped at 6× the mean square):
-    // a single slide or turn entry must not make the prediction look poor for the next minute.
-    const double r2 =
-        prediction_seen_(i) ? std::min(r(i) * r(i), 6.0 * prediction_noise_(i)) : r(i) * r(i);
-    prediction_noise_(i) = prediction_seen_(i) ? (1.0 - a) * prediction_noise_(i) + a * r2 : r2;
-    prediction_seen_(i) = true;
-  }
+  r.head<3>() = logSO3(pose.linear() * model_.pose().linear().transpose());
+  r.tail<3>() = pose.translation() - model_.pose().translation();
+  return blockRotation(R.transpose()) * r / dt;
 }
 
 void Tracker::applyKinematics() {
@@ -437,8 +453,7 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     if (alternates_.empty()) return;
     const double n = static_cast<double>(alternates_.size() + 1);
     const double dt = std::isfinite(last_stamp) ? stamp - last_stamp : 0.0;
-    Matrix6d J = Matrix6d::Zero();
-    J.topLeftCorner<3, 3>() = J.bottomRightCorner<3, 3>() = model_.pose().linear();
+    const Matrix6d J = blockRotation(model_.pose().linear());
     Matrix6d step = Matrix6d::Zero();
     for (const Tracker& alt : alternates_) {
       const Vector6d w = alt.model_.twist() - model_.twist();
@@ -1051,20 +1066,10 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
     // the hint (so that the posterior is the alignment's, not the hint's own); a running mean of
     // the squares, on ordinary sweeps only (not at a maneuver or after a slide).
     if (hint_ok && ordinary) {
-      Matrix6d B = Matrix6d::Zero();
-      B.topLeftCorner<3, 3>() = B.bottomRightCorner<3, 3>() = previous.linear().transpose();
-      Vector6d r;
-      r.head<3>() = logSO3(hint_pose_.linear() * model_.pose().linear().transpose());
-      r.tail<3>() = hint_pose_.translation() - model_.pose().translation();
-      r = B * r / dt_pred;  // rates, as the parameters
-      const Vector6d meas = (B * R * B.transpose()).diagonal() / (dt_pred * dt_pred);
-      const Vector6d current = hintCovariance(Eigen::Matrix3d::Identity(), 1.0).diagonal();
-      const double a = 1.0 / kHintNoiseWindow;
-      for (int i = 0; i < 6; ++i) {
-        if (!(meas(i) < 0.25 * current(i))) continue;
-        hint_noise_(i) = hint_seen_(i) ? (1.0 - a) * hint_noise_(i) + a * r(i) * r(i) : r(i) * r(i);
-        hint_seen_(i) = true;
-      }
+      learnNoise(rateResidual(hint_pose_, previous.linear(), dt_pred),
+                 bodyRates(R, previous.linear(), dt_pred),
+                 hintCovariance(Eigen::Matrix3d::Identity(), 1.0).diagonal(), kInf, &hint_noise_,
+                 &hint_seen_);
     }
     out.status = SweepResult::Status::kAligned;
     consecutive_failures_ = 0;
