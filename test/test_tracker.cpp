@@ -769,6 +769,81 @@ TEST(OpenGround, HintHeadingNoiseIsNotAdoptedWhereTheHeadingIsUnseen) {
   EXPECT_LT(max_change, 0.1 * kDeg);
 }
 
+// The gravity direction weighs as it has been seen to be (Tracker::weighGravity): a sensor with
+// beam calibration error (its ground rings are cones, which pull the tilt), driven down a street
+// with the exact gravity, keeps the tilt within 0.1°; the same drive with a gravity noisy by 0.3°
+// a sweep (15 times gravity_sigma) is not pulled by that noise as it would be at the parameter's
+// full weight.
+TEST(Gravity, WeighsAsItsNoiseIsSeen) {
+  sim::Scene scene;
+  scene.setFlatGround(0.0);
+  for (int i = 0; i < 12; ++i) {
+    const double x = -20.0 + 7.0 * i;
+    scene.addBox(
+        {Eigen::Vector3d(x, 9.0 + (i % 3), 4.0), Eigen::Vector3d(2.5, 1.5, 4.0), 0.1 * (i % 4)});
+    scene.addBox({Eigen::Vector3d(x + 3.0, -10.0 - (i % 2), 3.0), Eigen::Vector3d(2.0, 2.0, 3.0),
+                  -0.15 * (i % 3)});
+  }
+  scene.buildIndex();
+  sim::LidarModel lidar;
+  lidar.max_range = 40.0;
+  lidar.beam_errors = sim::drawBeamErrors(lidar.beams, 7);
+  auto truth = [](int k) {
+    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+    T.translation() = Eigen::Vector3d(1.0 * k, 0.0, 1.8);
+    T.linear() = Eigen::AngleAxisd(0.3 * kDeg, Eigen::Vector3d::UnitX()).toRotationMatrix();
+    return T;
+  };
+  const int sweeps = 45, settled = 15;
+  TrackerParams held_params;
+  held_params.gravity_sigma = 0.0;  // no weighing: λ is the parameter's whatever the gravity
+  AlignerParams old_weight;
+  old_weight.pitch_roll_weight = 10.0;
+  Tracker exact{GridParams(), AlignerParams(), TrackerParams()};
+  Tracker exact_old{GridParams(), old_weight, held_params};
+  Tracker noisy{GridParams(), AlignerParams(), TrackerParams()};
+  Tracker noisy_held{GridParams(), AlignerParams(), held_params};
+  std::mt19937 rng(3);
+  std::normal_distribution<double> g(0.0, 1.0);
+  double max_exact = 0.0, max_exact_old = 0.0, ss_noisy = 0.0, ss_held = 0.0;
+  for (int k = 0; k < sweeps; ++k) {
+    const PointVector pts = sim::sweepPoints(
+        sim::simulateSweep(scene, truth(k), lidar, 700 + static_cast<unsigned>(k)));
+    const Eigen::Vector3d up = truth(k).linear().transpose() * Eigen::Vector3d::UnitZ();
+    const Eigen::Vector3d tilted =
+        Eigen::AngleAxisd(0.3 * kDeg * g(rng), Eigen::Vector3d::UnitX()) *
+        Eigen::AngleAxisd(0.3 * kDeg * g(rng), Eigen::Vector3d::UnitY()) * up;
+    auto tilt = [&](Tracker& t, const Eigen::Vector3d& u) {
+      const SweepResult r = t.process(pts, 0.1 * k, u);
+      EXPECT_EQ(r.status, k == 0 ? SweepResult::Status::kStarted : SweepResult::Status::kAligned)
+          << k << ": " << r.message;
+      const Eigen::Vector3d est_up =
+          r.grid_from_cloud.linear().transpose() * Eigen::Vector3d::UnitZ();
+      return std::acos(std::min(1.0, est_up.dot(up)));
+    };
+    const double e_exact = tilt(exact, up), e_old = tilt(exact_old, up);
+    const double e_noisy = tilt(noisy, tilted), e_held = tilt(noisy_held, tilted);
+    if (k < settled) continue;
+    max_exact = std::max(max_exact, e_exact);
+    max_exact_old = std::max(max_exact_old, e_old);
+    ss_noisy += e_noisy * e_noisy;
+    ss_held += e_held * e_held;
+  }
+  const double n = sweeps - settled;
+  const double rms_noisy = std::sqrt(ss_noisy / n), rms_held = std::sqrt(ss_held / n);
+  std::printf(
+      "gravity weighed: exact gravity, beam errors: max tilt error %.4f deg (lambda 10 unweighed: "
+      "%.4f); gravity noisy by 0.3 deg: tilt error RMS %.4f deg (unweighed: %.4f); noise as seen "
+      "%.4f deg\n",
+      max_exact / kDeg, max_exact_old / kDeg, rms_noisy / kDeg, rms_held / kDeg,
+      noisy.gravitySigma() / kDeg);
+  EXPECT_LT(max_exact, 0.1 * kDeg);
+  EXPECT_LT(max_exact, max_exact_old);
+  EXPECT_GT(rms_held, 0.05 * kDeg);  // the noise does pull an unweighed tilt
+  EXPECT_LT(rms_noisy,
+            0.8 * rms_held);  // measured 0.66: the map keeps the tilt its first sweeps had
+}
+
 // A turn begun from a straight: the yaw rate jumps from 0 to 0.3 rad/s, 1.7° a sweep more than the
 // prediction expects; every sweep is still aligned (no rejection, no dead reckoning).
 TEST(Maneuver, TurnBegunFromAStraightIsFollowed) {
