@@ -18,7 +18,7 @@ surfel_refresh_fraction: 0.1     # refit a voxel's plane once the points since i
 max_iterations: 50               # closed-form steps per alignment, both stages [count] ([1, 10000])
 translation_tolerance: 0.0001    # stop when a step moves T by less than this ... [m] ((0, 1])
 rotation_tolerance: 1.0e-05      # ... and rotates it by less than this [rad] ((0, 1])
-pitch_roll_weight: 100.0         # lambda of eq. 13 for a gravity as good as gravity_sigma; 0 = no regularizer [m^2 per point] ([0, 1000000])
+pitch_roll_weight: 10.0          # lambda of eq. 13; 0 = no regularizer [m^2 per point] ([0, 1000000])
 max_alignment_points: 10000      # points used for alignment (all are inserted); 0 = all [count] ([0, 100000000])
 coarse_alignment_points: 2500    # ICP starts on this many of them, then continues on all; 0 = off [count] ([0, 100000000])
 coarse_tolerance_factor: 3.0     # the coarse stage ends when steps < this x the tolerances ([1, 1000000])

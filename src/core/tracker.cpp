@@ -45,8 +45,6 @@ constexpr double kHintNoiseWindow = 50.0;
 constexpr double kMaxHintWeighing = 1e4;
 // Sweeps of gravity seen before its noise as seen is trusted (Tracker::gravitySigma).
 constexpr int kGravityNoiseMinSweeps = 10;
-// The gravity's σ before then, in multiples of gravity_sigma, for its weight (weighGravity).
-constexpr double kUnseenGravityScale = 3.0;
 
 // diag(R, R): rotates a 6-vector (rotation; translation) or, as B Σ Bᵀ, its covariance.
 Matrix6d blockRotation(const Eigen::Matrix3d& R) {
@@ -277,30 +275,6 @@ void Tracker::applyKinematics() {
   model_.updateTwist(Vector6d::Zero(), cov);
 }
 
-void Tracker::weighGravity() {
-  // λ of eq. 13 is the weight of a gravity direction as good as gravity_sigma; one seen to be
-  // noisier weighs as its variance says, λ (gravity_sigma / σ_g)² (a MAP estimate's weight goes
-  // as 1/σ²): an INS's up holds the tilt against a geometry whose bias (beam calibration, a
-  // canopy, a slope of parked cars) moves it, and a poor one does not pull the tilt off a good
-  // ground.
-  // Until its noise has been seen, the gravity weighs as one kUnseenGravityScale times noisier
-  // than gravity_sigma (the start's sweeps align to a map of one or two sweeps, where a poor
-  // INS's tilt would be taken as it is).
-  double w = aligner_params_.pitch_roll_weight;
-  const double s = gravity_seen_ < kGravityNoiseMinSweeps
-                       ? kUnseenGravityScale * params_.gravity_sigma
-                       : gravitySigma();
-  if (params_.gravity_sigma > 0.0 && s > params_.gravity_sigma) {
-    const double r = params_.gravity_sigma / s;
-    w *= r * r;
-  }
-  if (w != aligner_.params().pitch_roll_weight) {
-    AlignerParams p = aligner_.params();
-    p.pitch_roll_weight = w;
-    aligner_.setParams(p);
-  }
-}
-
 double Tracker::gravitySigma() const {
   if (gravity_seen_ < kGravityNoiseMinSweeps) return params_.gravity_sigma;
   return std::max(params_.gravity_sigma, std::sqrt(gravity_noise_));
@@ -338,7 +312,7 @@ Tracker::Candidate Tracker::align(const PointVector& points, const Eigen::Isomet
                                   const Matrix6d& /*pose_cov*/) {
   Eigen::Isometry3d init = from;
   if (levels > 0) {
-    AlignerParams coarse_params = aligner_.params();
+    AlignerParams coarse_params = aligner_params_;
     coarse_params.gate_distance = 0.0;  // the gate is a fine-scale refinement
     Aligner coarse(coarse_params);
     for (int f = 1 << levels; f >= 2; f /= 2) {
@@ -607,7 +581,6 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
     start(raw_points, stamp, up, &out, times);
     return finish();
   }
-  weighGravity();
   const double dt = stamp - last_stamp_;  // NaN after a resume
   if (dt == 0.0) {
     // The same sweep twice (a republished message): inserting it again would count its points
@@ -1045,7 +1018,7 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
     const Matrix6d measured =
         measuredAlignmentCovariance(best.a.information, best.a.residual_scatter,
                                     params_.covariance_scale, params_.covariance_bias,
-                                    best.a.regularized ? aligner_.params().pitch_roll_weight : 0.0,
+                                    best.a.regularized ? aligner_params_.pitch_roll_weight : 0.0,
                                     gravitySigma(), kInformationLength) +
         R_added;
     MotionModel reported = model_;
@@ -1058,12 +1031,8 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
     // not pulled towards the prediction; the turn rate follows a turn at once); the linear
     // velocity and acceleration keep the wide R's slower update: they carry the dead reckoning
     // through weakly constrained stretches, where one sweep's error must not become the speed.
-    // At a start, a maneuver, a slide, a wide search or an alignment that did not converge within
-    // max_iterations (a weakly constrained raw sweep, deskewed with a turn rate one such sweep
-    // had set, came out 0.2 rad/s off for seven sweeps on `hard-raw`) the filter's own update
-    // stands.
-    const bool ordinary =
-        was_known && !out.maneuver && !out.down_weighted && !out.wide_search && best.a.converged;
+    // At a start, a maneuver, a slide or a wide search the filter's own update stands.
+    const bool ordinary = was_known && !out.maneuver && !out.down_weighted && !out.wide_search;
     if (params_.measured_pose && ordinary) model_.takePoseAndAngularVelocity(reported);
     // The gravity direction's noise as seen: the tilt of its up in the posterior grid frame,
     // scaled back by the share 1 − k the regularizer left to the geometry (k = g / (λ + g), λ the
@@ -1072,7 +1041,7 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
     if (gravity && best.a.regularized && ordinary) {
       const Eigen::Vector3d up_grid = model_.pose().linear() * gravity->normalized();
       const double g =
-          aligner_.params().pitch_roll_weight / (2.0 * kInformationLength * kInformationLength);
+          aligner_params_.pitch_roll_weight / (2.0 * kInformationLength * kInformationLength);
       const double l = 0.5 * (best.a.information(0, 0) + best.a.information(1, 1));
       const double share = l / (l + g);
       if (share > 0.0) {

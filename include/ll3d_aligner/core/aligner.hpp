@@ -20,7 +20,7 @@ struct AlignerParams {
   double rotation_tolerance = 1e-5;     ///< ... and rotates it by less than this [rad].
   /// λ of eq. 13, independent of the number of points [cost m² per point per unit of (1 − ζ)];
   /// 0 disables the regularizer.
-  double pitch_roll_weight = 100.0;
+  double pitch_roll_weight = 10.0;
   /// Points used for alignment (a spread random subset; all points are still inserted).
   /// 0 uses every point.
   int max_alignment_points = 10000;

@@ -243,9 +243,6 @@ class Tracker {
   void start(const PointVector& points, double stamp, const std::optional<Eigen::Vector3d>& up,
              SweepResult* out, const std::vector<float>* times);
   void applyKinematics();
-  // The aligner's pitch_roll_weight for the next sweep: the parameter's, scaled by the gravity's
-  // noise as seen (gravitySigma).
-  void weighGravity();
   // The hint's covariance for the motion over `dt`, rotated by R (the previous sweep's frame).
   Matrix6d hintCovariance(const Eigen::Matrix3d& R, double dt) const;
   // The diagonal of cov (grid frame) in the body frame of rotation R, divided by dt² (rates²).
