@@ -261,10 +261,7 @@ void Tracker::learnPredictionNoise(const Eigen::Isometry3d& prediction, const Ei
 
 Vector6d Tracker::rateResidual(const Eigen::Isometry3d& pose, const Eigen::Matrix3d& R,
                                double dt) const {
-  Vector6d r;
-  r.head<3>() = logSO3(pose.linear() * model_.pose().linear().transpose());
-  r.tail<3>() = pose.translation() - model_.pose().translation();
-  return blockRotation(R.transpose()) * r / dt;
+  return blockRotation(R.transpose()) * model_.poseInnovation(pose) / dt;
 }
 
 void Tracker::applyKinematics() {

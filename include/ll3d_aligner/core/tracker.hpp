@@ -253,8 +253,8 @@ class Tracker {
   // The prediction's error as seen (prediction_noise_), `prior` its variance in rates².
   void learnPredictionNoise(const Eigen::Isometry3d& prediction, const Eigen::Matrix3d& R,
                             const Vector6d& prior, const Matrix6d& measurement_cov, double dt);
-  // `pose` against the current pose, in the body frame of rotation R, over dt: rates
-  // (logSO3 of the rotation difference; the translation difference) [rad/s, m/s].
+  // `pose` against the current pose (MotionModel::poseInnovation), in the body frame of rotation
+  // R, over dt: rates [rad/s, m/s].
   Vector6d rateResidual(const Eigen::Isometry3d& pose, const Eigen::Matrix3d& R, double dt) const;
   Matrix6d unknownTwistCovariance() const;
   ProcessNoise processNoise() const;
