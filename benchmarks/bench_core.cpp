@@ -49,6 +49,7 @@ std::vector<Sample> runSequence(const std::vector<PointVector>& sweeps, int repe
                                 const Config& cfg,
                                 const std::vector<Eigen::Isometry3d>* truth = nullptr) {
   std::vector<Sample> out;
+  if (sweeps.size() < 2) return out;  // nothing to align
   for (int rep = 0; rep < repeats; ++rep) {
     Tracker tracker(cfg.grid, cfg.aligner, cfg.tracker);
     tracker.process(sweeps[0], 0.0);
@@ -83,6 +84,10 @@ std::vector<Sample> runSequence(const std::vector<PointVector>& sweeps, int repe
 }
 
 void report(const char* label, const std::vector<Sample>& s) {
+  if (s.empty()) {
+    std::printf("%s: no timed sweeps\n", label);
+    return;
+  }
   std::vector<double> total, assoc, solve, ins, refr, iters, nspi, inl, et, er, lookups;
   double pts = 0;
   int rejected = 0;

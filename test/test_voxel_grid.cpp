@@ -3,8 +3,10 @@
 
 #include <Eigen/Eigenvalues>
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
+#include <map>
 #include <random>
 
 #include "ll3d_aligner/core/voxel_grid.hpp"
@@ -402,6 +404,106 @@ TEST(VoxelGrid, SimdInsertBitIdenticalToPortable) {
     for (int c = 0; c < 6; ++c) ASSERT_EQ(va[k].cov[c], vb[k].cov[c]) << k;
   }
   EXPECT_EQ(a.numSurfels(), b.numSurfels());
+}
+
+// The part of a box (the one-sweep grids of the tracker): where it covers, the voxels and the
+// surfels bit for bit those of the whole box's grid; outside it, none; its slot table smaller.
+TEST(VoxelGrid, PartOfTheBoxHoldsTheWholeBoxsVoxelsBitForBit) {
+  GridParams p;
+  p.half_extent_xy = 20.0;
+  p.z_min = -5.0;
+  p.z_max = 10.0;
+  const Eigen::Vector3i kmin(-7, -3, -2), kmax(5, 9, 4);
+  VoxelGrid whole(p), part(p, kmin, kmax);
+  // Keys clamped to the box: the part of a box never reaches past it.
+  const VoxelGrid wider(p, Eigen::Vector3i(-1000, -1000, -1000), Eigen::Vector3i(1000, 1000, 1000));
+  EXPECT_EQ(wider.memoryBytes(), whole.memoryBytes());
+  EXPECT_LT(part.memoryBytes() * 50, whole.memoryBytes());
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<float> u(-25.f, 25.f), z(-6.f, 11.f), j(-0.2f, 0.2f);
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  auto inPart = [&](const Eigen::Vector3i& k) {
+    return (k.array() >= kmin.array()).all() && (k.array() <= kmax.array()).all();
+  };
+  for (int sweep = 0; sweep < 3; ++sweep) {
+    PointVector pts;
+    for (int k = 0; k < 30000; ++k) {
+      if (k % 7 == 0 || pts.empty()) {
+        // Half of the new runs start in or near the part.
+        pts.emplace_back(k % 2 ? u(rng) : 0.5f * u(rng) - 0.5f,
+                         k % 2 ? u(rng) : 0.2f * u(rng) + 1.5f, z(rng));
+      } else {
+        pts.push_back(pts.back() + Eigen::Vector3f(j(rng), j(rng), j(rng)));
+      }
+      if (k % 997 == 0) pts.back().x() = nan;
+    }
+    // Points exactly on the part's faces (a float key rounding either way).
+    for (float x : {-3.5f, -3.5f + 1e-6f, -3.5f - 1e-6f, 3.f, 3.f - 1e-6f})
+      pts.emplace_back(x, 0.1f, 0.1f);
+    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+    T.linear() = Eigen::AngleAxisd(0.05 * sweep, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+    T.translation() = Eigen::Vector3d(0.3 * sweep, -0.2 * sweep, 0.0);
+    whole.insert(pts, T);
+    part.insert(pts, T);
+  }
+  std::map<std::array<int, 3>, VoxelGrid::StoredVoxel> of_whole;
+  std::size_t covered = 0;
+  for (const auto& v : whole.storedVoxels()) {
+    of_whole[{v.key.x(), v.key.y(), v.key.z()}] = v;
+    covered += inPart(v.key) ? 1 : 0;
+  }
+  const auto in_part = part.storedVoxels();
+  ASSERT_GT(covered, 200u);
+  ASSERT_EQ(in_part.size(), covered);
+  for (const auto& v : in_part) {
+    ASSERT_TRUE(inPart(v.key)) << v.key.transpose();
+    const auto w = of_whole.find({v.key.x(), v.key.y(), v.key.z()});
+    ASSERT_NE(w, of_whole.end());
+    EXPECT_EQ(v.count, w->second.count);
+    for (int c = 0; c < 3; ++c) EXPECT_EQ(v.mean[c], w->second.mean[c]);
+    for (int c = 0; c < 6; ++c) EXPECT_EQ(v.cov[c], w->second.cov[c]);
+    if (std::isnan(v.surfel.normal.x())) {
+      EXPECT_TRUE(std::isnan(w->second.surfel.normal.x()));
+    } else {
+      EXPECT_EQ(v.surfel.normal, w->second.surfel.normal);
+      EXPECT_EQ(v.surfel.offset, w->second.surfel.offset);
+    }
+  }
+  // The aligner's lookup (local coordinates, the same origin): the same surfel where the part
+  // covers, none elsewhere.
+  EXPECT_EQ(part.localOrigin(), whole.localOrigin());
+  std::size_t found = 0;
+  std::vector<Eigen::Vector3f> queries;
+  for (const auto& v : whole.storedVoxels()) {  // at each voxel's mean, and near it
+    const Eigen::Vector3f at =
+        ((v.key.cast<double>() + Eigen::Vector3d::Constant(0.5)) * p.voxel_size -
+         whole.localOrigin())
+            .cast<float>() +
+        v.mean;
+    queries.push_back(at);
+    queries.push_back(at + Eigen::Vector3f(j(rng), j(rng), j(rng)));
+  }
+  for (int k = 0; k < 20000; ++k) queries.emplace_back(u(rng) + 20.f, u(rng) + 20.f, z(rng) + 5.f);
+  for (const Eigen::Vector3f& q : queries) {
+    const Surfel* a = whole.surfelAtLocal(q);
+    const Surfel* b = part.surfelAtLocal(q);
+    const Eigen::Vector3i key = whole.keyOf(q.cast<double>() + whole.localOrigin());
+    if (!inPart(key) || a == nullptr) {
+      EXPECT_EQ(b, nullptr);
+      continue;
+    }
+    ASSERT_NE(b, nullptr);
+    EXPECT_EQ(a->normal, b->normal);
+    EXPECT_EQ(a->offset, b->offset);
+    ++found;
+  }
+  EXPECT_GT(found, 30u);  // 47 with this seed
+  // Moved, the part is a box of its own size about the new centre.
+  part.recenter(Eigen::Vector3d(30.0, 0.0, 0.0));
+  EXPECT_EQ(part.numVoxels(), 0u);
+  part.insert({{30.1f, 0.1f, 0.1f}, {40.f, 0.1f, 0.1f}}, Eigen::Isometry3d::Identity());
+  EXPECT_EQ(part.numVoxels(), 1u);
+  EXPECT_TRUE(part.moments(part.keyOf({30.1, 0.1, 0.1})).has_value());
 }
 
 TEST(VoxelGrid, BoxFollowsCentreAndDropsLeavingVoxels) {

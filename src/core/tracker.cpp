@@ -70,6 +70,35 @@ void learnNoise(const Vector6d& residual, const Vector6d& meas, const Vector6d& 
   }
 }
 
+// A grid of the sweep alone, in its own frame: VoxelGrid(params) with the points inserted at
+// the identity, bit for bit, but its slot table only over the sweep's extent (and a voxel more
+// each side, for the float rounding of the keys), not over the whole box (16 MB of it by
+// default, allocated and cleared for every such grid).
+VoxelGrid sweepGrid(const PointVector& points, const GridParams& params) {
+  Eigen::Vector3f lo = Eigen::Vector3f::Constant(std::numeric_limits<float>::max());
+  Eigen::Vector3f hi = -lo;
+  for (const Eigen::Vector3f& p : points) {
+    if (!p.allFinite()) continue;
+    lo = lo.cwiseMin(p);
+    hi = hi.cwiseMax(p);
+  }
+  // Keys beyond ±1e9 are outside every box (the constructor clamps to the box).
+  auto key = [&](float v, int margin) {
+    const double k = std::floor(static_cast<double>(v) / params.voxel_size) + margin;
+    return static_cast<int>(std::clamp(k, -1e9, 1e9));
+  };
+  Eigen::Vector3i kmin = Eigen::Vector3i::Zero(), kmax = Eigen::Vector3i::Zero();
+  if (lo.x() <= hi.x()) {
+    for (int a = 0; a < 3; ++a) {
+      kmin(a) = key(lo(a), -1);
+      kmax(a) = key(hi(a), 1);
+    }
+  }
+  VoxelGrid self(params, kmin, kmax);
+  self.insert(points, Eigen::Isometry3d::Identity());
+  return self;
+}
+
 // A plane within 30° of level (ground, not structure), its unit normal and up given.
 bool levelPlane(const Eigen::Vector3d& normal, const Eigen::Vector3d& up) {
   static const double level = std::cos(30.0 * M_PI / 180.0);
@@ -83,8 +112,7 @@ bool levelPlane(const Eigen::Vector3d& normal, const Eigen::Vector3d& up) {
 // (a sweep's rings fall where the previous sweep's did); the structure does not alias so.
 PointVector structureOf(const PointVector& points, const Eigen::Vector3d& up,
                         const GridParams& params, std::size_t stride) {
-  VoxelGrid self(params);
-  self.insert(points, Eigen::Isometry3d::Identity());
+  const VoxelGrid self = sweepGrid(points, params);
   PointVector out;
   for (std::size_t i = 0; i < points.size(); i += stride) {
     const Eigen::Vector3d p = points[i].cast<double>();
@@ -116,8 +144,7 @@ struct VoxelMeans {
 };
 VoxelMeans voxelMeansOf(const PointVector& points, const Eigen::Vector3d& up,
                         const GridParams& params) {
-  VoxelGrid self(params);
-  self.insert(points, Eigen::Isometry3d::Identity());
+  const VoxelGrid self = sweepGrid(points, params);
   VoxelMeans out;
   for (const VoxelMoments& v : self.allVoxels()) {
     if (v.count < params.min_points || !v.mean.allFinite()) continue;
@@ -465,8 +492,11 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   };
   if (may_start) {
     if (out.status == SweepResult::Status::kAligned && motion_known_) {
-      for (Candidate& c : start_choices_) {
-        Tracker alt = *before;
+      for (std::size_t i = 0; i < start_choices_.size(); ++i) {
+        Candidate& c = start_choices_[i];
+        // The last one takes the copy made before the sweep (a copy is the map's 16 MB slot
+        // table and the logged sweeps).
+        Tracker alt = i + 1 < start_choices_.size() ? *before : std::move(*before);
         alt.is_alternate_ = true;
         alt.forced_ = std::move(c);
         const SweepResult r = alt.processOne(points, stamp, up, hint, times);

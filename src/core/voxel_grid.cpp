@@ -20,21 +20,8 @@ int floorMod(int a, int n) {
 
 }  // namespace
 
-VoxelGrid::VoxelGrid(const GridParams& params) : params_(params), s_(params.voxel_size) {
+VoxelGrid::VoxelGrid(const GridParams& params, Geometry) : params_(params), s_(params.voxel_size) {
   inv_s_ = static_cast<float>(1.0 / s_);
-  const int half = static_cast<int>(std::ceil(params_.half_extent_xy / s_));
-  nx_ = ny_ = 2 * half;
-  kz0_ = static_cast<int>(std::floor(params_.z_min / s_));
-  nz_ = static_cast<int>(std::ceil(params_.z_max / s_)) - kz0_;
-  fnx_ = static_cast<float>(nx_);
-  fny_ = static_cast<float>(ny_);
-  fnz_ = static_cast<float>(nz_);
-  const int tiles_x = (nx_ + (1 << kTileX) - 1) >> kTileX;
-  tiles_y_ = (ny_ + (1 << kTileY) - 1) >> kTileY;
-  tiles_z_ = (nz_ + (1 << kTileZ) - 1) >> kTileZ;
-  slot_to_voxel_.assign(
-      static_cast<std::size_t>(tiles_x) * tiles_y_ * tiles_z_ << (kTileX + kTileY + kTileZ), -1);
-  setWindow(-half, -half);
   // (1 − 1/cap)^e for the e < 1024 points past the cap that one insert puts in a voxel at most,
   // nearly always (mergeBatch; std::pow was a tenth of an insert).
   decay_.resize(1024);
@@ -46,12 +33,64 @@ VoxelGrid::VoxelGrid(const GridParams& params) : params_(params), s_(params.voxe
   }
 }
 
-void VoxelGrid::setWindow(int kx0, int ky0) {
+VoxelGrid::VoxelGrid(const GridParams& params) : VoxelGrid(params, Geometry()) {
+  const int half = static_cast<int>(std::ceil(params_.half_extent_xy / s_));
+  nx_ = ny_ = 2 * half;
+  kz0_ = oz_ = static_cast<int>(std::floor(params_.z_min / s_));
+  nz_ = static_cast<int>(std::ceil(params_.z_max / s_)) - kz0_;
+  allocateSlots();
+  setWindow(-half, -half, -half, -half);
+}
+
+VoxelGrid::VoxelGrid(const GridParams& params, const Eigen::Vector3i& key_min,
+                     const Eigen::Vector3i& key_max)
+    : VoxelGrid(params, Geometry()) {
+  // The whole box (as the constructor above makes it) gives the local origin; the part, clamped
+  // to it, the window.
+  const int half = static_cast<int>(std::ceil(params_.half_extent_xy / s_));
+  const int kz0 = static_cast<int>(std::floor(params_.z_min / s_));
+  const int nz = static_cast<int>(std::ceil(params_.z_max / s_)) - kz0;
+  const int lo[3] = {-half, -half, kz0}, hi[3] = {half - 1, half - 1, kz0 + nz - 1};
+  int k0[3], n[3];
+  for (int a = 0; a < 3; ++a) {
+    k0[a] = std::clamp(key_min(a), lo[a], hi[a]);
+    n[a] = std::max(1, std::clamp(key_max(a), lo[a], hi[a]) - k0[a] + 1);
+  }
+  nx_ = n[0];
+  ny_ = n[1];
+  nz_ = n[2];
+  kz0_ = k0[2];
+  oz_ = kz0;
+  allocateSlots();
+  setWindow(k0[0], k0[1], -half, -half);
+}
+
+void VoxelGrid::allocateSlots() {
+  const int tiles_x = (nx_ + (1 << kTileX) - 1) >> kTileX;
+  tiles_y_ = (ny_ + (1 << kTileY) - 1) >> kTileY;
+  tiles_z_ = (nz_ + (1 << kTileZ) - 1) >> kTileZ;
+  slot_to_voxel_.assign(
+      static_cast<std::size_t>(tiles_x) * tiles_y_ * tiles_z_ << (kTileX + kTileY + kTileZ), -1);
+  lz_ = kz0_ - oz_;
+  lo_[2] = static_cast<float>(lz_);
+  hi_[2] = static_cast<float>(lz_ + nz_);
+}
+
+void VoxelGrid::setWindow(int kx0, int ky0, int ox, int oy) {
   kx0_ = kx0;
   ky0_ = ky0;
-  ring_x_ = floorMod(kx0, nx_);
-  ring_y_ = floorMod(ky0, ny_);
-  origin_ = Eigen::Vector3d(kx0_, ky0_, kz0_) * s_;
+  ox_ = ox;
+  oy_ = oy;
+  const int lx = kx0 - ox, ly = ky0 - oy;
+  lo_[0] = static_cast<float>(lx);
+  lo_[1] = static_cast<float>(ly);
+  hi_[0] = static_cast<float>(lx + nx_);
+  hi_[1] = static_cast<float>(ly + ny_);
+  // Local index ix ∈ [lx, lx + nx) goes to slot column (ix − lx + kx0 mod nx) mod nx = (key mod
+  // nx): the ring recenter() drops columns of.
+  ring_x_ = floorMod(kx0, nx_) - lx;
+  ring_y_ = floorMod(ky0, ny_) - ly;
+  origin_ = Eigen::Vector3d(ox_, oy_, oz_) * s_;
 }
 
 Eigen::Vector3d VoxelGrid::centre() const {
@@ -120,7 +159,7 @@ void VoxelGrid::recenter(const Eigen::Vector3d& c) {
       for (int sx = 0; sx < nx_; ++sx) drop(sx, floorMod(k, ny_));
   }
   const Eigen::Vector3d old_origin = origin_;
-  setWindow(nkx0, nky0);
+  setWindow(nkx0, nky0, nkx0, nky0);
   // Surfel planes are stored in local coordinates: n·x_local = d, x_local = x_grid − origin.
   const Eigen::Vector3f shift = (origin_ - old_origin).cast<float>();
   for (std::size_t v = 0; v < voxels_.size(); ++v) {
@@ -132,7 +171,8 @@ std::int32_t VoxelGrid::slotOfKey(const Eigen::Vector3i& key) const {
   const long ix = static_cast<long>(key.x()) - kx0_, iy = static_cast<long>(key.y()) - ky0_,
              iz = static_cast<long>(key.z()) - kz0_;
   if (ix < 0 || iy < 0 || iz < 0 || ix >= nx_ || iy >= ny_ || iz >= nz_) return -1;
-  return slotOfRelative(static_cast<int>(ix), static_cast<int>(iy), static_cast<int>(iz));
+  return slotOfRelative(static_cast<int>(ix) + kx0_ - ox_, static_cast<int>(iy) + ky0_ - oy_,
+                        static_cast<int>(iz) + lz_);
 }
 
 bool VoxelGrid::contains(const Eigen::Vector3i& key) const { return slotOfKey(key) >= 0; }
@@ -225,7 +265,7 @@ std::size_t VoxelGrid::insertImpl(const PointVector& points,
   const Eigen::Matrix3f R = grid_from_cloud.linear().cast<float>();
   const Eigen::Vector3f t = (grid_from_cloud.translation() - origin_).cast<float>();
   const float s = static_cast<float>(s_), inv_s = inv_s_;
-  const float fnx = fnx_, fny = fny_, fnz = fnz_;
+  const float lox = lo_[0], loy = lo_[1], loz = lo_[2], hix = hi_[0], hiy = hi_[1], hiz = hi_[2];
   std::size_t inserted = 0;
   ++inserts_;
   // The first insert into an empty grid is the map; later ones join it once seen again.
@@ -240,7 +280,8 @@ std::size_t VoxelGrid::insertImpl(const PointVector& points,
   const __m128 c1 = _mm_setr_ps(R(0, 1), R(1, 1), R(2, 1), 0.f);
   const __m128 c2 = _mm_setr_ps(R(0, 2), R(1, 2), R(2, 2), 0.f);
   const __m128 t4 = _mm_setr_ps(t.x(), t.y(), t.z(), 0.f);
-  const __m128 inv4 = _mm_set1_ps(inv_s), lim4 = _mm_setr_ps(fnx, fny, fnz, 1.f);
+  const __m128 inv4 = _mm_set1_ps(inv_s), lo4 = _mm_setr_ps(lox, loy, loz, 0.f),
+               lim4 = _mm_setr_ps(hix, hiy, hiz, 1.f);
   const __m128 xyz = _mm_castsi128_ps(_mm_setr_epi32(-1, -1, -1, 0));
   __m128 q4 = _mm_setzero_ps();
 #endif
@@ -257,8 +298,7 @@ std::size_t VoxelGrid::insertImpl(const PointVector& points,
                                  _mm_mul_ps(c2, _mm_set1_ps(p[2]))),
                       t4);
       const __m128 f = _mm_mul_ps(q4, inv4);
-      if (_mm_movemask_ps(_mm_and_ps(_mm_cmpge_ps(f, _mm_setzero_ps()), _mm_cmplt_ps(f, lim4))) !=
-          0xF) {
+      if (_mm_movemask_ps(_mm_and_ps(_mm_cmpge_ps(f, lo4), _mm_cmplt_ps(f, lim4))) != 0xF) {
         return -1;  // also rejects NaN
       }
       const __m128i k4 = _mm_cvttps_epi32(f);
@@ -272,7 +312,7 @@ std::size_t VoxelGrid::insertImpl(const PointVector& points,
       qz = ((R(2, 0) * p[0] + R(2, 1) * p[1]) + R(2, 2) * p[2]) + t.z();
       const float fx = qx * inv_s, fy = qy * inv_s, fz = qz * inv_s;
       // Range checks on the floats before any cast (a cast of an out-of-range float is UB).
-      if (!(fx >= 0.f && fy >= 0.f && fz >= 0.f && fx < fnx && fy < fny && fz < fnz)) return -1;
+      if (!(fx >= lox && fy >= loy && fz >= loz && fx < hix && fy < hiy && fz < hiz)) return -1;
       ix = static_cast<int>(fx), iy = static_cast<int>(fy), iz = static_cast<int>(fz);
     }
     return slotOfRelative(ix, iy, iz);
@@ -288,7 +328,7 @@ std::size_t VoxelGrid::insertImpl(const PointVector& points,
     if (v < 0) {
       v = allocateVoxel();
       Voxel& nv = voxels_[static_cast<std::size_t>(v)];
-      nv.key = Eigen::Vector3i(ix + kx0_, iy + ky0_, iz + kz0_);
+      nv.key = Eigen::Vector3i(ix + ox_, iy + oy_, iz + oz_);
       nv.count = 0.f;
       nv.mean.setZero();
       std::fill(std::begin(nv.cov), std::end(nv.cov), 0.f);
@@ -467,7 +507,7 @@ void VoxelGrid::refreshSurfel(std::size_t v) {
         l0 < params_.max_planarity_ratio * l1) {
       // The least-squares plane: through the mean, normal = smallest eigenvector (Theorem 1).
       const Eigen::Vector3f n = normal.cast<float>().normalized();
-      const Eigen::Vector3f centre = ((vox.key - Eigen::Vector3i(kx0_, ky0_, kz0_)).cast<float>() +
+      const Eigen::Vector3f centre = ((vox.key - Eigen::Vector3i(ox_, oy_, oz_)).cast<float>() +
                                       Eigen::Vector3f::Constant(0.5f)) *
                                      static_cast<float>(s_);
       if (n.allFinite()) {

@@ -85,6 +85,12 @@ struct VoxelMoments {
 class VoxelGrid {
  public:
   explicit VoxelGrid(const GridParams& params = GridParams());
+  /// The part of VoxelGrid(params)'s box between the keys `key_min` and `key_max` (inclusive;
+  /// clamped to the box; a point's key is keyOf() of it), with that grid's local coordinates: the
+  /// same points give it bit-identical voxels there, and its slot table is only the part's. For
+  /// the grid of one sweep, sized to the sweep's own extent. recenter() moves it as any grid.
+  VoxelGrid(const GridParams& params, const Eigen::Vector3i& key_min,
+            const Eigen::Vector3i& key_max);
 
   const GridParams& params() const { return params_; }
   double voxelSize() const { return s_; }
@@ -117,7 +123,8 @@ class VoxelGrid {
   /// union of this grid's voxels (parallel-axis combination). For coarse-to-fine alignment.
   VoxelGrid coarsened(int factor) const;
 
-  /// Grid coordinates of local coordinate 0 (a corner of the box; a multiple of the voxel size).
+  /// Grid coordinates of local coordinate 0 (a multiple of the voxel size; the box's minimum
+  /// corner, but for the part of a box above, where it is the whole box's).
   /// Per-point work is done relative to it so that float stays exact far from the grid origin.
   const Eigen::Vector3d& localOrigin() const { return origin_; }
 
@@ -252,19 +259,22 @@ class VoxelGrid {
   };
 
   std::int32_t slotOfLocal(const Eigen::Vector3f& q) const {
-    // Local coordinates put the box at [0, nx·s) × [0, ny·s) × [0, nz·s).
-    // Range checks on the floats before any cast (a cast of an out-of-range float is UB).
+    // Local coordinates put the box at [lx·s, (lx + nx)·s) × ... (lx = ly = lz = 0 but for the
+    // part of a box). Range checks on the floats before any cast (a cast of an out-of-range
+    // float is UB).
     const float fx = q.x() * inv_s_, fy = q.y() * inv_s_, fz = q.z() * inv_s_;
-    if (!(fx >= 0.f && fy >= 0.f && fz >= 0.f && fx < fnx_ && fy < fny_ && fz < fnz_)) {
+    if (!(fx >= lo_[0] && fy >= lo_[1] && fz >= lo_[2] && fx < hi_[0] && fy < hi_[1] &&
+          fz < hi_[2])) {
       return -1;  // also rejects NaN
     }
     return slotOfRelative(static_cast<int>(fx), static_cast<int>(fy), static_cast<int>(fz));
   }
+  // (ix, iy, iz): a voxel's local index (key − origin key), inside the box.
   std::int32_t slotOfRelative(int ix, int iy, int iz) const {
     int sx = ix + ring_x_, sy = iy + ring_y_;
     if (sx >= nx_) sx -= nx_;
     if (sy >= ny_) sy -= ny_;
-    return slotOfRing(sx, sy, iz);
+    return slotOfRing(sx, sy, iz - lz_);
   }
   // The slot table is tiled in bricks of 4 × 4 × 1 voxels, one 64-byte cache line each, so that
   // the horizontal neighbours a sweep's consecutive points fall in (along a ring, on the ground)
@@ -285,17 +295,23 @@ class VoxelGrid {
   std::size_t insertImpl(const PointVector& points, const Eigen::Isometry3d& grid_from_cloud);
   void mergeBatch(std::size_t v);  // batch_[v] into voxel v (GridParams::max_points_per_voxel)
   void refreshSurfel(std::size_t v);
-  void setWindow(int kx0, int ky0);
+  struct Geometry {};
+  VoxelGrid(const GridParams& params, Geometry);  // all but the box (the constructors' common part)
+  void allocateSlots();  // the slot table of (nx, ny, nz), empty; lz and z's bounds
+  // The box's minimum corner key (kx0, ky0) in x, y and the origin's key (ox, oy) there.
+  void setWindow(int kx0, int ky0, int ox, int oy);
 
   GridParams params_;
   double s_;
   float inv_s_;
   int nx_, ny_, nz_;
-  int tiles_y_, tiles_z_;   // bricks along y and z (see slotOfRing)
-  float fnx_, fny_, fnz_;   // the same as floats
-  int kx0_, ky0_, kz0_;     // key of the box's minimum corner
-  int ring_x_, ring_y_;     // kx0 mod nx, ky0 mod ny
-  Eigen::Vector3d origin_;  // (kx0, ky0, kz0)·s
+  int tiles_y_, tiles_z_;  // bricks along y and z (see slotOfRing)
+  int kx0_, ky0_, kz0_;    // key of the box's minimum corner
+  int ox_, oy_, oz_;       // key of the local origin (the corner's but for the part of a box)
+  int lz_;                 // kz0 − oz
+  float lo_[3], hi_[3];    // the box in local voxel units: [k0 − o, k0 − o + n) per axis
+  int ring_x_, ring_y_;  // the slot column of local index 0: kx0 mod nx − (kx0 − ox), in y too
+  Eigen::Vector3d origin_;  // (ox, oy, oz)·s
   std::vector<std::int32_t> slot_to_voxel_;
   std::vector<Voxel> voxels_;
   std::vector<Surfel> surfels_;  // parallel to voxels_
