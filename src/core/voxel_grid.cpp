@@ -20,37 +20,22 @@ int floorMod(int a, int n) {
 
 }  // namespace
 
-VoxelGrid::VoxelGrid(const GridParams& params, Geometry) : params_(params), s_(params.voxel_size) {
-  inv_s_ = static_cast<float>(1.0 / s_);
-  // (1 − 1/cap)^e for the e < 1024 points past the cap that one insert puts in a voxel at most,
-  // nearly always (mergeBatch; std::pow was a tenth of an insert).
-  decay_.resize(1024);
-  const double keep = 1.0 - 1.0 / params_.max_points_per_voxel;
-  double f = 1.0;
-  for (double& d : decay_) {
-    d = f;
-    f *= keep;
-  }
-}
-
-VoxelGrid::VoxelGrid(const GridParams& params) : VoxelGrid(params, Geometry()) {
-  const int half = static_cast<int>(std::ceil(params_.half_extent_xy / s_));
-  nx_ = ny_ = 2 * half;
-  kz0_ = oz_ = static_cast<int>(std::floor(params_.z_min / s_));
-  nz_ = static_cast<int>(std::ceil(params_.z_max / s_)) - kz0_;
-  allocateSlots();
-  setWindow(-half, -half, -half, -half);
-}
+VoxelGrid::VoxelGrid(const GridParams& params)
+    : VoxelGrid(params, Eigen::Vector3i::Constant(std::numeric_limits<int>::min()),
+                Eigen::Vector3i::Constant(std::numeric_limits<int>::max())) {}
 
 VoxelGrid::VoxelGrid(const GridParams& params, const Eigen::Vector3i& key_min,
                      const Eigen::Vector3i& key_max)
-    : VoxelGrid(params, Geometry()) {
-  // The whole box (as the constructor above makes it) gives the local origin; the part, clamped
-  // to it, the window.
+    : params_(params), s_(params.voxel_size) {
+  inv_s_ = static_cast<float>(1.0 / s_);
+  // The whole box gives the local origin (its minimum corner); the part, clamped to it, the
+  // window (the whole box for VoxelGrid(params)).
   const int half = static_cast<int>(std::ceil(params_.half_extent_xy / s_));
   const int kz0 = static_cast<int>(std::floor(params_.z_min / s_));
   const int nz = static_cast<int>(std::ceil(params_.z_max / s_)) - kz0;
-  const int lo[3] = {-half, -half, kz0}, hi[3] = {half - 1, half - 1, kz0 + nz - 1};
+  const int lo[3] = {-half, -half, kz0};
+  const int hi[3] = {std::max(lo[0], half - 1), std::max(lo[1], half - 1),
+                     std::max(lo[2], kz0 + nz - 1)};
   int k0[3], n[3];
   for (int a = 0; a < 3; ++a) {
     k0[a] = std::clamp(key_min(a), lo[a], hi[a]);
@@ -63,6 +48,15 @@ VoxelGrid::VoxelGrid(const GridParams& params, const Eigen::Vector3i& key_min,
   oz_ = kz0;
   allocateSlots();
   setWindow(k0[0], k0[1], -half, -half);
+  // (1 − 1/cap)^e for the e < 1024 points past the cap that one insert puts in a voxel at most,
+  // nearly always (mergeBatch; std::pow was a tenth of an insert).
+  decay_.resize(1024);
+  const double keep = 1.0 - 1.0 / params_.max_points_per_voxel;
+  double f = 1.0;
+  for (double& d : decay_) {
+    d = f;
+    f *= keep;
+  }
 }
 
 void VoxelGrid::allocateSlots() {

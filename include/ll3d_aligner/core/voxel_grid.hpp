@@ -295,8 +295,6 @@ class VoxelGrid {
   std::size_t insertImpl(const PointVector& points, const Eigen::Isometry3d& grid_from_cloud);
   void mergeBatch(std::size_t v);  // batch_[v] into voxel v (GridParams::max_points_per_voxel)
   void refreshSurfel(std::size_t v);
-  struct Geometry {};
-  VoxelGrid(const GridParams& params, Geometry);  // all but the box (the constructors' common part)
   void allocateSlots();  // the slot table of (nx, ny, nz), empty; lz and z's bounds
   // The box's minimum corner key (kx0, ky0) in x, y and the origin's key (ox, oy) there.
   void setWindow(int kx0, int ky0, int ox, int oy);
