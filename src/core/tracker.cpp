@@ -99,6 +99,15 @@ VoxelGrid sweepGrid(const PointVector& points, const GridParams& params) {
   return self;
 }
 
+// A start hypothesis followed beside the published one (Tracker::process) aligns without the
+// Gauss–Newton restart (AlignerParams::polish): it refines an alignment that ran to
+// max_iterations, which for a hypothesis is mostly a wrong one (its sweeps do not fit its map);
+// one that is right converges and is never polished. Halves a wrong hypothesis's work.
+AlignerParams alternateAlignerParams(AlignerParams p) {
+  p.polish = false;
+  return p;
+}
+
 // A plane within 30° of level (ground, not structure), its unit normal and up given.
 bool levelPlane(const Eigen::Vector3d& normal, const Eigen::Vector3d& up) {
   static const double level = std::cos(30.0 * M_PI / 180.0);
@@ -498,6 +507,7 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
         // table and the logged sweeps).
         Tracker alt = i + 1 < start_choices_.size() ? *before : std::move(*before);
         alt.is_alternate_ = true;
+        alt.aligner_.setParams(alternateAlignerParams(aligner_params_));
         alt.forced_ = std::move(c);
         const SweepResult r = alt.processOne(points, stamp, up, hint, times);
         alt.forced_.reset();
@@ -564,6 +574,7 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     Tracker chosen = std::move(alternates_[best]);
     chosen.rebase(model_.pose());
     chosen.is_alternate_ = false;
+    chosen.aligner_.setParams(chosen.aligner_params_);
     chosen.hypothesis_switches_ = hypothesis_switches_ + 1;
     chosen.drift_ = drift_;
     const double followed_speed = model_.twist()(3);
