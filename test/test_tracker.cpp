@@ -396,6 +396,36 @@ TEST(ColdStart, AtTwentyMetresASecondTheSecondSweepIsRight) {
   EXPECT_NEAR(tracker.motion().twist()(3), 20.0, 0.3);
 }
 
+TEST(ColdStart, WrongStartHypothesesAreDroppedAfterOneSweep) {
+  // The same start at 20 m/s, where the search is right: the other hypotheses' first window sweep
+  // fits their maps far worse (each map holds a sweep placed at a wrong speed), so they are
+  // dropped then instead of being aligned to the window's end. The published poses are the
+  // search's, bit for bit, as with one hypothesis.
+  const sim::Scene scene = sim::makeStructuredScene(1);
+  const sim::LidarModel lidar;
+  TrackerParams single;
+  single.start_hypotheses = 1;
+  Tracker one{GridParams(), AlignerParams(), single};
+  Tracker three{GridParams(), AlignerParams(), TrackerParams()};
+  std::vector<std::size_t> followed;
+  for (int k = 0; k < 6; ++k) {
+    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+    T.translation() = Eigen::Vector3d(-30.0 + 2.0 * k, 0.0, 1.8);
+    const PointVector points = sim::sweepPoints(sim::simulateSweep(scene, T, lidar, 40 + k));
+    const SweepResult a = one.process(points, 0.1 * k, Eigen::Vector3d::UnitZ());
+    const SweepResult b = three.process(points, 0.1 * k, Eigen::Vector3d::UnitZ());
+    EXPECT_EQ(b.grid_from_cloud.matrix(), a.grid_from_cloud.matrix()) << k;
+    EXPECT_FALSE(b.hypothesis_switched) << k;
+    followed.push_back(three.hypothesesFollowed());
+  }
+  std::printf("hypotheses followed by sweep: %zu %zu %zu %zu %zu %zu\n", followed[0], followed[1],
+              followed[2], followed[3], followed[4], followed[5]);
+  EXPECT_EQ(followed[0], 1u);
+  EXPECT_GT(followed[1], 1u);  // the start's alternates exist (the test is not vacuous)
+  for (int k = 2; k < 6; ++k) EXPECT_EQ(followed[k], 1u) << k;
+  EXPECT_EQ(three.hypothesisSwitches(), 0u);
+}
+
 TEST(ColdStart, StartHypothesesKeepTheSpeedTheNextSweepsFit) {
   // The hard-short drive of seed 2 (traffic, vegetation, beam calibration error) at 10 m/s: on
   // its second sweep the search (votes, then the structure's cost, against a one-sweep map) takes
@@ -411,6 +441,7 @@ TEST(ColdStart, StartHypothesesKeepTheSpeedTheNextSweepsFit) {
   Tracker one{GridParams(), AlignerParams(), single};
   Tracker three{GridParams(), AlignerParams(), TrackerParams()};
   int switched_at = -1;
+  std::vector<std::size_t> followed;
   Eigen::Isometry3d G = Eigen::Isometry3d::Identity(), previous = G;
   Matrix6d previous_cov = Matrix6d::Zero();
   const int n = 9;
@@ -450,7 +481,14 @@ TEST(ColdStart, StartHypothesesKeepTheSpeedTheNextSweepsFit) {
       EXPECT_LT(rotationError(step, truth), 0.1 * kDeg) << k;
     }
     previous = b.grid_from_cloud;
+    followed.push_back(three.hypothesesFollowed());
   }
+  // The 5 m/s hypothesis fits ~27 % worse than the best (10 m/s) on its first window sweep and is
+  // dropped; the followed 16.5 m/s one (~18 % worse) is published and stays until the choice.
+  EXPECT_EQ(followed[1], 3u);
+  EXPECT_EQ(followed[2], 2u);
+  EXPECT_EQ(followed[3], 2u);
+  EXPECT_EQ(followed[4], 1u);
   const double speed =
       (d.world_from_sensor[n - 1].translation() - d.world_from_sensor[n - 2].translation()).norm() /
       (d.stamps[n - 1] - d.stamps[n - 2]);

@@ -29,6 +29,11 @@ constexpr double kStructureTie = 0.01;
 // A start hypothesis replaces the one followed only if its summed fit is lower by this fraction
 // (docs/design.md 6.5b: on the drives the right one was 10-50 % lower, a wrong one at most 0.3 %).
 constexpr double kHypothesisMargin = 0.05;
+// A start hypothesis whose summed fit is above the best one's by this fraction is not followed to
+// the window's end (docs/design.md 6.5b: on KITTI and the drives a wrong speed fit 1.4-217 %
+// worse than the right one on its first window sweep, most by more than this; the right one was
+// the best on every sweep).
+constexpr double kHypothesisDrop = 0.2;
 // A turn (|ω_z| above this [rad/s]) in a scene whose information about the rotation about the
 // up axis is below kWeakTurnRatio of the largest: the turn-ended alignment is tried too, and kept
 // if its cost is lower by kTurnEndedMargin.
@@ -556,6 +561,22 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   }
   widen();
   if (!counted) return out;
+  // A hypothesis whose summed fit is worse than the best one's by kHypothesisDrop is not
+  // followed further (to be kept it would have to end the window 5 % below the published one):
+  // a wrong speed's map is inconsistent from its first window sweep on. When only the published
+  // one is left, the window ends; the choice below is the same for those that remain.
+  double best_so_far = own_cost_;
+  for (const double c : alternate_costs_) best_so_far = std::min(best_so_far, c);
+  for (std::size_t i = alternates_.size(); i-- > 0;) {
+    if (alternate_costs_[i] > best_so_far * (1.0 + kHypothesisDrop)) {
+      alternates_.erase(alternates_.begin() + static_cast<std::ptrdiff_t>(i));
+      alternate_costs_.erase(alternate_costs_.begin() + static_cast<std::ptrdiff_t>(i));
+    }
+  }
+  if (alternates_.empty()) {
+    endHypotheses();
+    return out;
+  }
   // The choice is made on an aligned sweep: a switch replaces the map, and a sweep the gates
   // rejected leaves the map as it was. A window that ends on a rejected sweep waits for the next
   // aligned one (its sweeps counted too).

@@ -208,6 +208,8 @@ class Tracker {
   std::uint64_t resets() const { return resets_; }
   /// Starts at which another start hypothesis than the search's was kept.
   std::uint64_t hypothesisSwitches() const { return hypothesis_switches_; }
+  /// The start hypotheses followed now, the published one included (1 outside a start window).
+  std::size_t hypothesesFollowed() const { return alternates_.size() + 1; }
 
  private:
   bool relative_gate_ = true;  // min_relative_inlier_fraction applies to this sweep
