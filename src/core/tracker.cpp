@@ -87,17 +87,11 @@ VoxelGrid sweepGrid(const PointVector& points, const GridParams& params) {
     lo = lo.cwiseMin(p);
     hi = hi.cwiseMax(p);
   }
-  // Keys beyond ±1e9 are outside every box (the constructor clamps to the box).
-  auto key = [&](float v, int margin) {
-    const double k = std::floor(static_cast<double>(v) / params.voxel_size) + margin;
-    return static_cast<int>(std::clamp(k, -1e9, 1e9));
-  };
+  // (Keys saturate far outside every box; the constructor clamps them to the box.)
   Eigen::Vector3i kmin = Eigen::Vector3i::Zero(), kmax = Eigen::Vector3i::Zero();
   if (lo.x() <= hi.x()) {
-    for (int a = 0; a < 3; ++a) {
-      kmin(a) = key(lo(a), -1);
-      kmax(a) = key(hi(a), 1);
-    }
+    kmin = VoxelGrid::keyOf(lo.cast<double>(), params.voxel_size) - Eigen::Vector3i::Ones();
+    kmax = VoxelGrid::keyOf(hi.cast<double>(), params.voxel_size) + Eigen::Vector3i::Ones();
   }
   VoxelGrid self(params, kmin, kmax);
   self.insert(points, Eigen::Isometry3d::Identity());

@@ -165,8 +165,7 @@ std::int32_t VoxelGrid::slotOfKey(const Eigen::Vector3i& key) const {
   const long ix = static_cast<long>(key.x()) - kx0_, iy = static_cast<long>(key.y()) - ky0_,
              iz = static_cast<long>(key.z()) - kz0_;
   if (ix < 0 || iy < 0 || iz < 0 || ix >= nx_ || iy >= ny_ || iz >= nz_) return -1;
-  return slotOfRelative(static_cast<int>(ix) + kx0_ - ox_, static_cast<int>(iy) + ky0_ - oy_,
-                        static_cast<int>(iz) + lz_);
+  return slotOfRelative(key.x() - ox_, key.y() - oy_, key.z() - oz_);
 }
 
 bool VoxelGrid::contains(const Eigen::Vector3i& key) const { return slotOfKey(key) >= 0; }

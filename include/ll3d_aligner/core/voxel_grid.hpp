@@ -161,8 +161,10 @@ class VoxelGrid {
 
   /// v(p) = floor(p / s) (eq. 2), each component saturated at ±kMaxKey (a point that far, or a
   /// NaN, is outside every box: recenter keeps the box within ±1e9).
-  Eigen::Vector3i keyOf(const Eigen::Vector3d& p_grid) const {
-    return Eigen::Vector3i(cell(p_grid.x()), cell(p_grid.y()), cell(p_grid.z()));
+  Eigen::Vector3i keyOf(const Eigen::Vector3d& p_grid) const { return keyOf(p_grid, s_); }
+  /// The same for a grid of voxel size `s`, without one (e.g. to size the part of a box).
+  static Eigen::Vector3i keyOf(const Eigen::Vector3d& p_grid, double s) {
+    return Eigen::Vector3i(cell(p_grid.x(), s), cell(p_grid.y(), s), cell(p_grid.z(), s));
   }
   bool contains(const Eigen::Vector3i& key) const;
   std::optional<VoxelMoments> moments(const Eigen::Vector3i& key) const;
@@ -240,8 +242,8 @@ class VoxelGrid {
 
  private:
   static constexpr int kMaxKey = 2000000000;
-  int cell(double v) const {
-    const double f = std::floor(v / s_);
+  static int cell(double v, double s) {
+    const double f = std::floor(v / s);
     if (!(f > -kMaxKey)) return -kMaxKey;  // also NaN
     return f < kMaxKey ? static_cast<int>(f) : kMaxKey;
   }
