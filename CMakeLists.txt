@@ -36,6 +36,7 @@ catkin_package(
 add_library(ll3d_aligner_core STATIC
   src/core/closed_form.cpp
   src/core/voxel_grid.cpp
+  src/core/range_image.cpp
   src/core/aligner.cpp
   src/core/motion_model.cpp
   src/core/tracker.cpp

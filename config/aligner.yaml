@@ -12,6 +12,7 @@ min_points: 5                    # points a voxel needs before it may hold a sur
 max_planarity_ratio: 0.1         # surfel valid when lambda0 < ratio * lambda1 ((0, 1])
 max_points_per_voxel: 100        # cap on a voxel's point weight, then a moving average (>= min_points) [count] ([3, 100000])
 confirm_sweeps: 10               # a voxel joins the map once a second sweep sees it within this many sweeps, else it is dropped (no trail of phantom surfaces behind moving vehicles); 0 = at once [sweeps] ([0, 1000])
+free_space_hold_sweeps: 30       # a voxel the sweeps before its first saw through (free space then: something moved in, e.g. a vehicle passing beside) joins the map only after this many sweeps without that evidence; rays from the cloud frame's origin; 0 = off [sweeps] ([0, 100000])
 surfel_refresh_fraction: 0.1     # refit a voxel's plane once the points since its last fit reach this fraction of its weight; 0 = at every insert ([0, 1])
 
 # ---- ICP (AlignerParams) ----

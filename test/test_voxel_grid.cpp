@@ -635,3 +635,92 @@ TEST(VoxelGrid, NewVoxelsWaitForASecondSweep) {
   EXPECT_EQ(grid.numVoxels(), 2u);
   EXPECT_EQ(grid.numSurfels(), 2u);
 }
+
+// RangeImage (core/range_image.hpp): the nearest return per direction; a point is seen through
+// only when every return around its direction is more than the margin beyond it.
+TEST(RangeImage, SeesThroughFreeSpaceOnlyInFrontOfWhatItHit) {
+  PointVector wall;  // x = 10, 6 m wide, 3 m high, a point every 5 cm
+  for (double y = -3.0; y <= 3.0; y += 0.05)
+    for (double z = -1.0; z <= 2.0; z += 0.05) wall.emplace_back(10.f, float(y), float(z));
+  wall.emplace_back(std::nanf(""), 0.f, 0.f);  // skipped
+  wall.emplace_back(0.f, 0.f, 0.f);
+  RangeImage image;
+  image.build(wall);
+  EXPECT_TRUE(image.seenThrough(Eigen::Vector3d(5.0, 0.3, 0.2), 1.0));    // free space
+  EXPECT_FALSE(image.seenThrough(Eigen::Vector3d(9.5, 0.3, 0.2), 1.0));   // within the margin
+  EXPECT_FALSE(image.seenThrough(Eigen::Vector3d(10.0, 0.3, 0.2), 1.0));  // the wall itself
+  EXPECT_FALSE(image.seenThrough(Eigen::Vector3d(14.0, 0.3, 0.2), 1.0));  // hidden behind it
+  EXPECT_FALSE(image.seenThrough(Eigen::Vector3d(-5.0, 0.3, 0.2), 1.0));  // no return there
+  EXPECT_FALSE(image.seenThrough(Eigen::Vector3d(5.0, 3.0, 0.2), 1.0));  // past its edge: no return
+  EXPECT_FALSE(image.seenThrough(Eigen::Vector3d(0.0, 0.0, 0.0), 1.0));
+  EXPECT_FALSE(image.seenThrough(Eigen::Vector3d(std::nan(""), 0.0, 0.0), 1.0));
+}
+
+// GridParams::free_space_hold_sweeps: a surface that appears where the sweeps before saw through
+// (something moved in between the sensor and a wall) joins the map only after the hold, while a
+// surface that was hidden (behind the wall) or never seen joins at its second insert as before.
+TEST(VoxelGrid, WhatMovesIntoFreeSpaceIsHeldOutOfTheMap) {
+  auto planeX = [](double x, double y0, double y1, double z0, double z1) {
+    PointVector p;
+    for (double y = y0; y <= y1; y += 0.05)
+      for (double z = z0; z <= z1; z += 0.05) p.emplace_back(float(x), float(y), float(z));
+    return p;
+  };
+  const PointVector wall = planeX(10.1, -3.0, 3.0, -1.0, 2.0);
+  const PointVector mover = planeX(5.1, 0.05, 0.45, 0.05, 0.45);    // in front of the wall
+  const PointVector hidden = planeX(12.1, 0.05, 0.45, 0.05, 0.45);  // behind it
+  const PointVector aside = planeX(-6.1, 0.05, 0.45, 0.05, 0.45);   // where nothing was seen
+  auto with = [&](PointVector a, const PointVector& b) {
+    a.insert(a.end(), b.begin(), b.end());
+    return a;
+  };
+  const Eigen::Vector3d at_mover(5.1, 0.25, 0.25), at_hidden(12.1, 0.25, 0.25),
+      at_aside(-6.1, 0.25, 0.25);
+  for (const int hold : {0, 5}) {
+    SCOPED_TRACE("hold " + std::to_string(hold));
+    GridParams gp;
+    gp.free_space_hold_sweeps = hold;
+    VoxelGrid grid(gp);
+    const Eigen::Isometry3d I = Eigen::Isometry3d::Identity();
+    for (int k = 0; k < 3; ++k) grid.insert(wall, I);
+    EXPECT_FALSE(grid.anyHeld());
+    const PointVector scene = with(with(with(wall, mover), hidden), aside);
+    grid.insert(scene, I);  // first seen
+    grid.insert(scene, I);  // seen again: confirmed, but for what moved in
+    auto local = [&](const Eigen::Vector3d& p) {
+      return Eigen::Vector3f((p - grid.localOrigin()).cast<float>());
+    };
+    EXPECT_TRUE(grid.surfelPlaneAt(at_hidden));
+    EXPECT_TRUE(grid.surfelPlaneAt(at_aside));
+    EXPECT_FALSE(grid.movedInAtLocal(local(at_hidden)));
+    if (hold == 0) {
+      EXPECT_TRUE(grid.surfelPlaneAt(at_mover));
+      EXPECT_FALSE(grid.anyHeld());
+      continue;
+    }
+    EXPECT_FALSE(grid.surfelPlaneAt(at_mover));
+    EXPECT_TRUE(grid.anyHeld());
+    EXPECT_TRUE(grid.movedInAtLocal(local(at_mover)));
+    EXPECT_FALSE(grid.movedInAtLocal(local(at_aside)));
+    // Its column too (the ground it stands on), not the next one.
+    EXPECT_TRUE(grid.movedInAtLocal(local(at_mover - Eigen::Vector3d(0.0, 0.0, 1.0))));
+    EXPECT_FALSE(grid.movedInAtLocal(local(at_mover + Eigen::Vector3d(0.0, 1.5, 0.0))));
+    // Still there after the hold (inserted meanwhile: it stays tentative, not dropped): it joins.
+    for (int k = 0; k < hold - 2; ++k) {
+      grid.insert(scene, I);
+      EXPECT_FALSE(grid.surfelPlaneAt(at_mover)) << k;
+    }
+    grid.insert(scene, I);
+    EXPECT_TRUE(grid.surfelPlaneAt(at_mover));
+    EXPECT_FALSE(grid.movedInAtLocal(local(at_mover)));
+    EXPECT_FALSE(grid.anyHeld());
+    // A held voxel nothing lands in any more is dropped as any tentative one.
+    VoxelGrid again(gp);
+    for (int k = 0; k < 3; ++k) again.insert(wall, I);
+    again.insert(with(wall, mover), I);
+    EXPECT_TRUE(again.moments(again.keyOf(at_mover)));
+    for (int k = 0; k < gp.confirm_sweeps; ++k) again.insert(wall, I);
+    EXPECT_FALSE(again.moments(again.keyOf(at_mover)));
+    EXPECT_TRUE(again.surfelPlaneAt(Eigen::Vector3d(10.1, 0.25, 0.25)));
+  }
+}

@@ -49,6 +49,10 @@ std::vector<ParamSpec> makeTable() {
                  "a voxel joins the map once a second sweep sees it within this many sweeps, "
                  "else it is dropped (no trail of phantom surfaces behind moving vehicles); "
                  "0 = at once"),
+      LL3D_PARAM(grid, "grid", free_space_hold_sweeps, kInt, "sweeps", 0, false, 100000, false, "",
+                 "a voxel the sweeps before its first saw through (free space then: something "
+                 "moved in, e.g. a vehicle passing beside) joins the map only after this many "
+                 "sweeps without that evidence; rays from the cloud frame's origin; 0 = off"),
       LL3D_PARAM(grid, "grid", surfel_refresh_fraction, kDouble, "-", 0.0, false, 1.0, false, "",
                  "refit a voxel's plane once the points since its last fit reach this fraction "
                  "of its weight; 0 = at every insert"),

@@ -93,7 +93,9 @@ VoxelGrid sweepGrid(const PointVector& points, const GridParams& params) {
     kmin = VoxelGrid::keyOf(lo.cast<double>(), params.voxel_size) - Eigen::Vector3i::Ones();
     kmax = VoxelGrid::keyOf(hi.cast<double>(), params.voxel_size) + Eigen::Vector3i::Ones();
   }
-  VoxelGrid self(params, kmin, kmax);
+  GridParams one = params;
+  one.free_space_hold_sweeps = 0;  // one insert: nothing to see through, no view to keep
+  VoxelGrid self(one, kmin, kmax);
   self.insert(points, Eigen::Isometry3d::Identity());
   return self;
 }
@@ -757,7 +759,24 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
     out.deskewed = deskew(&deskewed_, *times, model_.twist());
     if (out.deskewed) use = &deskewed_;
   }
-  const PointVector& points = *use;
+  // The points aligned (GridParams::free_space_hold_sweeps): while something that moved into free
+  // space is held out of the map, the points that fall, at the prediction, in its voxels or in
+  // their columns (the ground it stands on) are not aligned. They would cost l² at most (eq. 2):
+  // a crowd of them, pulled towards whatever surfels are within reach, drags the alignment. Every
+  // point is inserted.
+  auto staticOf = [&](const PointVector& pts, PointVector* kept) -> const PointVector& {
+    if (!grid_.anyHeld()) return pts;
+    const Eigen::Matrix3f Rp = out.prediction.linear().cast<float>();
+    const Eigen::Vector3f tp = (out.prediction.translation() - grid_.localOrigin()).cast<float>();
+    kept->clear();
+    kept->reserve(pts.size());
+    for (const Eigen::Vector3f& p : pts) {
+      if (!grid_.movedInAtLocal(Rp * p + tp)) kept->push_back(p);
+    }
+    return *kept;
+  };
+  PointVector static_points, static_again;
+  const PointVector& points = staticOf(*use, &static_points);
 
   // ---- gravity, as untrusted as the rest ----
   std::optional<Eigen::Vector3d> gravity;
@@ -1018,7 +1037,8 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
       deskewed_ = raw_points;
       bool kept = false;
       if (deskew(&deskewed_, *times, trial.twist())) {
-        Candidate again = align(deskewed_, best.a.grid_from_cloud, 0, gravity, P);
+        Candidate again =
+            align(staticOf(deskewed_, &static_again), best.a.grid_from_cloud, 0, gravity, P);
         if (again.why.empty()) {
           adopt(std::move(again));
           out.redeskewed = true;
@@ -1140,7 +1160,7 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
       last_fit_ = fitOf(fit_points_);
     }
     grid_.recenter(model_.pose().translation());
-    out.inserted = insertLogged(points, model_.pose());
+    out.inserted = insertLogged(*use, model_.pose());
     // The map now holds this sweep at this pose: the next one is predicted from it. Its
     // uncertainty joins the drift of the pose against the world.
     out.step_covariance = reported_covariance;

@@ -113,7 +113,9 @@ std::int32_t VoxelGrid::allocateVoxel() {
     voxels_.emplace_back();
     surfels_.emplace_back();
     batch_.emplace_back();
+    hold_until_.emplace_back();
   }
+  hold_until_[static_cast<std::size_t>(v)] = 0;
   surfels_[static_cast<std::size_t>(v)].normal.x() = std::numeric_limits<float>::quiet_NaN();
   return v;
 }
@@ -123,9 +125,14 @@ void VoxelGrid::clear() {
   voxels_.clear();
   surfels_.clear();
   batch_.clear();
+  hold_until_.clear();
+  held_until_max_ = 0;
+  std::fill(held_columns_.begin(), held_columns_.end(), HeldColumn());
   free_.clear();
   dirty_.clear();
   tentative_.clear();
+  checking_.clear();
+  for (Seen& s : seen_) s.insert = 0;
   num_confirmed_ = 0;
   num_surfels_ = 0;
 }
@@ -334,6 +341,7 @@ std::size_t VoxelGrid::insertImpl(const PointVector& points,
         ++num_confirmed_;
       } else {
         tentative_.push_back(v);
+        if (params_.free_space_hold_sweeps > 0) checking_.push_back(v);
       }
     }
     Voxel& vox = voxels_[static_cast<std::size_t>(v)];
@@ -341,6 +349,7 @@ std::size_t VoxelGrid::insertImpl(const PointVector& points,
       vox.confirmed = true;  // a second sweep saw it: part of the map (surfel refreshed below)
       ++num_confirmed_;
       vox.pending = vox.count;
+      if (params_.free_space_hold_sweeps > 0) checking_.push_back(v);
     }
     // This insert's points of the voxel are gathered apart (batch_), exactly, and merged into
     // it after the loop (mergeBatch): a sweep's points enter with equal weights whatever their
@@ -417,6 +426,7 @@ std::size_t VoxelGrid::insertImpl(const PointVector& points,
       dirty_.push_back(v);
     }
   }
+  if (params_.free_space_hold_sweeps > 0) checkFreeSpace(points, grid_from_cloud);
   const auto t1 = Clock::now();
   const float lazy = static_cast<float>(params_.surfel_refresh_fraction);
   std::size_t refreshed = 0;
@@ -447,6 +457,60 @@ std::size_t VoxelGrid::insertImpl(const PointVector& points,
   stats_.insert_seconds = std::chrono::duration<double>(t1 - t0).count();
   stats_.refresh_seconds = std::chrono::duration<double>(Clock::now() - t1).count();
   return inserted;
+}
+
+void VoxelGrid::checkFreeSpace(const PointVector& points,
+                               const Eigen::Isometry3d& grid_from_cloud) {
+  // Each voxel's mean (its first insert's points: on the surface they hit) against the views of
+  // the sweeps before its first; "beyond" is more than two voxels further along the ray.
+  const double margin = 2.0 * s_;
+  const std::uint32_t hold = static_cast<std::uint32_t>(params_.free_space_hold_sweeps);
+  for (const std::int32_t v : checking_) {
+    Voxel& vox = voxels_[static_cast<std::size_t>(v)];
+    std::uint32_t& until = hold_until_[static_cast<std::size_t>(v)];
+    // A voxel new in this insert (its points are still in its batch), or one this insert confirms.
+    const bool fresh = vox.born == inserts_;
+    bool free = inserts_ < until;
+    if (!free) {
+      const Eigen::Vector3d centre = (vox.key.cast<double>() + Eigen::Vector3d::Constant(0.5)) * s_;
+      const Batch& b = batch_[static_cast<std::size_t>(v)];
+      const Eigen::Vector3d mean =
+          centre +
+          (fresh ? Eigen::Vector3f(b.mean[0], b.mean[1], b.mean[2]) : vox.mean).cast<double>();
+      for (const Seen& seen : seen_) {
+        if (seen.insert == 0 || seen.insert >= vox.born || seen.insert + kSeenSweeps < vox.born) {
+          continue;
+        }
+        if (seen.image.seenThrough(seen.cloud_from_grid * mean, margin)) {
+          free = true;
+          until = inserts_ + hold;
+          held_until_max_ = std::max(held_until_max_, until);
+          if (held_columns_.empty()) {
+            columns_x_ = nx_ / kColumnVoxels + 2;
+            columns_y_ = ny_ / kColumnVoxels + 2;
+            held_columns_.resize(static_cast<std::size_t>(columns_x_) *
+                                 static_cast<std::size_t>(columns_y_));
+          }
+          HeldColumn& c = held_columns_[columnOf(vox.key.x(), vox.key.y())];
+          const int ckx = floorDiv(vox.key.x()), cky = floorDiv(vox.key.y());
+          if (c.kx != ckx || c.ky != cky || c.until < until) c = HeldColumn{ckx, cky, until};
+          break;
+        }
+      }
+    }
+    if (free && !fresh) {  // back to tentative, alive while points land in it
+      vox.confirmed = false;
+      --num_confirmed_;
+      vox.born = inserts_;
+    }
+  }
+  checking_.clear();
+  // This insert's view, in the ring's oldest entry.
+  if (seen_.empty()) seen_.resize(kSeenSweeps + 1);
+  Seen& now = seen_[inserts_ % seen_.size()];
+  now.image.build(points);
+  now.cloud_from_grid = grid_from_cloud.inverse();
+  now.insert = inserts_;
 }
 
 template std::size_t VoxelGrid::insertImpl<false>(const PointVector&, const Eigen::Isometry3d&);
@@ -635,7 +699,10 @@ std::size_t VoxelGrid::memoryBytes() const {
   return slot_to_voxel_.capacity() * sizeof(std::int32_t) + voxels_.capacity() * sizeof(Voxel) +
          surfels_.capacity() * sizeof(Surfel) + batch_.capacity() * sizeof(Batch) +
          decay_.capacity() * sizeof(double) +
-         (free_.capacity() + dirty_.capacity() + tentative_.capacity()) * sizeof(std::int32_t);
+         (free_.capacity() + dirty_.capacity() + tentative_.capacity() + checking_.capacity() +
+          hold_until_.capacity()) *
+             sizeof(std::int32_t) +
+         seen_.size() * (sizeof(Seen) + RangeImage::kBytes);
 }
 
 }  // namespace ll3d_aligner

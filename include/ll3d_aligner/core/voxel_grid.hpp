@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "ll3d_aligner/core/range_image.hpp"
 #include "ll3d_aligner/core/types.hpp"
 
 namespace ll3d_aligner {
@@ -42,6 +43,15 @@ struct GridParams {
   /// is not, and leaves no trail of phantom surfaces in the map. The first insert into an empty
   /// grid is confirmed as it is (a start needs a map). 0 = every voxel at once.
   int confirm_sweeps = 10;
+  /// A voxel that one of the three sweeps before its first saw through (their returns in its
+  /// direction all came from more than two voxels beyond its points: it was free space then)
+  /// holds something that moved in. A vehicle passing beside the sensor fills the same voxels
+  /// over many sweeps, which confirm_sweeps cannot tell from a wall; in the map, its side would
+  /// pull the next sweeps' alignment along with it. Such a voxel joins the map only after this
+  /// many inserts without that evidence (until then it is tentative and holds no surfel; it is
+  /// dropped as any tentative voxel once nothing lands in it). Rays start at the cloud frame's
+  /// origin: the sensor's, as drivers publish. 0 = off.
+  int free_space_hold_sweeps = 30;
 };
 
 /// Returns an empty string when `p` is valid, else a message naming the bad field and its range
@@ -132,6 +142,26 @@ class VoxelGrid {
   /// is outside the box or has no valid surfel (v(p) ∉ H, eq. 2).
   const Surfel* surfelAtLocal(const Eigen::Vector3f& q_local) const {
     return surfelAtSlot(slotOfLocal(q_local));
+  }
+  /// Whether some voxel is held out of the map now (GridParams::free_space_hold_sweeps).
+  bool anyHeld() const { return inserts_ < held_until_max_; }
+  /// Whether a point at `q_local` (local coordinates) is where something moved in: its voxel is
+  /// held out of the map now (free space a few sweeps ago, occupied since: a vehicle passing), or
+  /// its column (kColumnVoxels² voxel columns, every z) holds such a voxel (what moved in stands
+  /// on the ground, whose voxels are in the map).
+  bool movedInAtLocal(const Eigen::Vector3f& q_local) const {
+    const float fx = q_local.x() * inv_s_, fy = q_local.y() * inv_s_, fz = q_local.z() * inv_s_;
+    if (!(fx >= lo_[0] && fy >= lo_[1] && fx < hi_[0] && fy < hi_[1])) return false;  // also NaN
+    const int ix = static_cast<int>(fx), iy = static_cast<int>(fy);  // ≥ 0: lo_ ≥ 0
+    if (fz >= lo_[2] && fz < hi_[2]) {
+      const std::int32_t v =
+          slot_to_voxel_[static_cast<std::size_t>(slotOfRelative(ix, iy, static_cast<int>(fz)))];
+      if (v >= 0 && inserts_ < hold_until_[static_cast<std::size_t>(v)]) return true;
+    }
+    if (held_columns_.empty()) return false;
+    const int kx = ix + ox_, ky = iy + oy_;
+    const HeldColumn& c = held_columns_[columnOf(kx, ky)];
+    return inserts_ < c.until && c.kx == floorDiv(kx) && c.ky == floorDiv(ky);
   }
   /// surfelAtLocal() in its two steps: the slot of a point's voxel (−1 outside the box; a slot
   /// names a voxel until the grid changes), then the surfel there. A caller that looks the same
@@ -327,7 +357,43 @@ class VoxelGrid {
   std::vector<std::int32_t> free_;
   std::vector<std::int32_t> dirty_;
   std::vector<std::int32_t> tentative_;  // unconfirmed voxels (GridParams::confirm_sweeps)
-  std::uint32_t inserts_ = 0;            // inserts so far
+  // GridParams::free_space_hold_sweeps: the insert before which each voxel may not join the map
+  // (parallel to voxels_; held_until_max_ the latest of them), the voxels this insert creates or
+  // confirms (checked after the points' pass: checkFreeSpace), and what the last kSeenSweeps + 1
+  // inserts saw, each with its pose (a ring by insert number).
+  static constexpr std::uint32_t kSeenSweeps = 3;
+  struct Seen {
+    RangeImage image;
+    Eigen::Isometry3d cloud_from_grid = Eigen::Isometry3d::Identity();
+    std::uint32_t insert = 0;  // 0: none yet
+  };
+  std::vector<std::uint32_t> hold_until_;
+  std::uint32_t held_until_max_ = 0;
+  std::vector<std::int32_t> checking_;
+  std::vector<Seen> seen_;
+  // The columns of held voxels: kColumnVoxels² voxel columns each, in a table over the box
+  // indexed by column key modulo its size (each entry keeps its key: a stale one never matches).
+  static constexpr int kColumnVoxels = 2;
+  struct HeldColumn {
+    int kx = std::numeric_limits<int>::min(), ky = std::numeric_limits<int>::min();
+    std::uint32_t until = 0;
+  };
+  std::vector<HeldColumn> held_columns_;
+  int columns_x_ = 1, columns_y_ = 1;
+  static int floorDiv(int k) {
+    return k >= 0 ? k / kColumnVoxels : -((-k - 1) / kColumnVoxels) - 1;
+  }
+  std::size_t columnOf(int kx, int ky) const {
+    int cx = floorDiv(kx) % columns_x_, cy = floorDiv(ky) % columns_y_;
+    if (cx < 0) cx += columns_x_;
+    if (cy < 0) cy += columns_y_;
+    return static_cast<std::size_t>(cx) * static_cast<std::size_t>(columns_y_) +
+           static_cast<std::size_t>(cy);
+  }
+  // The voxels of checking_ against the views of the kSeenSweeps inserts before their first: one
+  // seen through is held; one held goes back to tentative. Then this insert's view is kept.
+  void checkFreeSpace(const PointVector& points, const Eigen::Isometry3d& grid_from_cloud);
+  std::uint32_t inserts_ = 0;  // inserts so far
   std::size_t num_confirmed_ = 0;
   std::size_t num_surfels_ = 0;
   InsertStats stats_;

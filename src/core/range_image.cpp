@@ -1,0 +1,59 @@
+#include "ll3d_aligner/core/range_image.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+namespace ll3d_aligner {
+
+RangeImage::RangeImage()
+    : r2_(static_cast<std::size_t>(6) * kSide * kSide, std::numeric_limits<float>::infinity()) {}
+
+int RangeImage::binOf(float x, float y, float z, int* face, int* u, int* v) {
+  if (!std::isfinite(x + y + z)) return -1;  // also NaN
+  const float ax = std::fabs(x), ay = std::fabs(y), az = std::fabs(z);
+  float a, b, m;
+  if (ax >= ay && ax >= az) {
+    *face = x >= 0.f ? 0 : 1, a = y, b = z, m = ax;
+  } else if (ay >= az) {
+    *face = y >= 0.f ? 2 : 3, a = x, b = z, m = ay;
+  } else {
+    *face = z >= 0.f ? 4 : 5, a = x, b = y, m = az;
+  }
+  if (!(m > 0.f)) return -1;
+  // a/m, b/m ∈ [−1, 1]: the bin index in [0, kSide) (1 maps to the last bin; the rounding of
+  // h/m may put a value a hair outside, hence the clamps).
+  const float h = 0.5f * static_cast<float>(kSide), hm = h / m;
+  *u = std::clamp(static_cast<int>(a * hm + h), 0, kSide - 1);
+  *v = std::clamp(static_cast<int>(b * hm + h), 0, kSide - 1);
+  return (*face * kSide + *v) * kSide + *u;
+}
+
+void RangeImage::build(const PointVector& points) {
+  std::fill(r2_.begin(), r2_.end(), std::numeric_limits<float>::infinity());
+  int face, u, v;
+  for (const Eigen::Vector3f& p : points) {
+    const int b = binOf(p.x(), p.y(), p.z(), &face, &u, &v);
+    if (b < 0) continue;
+    float& r = r2_[static_cast<std::size_t>(b)];
+    r = std::min(r, p.squaredNorm());
+  }
+}
+
+bool RangeImage::seenThrough(const Eigen::Vector3d& p, double margin) const {
+  int face, u, v;
+  const Eigen::Vector3f q = p.cast<float>();
+  const int b = binOf(q.x(), q.y(), q.z(), &face, &u, &v);
+  if (b < 0 || !std::isfinite(r2_[static_cast<std::size_t>(b)])) return false;
+  const double beyond = p.norm() + margin;
+  const float limit = static_cast<float>(beyond * beyond);
+  for (int j = std::max(0, v - 1); j <= std::min(kSide - 1, v + 1); ++j) {
+    for (int i = std::max(0, u - 1); i <= std::min(kSide - 1, u + 1); ++i) {
+      // +inf (no return) passes: only a return nearer than the limit is evidence of a surface.
+      if (!(r2_[static_cast<std::size_t>((face * kSide + j) * kSide + i)] > limit)) return false;
+    }
+  }
+  return true;
+}
+
+}  // namespace ll3d_aligner
