@@ -12,14 +12,13 @@ RangeImage::RangeImage()
 int RangeImage::binOf(float x, float y, float z, int* face, int* u, int* v) {
   if (!std::isfinite(x + y + z)) return -1;  // also NaN
   const float ax = std::fabs(x), ay = std::fabs(y), az = std::fabs(z);
-  float a, b, m;
-  if (ax >= ay && ax >= az) {
-    *face = x >= 0.f ? 0 : 1, a = y, b = z, m = ax;
-  } else if (ay >= az) {
-    *face = y >= 0.f ? 2 : 3, a = x, b = z, m = ay;
-  } else {
-    *face = z >= 0.f ? 4 : 5, a = x, b = y, m = az;
-  }
+  // The major axis and the two others, by selects (a sweep's points change face often: branches
+  // would mispredict).
+  const bool is_x = ax >= ay && ax >= az, is_y = !is_x && ay >= az;
+  const float m = is_x ? ax : is_y ? ay : az;
+  const float a = is_x ? y : x, b = is_x || is_y ? z : y;
+  const float sign = is_x ? x : is_y ? y : z;
+  *face = (is_x ? 0 : is_y ? 2 : 4) + (sign >= 0.f ? 0 : 1);
   if (!(m > 0.f)) return -1;
   // a/m, b/m ∈ [−1, 1]: the bin index in [0, kSide) (1 maps to the last bin; the rounding of
   // h/m may put a value a hair outside, hence the clamps).

@@ -486,14 +486,20 @@ void VoxelGrid::checkFreeSpace(const PointVector& points,
           until = inserts_ + hold;
           held_until_max_ = std::max(held_until_max_, until);
           if (held_columns_.empty()) {
-            columns_x_ = nx_ / kColumnVoxels + 2;
-            columns_y_ = ny_ / kColumnVoxels + 2;
-            held_columns_.resize(static_cast<std::size_t>(columns_x_) *
-                                 static_cast<std::size_t>(columns_y_));
+            auto side = [](int n) {
+              int b = 0;
+              while ((1 << b) < n / kColumnVoxels + 2) ++b;
+              return b;
+            };
+            const int bx = side(nx_), by = side(ny_);
+            column_mask_x_ = (1 << bx) - 1;
+            column_mask_y_ = (1 << by) - 1;
+            column_shift_ = by;
+            held_columns_.resize(std::size_t{1} << (bx + by));
           }
-          HeldColumn& c = held_columns_[columnOf(vox.key.x(), vox.key.y())];
-          const int ckx = floorDiv(vox.key.x()), cky = floorDiv(vox.key.y());
-          if (c.kx != ckx || c.ky != cky || c.until < until) c = HeldColumn{ckx, cky, until};
+          const int cx = columnKey(vox.key.x()), cy = columnKey(vox.key.y());
+          HeldColumn& c = held_columns_[columnSlot(cx, cy)];
+          if (c.cx != cx || c.cy != cy || c.until < until) c = HeldColumn{cx, cy, until};
           break;
         }
       }

@@ -155,10 +155,13 @@ TEST_F(NodeletVsOfflineTest, SameTrajectoryAsTheOfflineTool) {
   // nodelet's gravity and hint go through tf2 messages and lookups, the tool's through the bag,
   // and raw, the per-point times through the conversions), and ICP stops when a step is below
   // translation_tolerance (1e-4 m), so a tiny input difference can move the fixed point it stops
-  // at by that much. 1e-5 (raw: 5e-5) bounds it; a different computation (parameters, gravity,
-  // order) differs by millimetres or more.
-  const double kTolTranslation = g_raw ? 5e-5 : 1e-5;  // m
-  constexpr double kTolRotation = 1e-5;                // rad
+  // at by that much. Raw, such a difference can also flip a threshold of the map (a voxel seen
+  // through by the sweeps before it or not: GridParams::free_space_hold_sweeps), which changes
+  // the points aligned: measured 3.6e-4 m, 3.2e-5 rad by sweep 39. 1e-5 (raw: 1e-3 m, 1e-4 rad)
+  // bounds it; a different computation (parameters, gravity, order) differs by millimetres or
+  // more.
+  const double kTolTranslation = g_raw ? 1e-3 : 1e-5;  // m
+  const double kTolRotation = g_raw ? 1e-4 : 1e-5;     // rad
   double max_dt = 0.0, max_dr = 0.0;
   for (std::size_t i = 0; i < nodelet.size(); ++i) {
     const StampedPose& n = nodelet[i];

@@ -145,23 +145,18 @@ class VoxelGrid {
   }
   /// Whether some voxel is held out of the map now (GridParams::free_space_hold_sweeps).
   bool anyHeld() const { return inserts_ < held_until_max_; }
-  /// Whether a point at `q_local` (local coordinates) is where something moved in: its voxel is
-  /// held out of the map now (free space a few sweeps ago, occupied since: a vehicle passing), or
-  /// its column (kColumnVoxels² voxel columns, every z) holds such a voxel (what moved in stands
-  /// on the ground, whose voxels are in the map).
+  /// Whether a point at `q_local` (local coordinates) is where something moved in: in the column
+  /// (kColumnVoxels² voxel columns, every z) of a voxel held out of the map now (free space a few
+  /// sweeps ago, occupied since: a vehicle passing; the ground it stands on is in the column).
   bool movedInAtLocal(const Eigen::Vector3f& q_local) const {
-    const float fx = q_local.x() * inv_s_, fy = q_local.y() * inv_s_, fz = q_local.z() * inv_s_;
-    if (!(fx >= lo_[0] && fy >= lo_[1] && fx < hi_[0] && fy < hi_[1])) return false;  // also NaN
-    const int ix = static_cast<int>(fx), iy = static_cast<int>(fy);  // ≥ 0: lo_ ≥ 0
-    if (fz >= lo_[2] && fz < hi_[2]) {
-      const std::int32_t v =
-          slot_to_voxel_[static_cast<std::size_t>(slotOfRelative(ix, iy, static_cast<int>(fz)))];
-      if (v >= 0 && inserts_ < hold_until_[static_cast<std::size_t>(v)]) return true;
-    }
     if (held_columns_.empty()) return false;
-    const int kx = ix + ox_, ky = iy + oy_;
-    const HeldColumn& c = held_columns_[columnOf(kx, ky)];
-    return inserts_ < c.until && c.kx == floorDiv(kx) && c.ky == floorDiv(ky);
+    const float fx = q_local.x() * inv_s_, fy = q_local.y() * inv_s_;
+    if (!(fx >= lo_[0] && fy >= lo_[1] && fx < hi_[0] && fy < hi_[1])) return false;  // also NaN
+    // (Local indices are ≥ 0: the cast floors.)
+    const int cx = columnKey(static_cast<int>(fx) + ox_),
+              cy = columnKey(static_cast<int>(fy) + oy_);
+    const HeldColumn& c = held_columns_[columnSlot(cx, cy)];
+    return inserts_ < c.until && c.cx == cx && c.cy == cy;
   }
   /// surfelAtLocal() in its two steps: the slot of a point's voxel (−1 outside the box; a slot
   /// names a voxel until the grid changes), then the surfel there. A caller that looks the same
@@ -371,24 +366,23 @@ class VoxelGrid {
   std::uint32_t held_until_max_ = 0;
   std::vector<std::int32_t> checking_;
   std::vector<Seen> seen_;
-  // The columns of held voxels: kColumnVoxels² voxel columns each, in a table over the box
-  // indexed by column key modulo its size (each entry keeps its key: a stale one never matches).
+  // The columns of held voxels (kColumnVoxels² voxel columns each), in a table indexed by column
+  // key modulo its power-of-two sides, which exceed the box's (each entry keeps its key: one
+  // left by a column since outside the box never matches). A held voxel's column is held at
+  // least as long as the voxel.
   static constexpr int kColumnVoxels = 2;
   struct HeldColumn {
-    int kx = std::numeric_limits<int>::min(), ky = std::numeric_limits<int>::min();
+    int cx = std::numeric_limits<int>::min(), cy = std::numeric_limits<int>::min();
     std::uint32_t until = 0;
   };
   std::vector<HeldColumn> held_columns_;
-  int columns_x_ = 1, columns_y_ = 1;
-  static int floorDiv(int k) {
+  int column_mask_x_ = 0, column_mask_y_ = 0, column_shift_ = 0;
+  static int columnKey(int k) {
     return k >= 0 ? k / kColumnVoxels : -((-k - 1) / kColumnVoxels) - 1;
   }
-  std::size_t columnOf(int kx, int ky) const {
-    int cx = floorDiv(kx) % columns_x_, cy = floorDiv(ky) % columns_y_;
-    if (cx < 0) cx += columns_x_;
-    if (cy < 0) cy += columns_y_;
-    return static_cast<std::size_t>(cx) * static_cast<std::size_t>(columns_y_) +
-           static_cast<std::size_t>(cy);
+  std::size_t columnSlot(int cx, int cy) const {
+    return (static_cast<std::size_t>(cx & column_mask_x_) << column_shift_) |
+           static_cast<std::size_t>(cy & column_mask_y_);
   }
   // The voxels of checking_ against the views of the kSeenSweeps inserts before their first: one
   // seen through is held; one held goes back to tentative. Then this insert's view is kept.
