@@ -75,6 +75,7 @@ SessionResult Session::process(const SweepInput& in) {
   ++counters_.processed;
   out.deskewed = r.deskewed;
   if (r.deskewed) ++counters_.deskewed;
+  if (r.moved_in > 0) ++counters_.with_moved_in;
   out.message = r.message;
   if (r.status != SweepResult::Status::kSkipped) last_odom_ = in.odom_pose;
   if (r.restarted) {

@@ -777,6 +777,7 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
   };
   PointVector static_points, static_again;
   const PointVector& points = staticOf(*use, &static_points);
+  out.moved_in = use->size() - points.size();
 
   // ---- gravity, as untrusted as the rest ----
   std::optional<Eigen::Vector3d> gravity;

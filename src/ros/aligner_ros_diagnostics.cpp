@@ -87,6 +87,7 @@ void AlignerRos::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
   stat.add("odometry hints refused", c.hints_refused);
   stat.add("sweeps with degenerate directions", c.weak_sweeps);
   stat.add("degenerate directions", s.weak_directions);
+  stat.add("sweeps with points not aligned (something moved in)", c.with_moved_in);
   stat.add("wide searches", c.wide_searches);
   stat.add("maneuvers", c.maneuvers);
   stat.add("start hypotheses switched", c.hypothesis_switches);
