@@ -702,9 +702,14 @@ TEST(VoxelGrid, WhatMovesIntoFreeSpaceIsHeldOutOfTheMap) {
     EXPECT_TRUE(grid.anyHeld());
     EXPECT_TRUE(grid.movedInAtLocal(local(at_mover)));
     EXPECT_FALSE(grid.movedInAtLocal(local(at_aside)));
-    // Its column too (the ground it stands on), not the next one.
+    // Its column too (the ground it stands on), not the next one but where that is outside the
+    // map and was seen through (no voxel there: in front of the wall); behind the wall, or on it,
+    // nothing moved in.
     EXPECT_TRUE(grid.movedInAtLocal(local(at_mover - Eigen::Vector3d(0.0, 0.0, 1.0))));
-    EXPECT_FALSE(grid.movedInAtLocal(local(at_mover + Eigen::Vector3d(0.0, 1.5, 0.0))));
+    EXPECT_TRUE(grid.movedInAtLocal(local(Eigen::Vector3d(7.3, -1.2, 0.7))));
+    EXPECT_FALSE(grid.movedInAtLocal(local(Eigen::Vector3d(13.3, -1.2, 0.7))));
+    EXPECT_FALSE(grid.movedInAtLocal(local(Eigen::Vector3d(10.1, -1.2, 0.7))));
+    EXPECT_FALSE(grid.movedInAtLocal(local(Eigen::Vector3d(-7.3, -1.2, 0.7))));
     // Still there after the hold (inserted meanwhile: it stays tentative, not dropped): it joins.
     for (int k = 0; k < hold - 2; ++k) {
       grid.insert(scene, I);

@@ -46,6 +46,8 @@ bool RangeImage::seenThrough(const Eigen::Vector3d& p, double margin) const {
   if (b < 0 || !std::isfinite(r2_[static_cast<std::size_t>(b)])) return false;
   const double beyond = p.norm() + margin;
   const float limit = static_cast<float>(beyond * beyond);
+  // p's own bin first: where the sweep hit a surface, its returns are there (the common case).
+  if (!(r2_[static_cast<std::size_t>(b)] > limit)) return false;
   for (int j = std::max(0, v - 1); j <= std::min(kSide - 1, v + 1); ++j) {
     for (int i = std::max(0, u - 1); i <= std::min(kSide - 1, u + 1); ++i) {
       // +inf (no return) passes: only a return nearer than the limit is evidence of a surface.

@@ -519,6 +519,18 @@ void VoxelGrid::checkFreeSpace(const PointVector& points,
   now.insert = inserts_;
 }
 
+bool VoxelGrid::seenThroughOutsideTheMap(const Eigen::Vector3f& q_local) const {
+  const std::int32_t slot = slotOfLocal(q_local);
+  if (slot < 0) return false;
+  const std::int32_t v = slot_to_voxel_[static_cast<std::size_t>(slot)];
+  if (v >= 0 && voxels_[static_cast<std::size_t>(v)].confirmed) return false;
+  const Eigen::Vector3d p = q_local.cast<double>() + origin_;
+  for (const Seen& seen : seen_) {
+    if (seen.insert != 0 && seen.image.seenThrough(seen.cloud_from_grid * p, 2.0 * s_)) return true;
+  }
+  return false;
+}
+
 template std::size_t VoxelGrid::insertImpl<false>(const PointVector&, const Eigen::Isometry3d&);
 #if defined(__SSE2__)
 template std::size_t VoxelGrid::insertImpl<true>(const PointVector&, const Eigen::Isometry3d&);

@@ -147,7 +147,9 @@ class VoxelGrid {
   bool anyHeld() const { return inserts_ < held_until_max_; }
   /// Whether a point at `q_local` (local coordinates) is where something moved in: in the column
   /// (kColumnVoxels² voxel columns, every z) of a voxel held out of the map now (free space a few
-  /// sweeps ago, occupied since: a vehicle passing; the ground it stands on is in the column).
+  /// sweeps ago, occupied since: a vehicle passing; the ground it stands on is in the column), or
+  /// outside the map (no voxel, or a tentative one) where one of the last kSeenSweeps + 1 inserts
+  /// saw through (a vehicle's first sweep in new space).
   bool movedInAtLocal(const Eigen::Vector3f& q_local) const {
     if (held_columns_.empty()) return false;
     const float fx = q_local.x() * inv_s_, fy = q_local.y() * inv_s_;
@@ -156,7 +158,8 @@ class VoxelGrid {
     const int cx = columnKey(static_cast<int>(fx) + ox_),
               cy = columnKey(static_cast<int>(fy) + oy_);
     const HeldColumn& c = held_columns_[columnSlot(cx, cy)];
-    return inserts_ < c.until && c.cx == cx && c.cy == cy;
+    if (inserts_ < c.until && c.cx == cx && c.cy == cy) return true;
+    return seenThroughOutsideTheMap(q_local);
   }
   /// surfelAtLocal() in its two steps: the slot of a point's voxel (−1 outside the box; a slot
   /// names a voxel until the grid changes), then the surfel there. A caller that looks the same
@@ -387,6 +390,8 @@ class VoxelGrid {
   // The voxels of checking_ against the views of the kSeenSweeps inserts before their first: one
   // seen through is held; one held goes back to tentative. Then this insert's view is kept.
   void checkFreeSpace(const PointVector& points, const Eigen::Isometry3d& grid_from_cloud);
+  // movedInAtLocal()'s second case.
+  bool seenThroughOutsideTheMap(const Eigen::Vector3f& q_local) const;
   std::uint32_t inserts_ = 0;  // inserts so far
   std::size_t num_confirmed_ = 0;
   std::size_t num_surfels_ = 0;
