@@ -760,10 +760,11 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
     if (out.deskewed) use = &deskewed_;
   }
   // The points aligned (GridParams::free_space_hold_sweeps): while something that moved into free
-  // space is held out of the map, the points that fall, at the prediction, in its voxels or in
-  // their columns (the ground it stands on) are not aligned. They would cost l² at most (eq. 2):
-  // a crowd of them, pulled towards whatever surfels are within reach, drags the alignment. Every
-  // point is inserted.
+  // space is held out of the map, the points where something moved in at the prediction
+  // (VoxelGrid::movedInAtLocal: in a held voxel's column, or outside the map where the last sweeps
+  // saw through) are not aligned. In a voxel without surfel a point costs l² at most (eq. 2), but
+  // near a voxel boundary it crosses into its neighbours as the pose moves: a crowd of them drags
+  // the alignment. Every point is inserted.
   auto staticOf = [&](const PointVector& pts, PointVector* kept) -> const PointVector& {
     if (!grid_.anyHeld()) return pts;
     const Eigen::Matrix3f Rp = out.prediction.linear().cast<float>();

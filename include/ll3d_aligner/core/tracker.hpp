@@ -127,8 +127,8 @@ struct SweepResult {
   Matrix6d twist_covariance = Matrix6d::Zero();  ///< (δω, δv)
   AlignResult alignment;                         ///< valid for kAligned and kRejected
   std::size_t inserted = 0;                      ///< points inserted into the grid
-  /// Points not aligned (but inserted): in the columns of voxels something moved into
-  /// (GridParams::free_space_hold_sweeps), at the prediction.
+  /// Points not aligned (but inserted): where something moved in at the prediction
+  /// (GridParams::free_space_hold_sweeps, VoxelGrid::movedInAtLocal).
   std::size_t moved_in = 0;
   bool reset = false;  ///< the grid was rebuilt before this sweep (pose kept)
   /// Why a kSkipped sweep was skipped.
