@@ -33,17 +33,19 @@ catkin_package(
   DEPENDS EIGEN3)
 
 # ---- ROS-free core: Eigen only (no catkin include directories on purpose) ----
-add_library(ll3d_aligner_core STATIC
-  src/core/closed_form.cpp
-  src/core/voxel_grid.cpp
-  src/core/range_image.cpp
-  src/core/aligner.cpp
-  src/core/motion_model.cpp
-  src/core/tracker.cpp
-  src/core/session.cpp
-  src/core/deskew.cpp
-  src/core/params.cpp
-  src/core/map_io.cpp)
+# The core's sources, once (fuzz/CMakeLists.txt compiles them again, instrumented).
+set(LL3D_CORE_SOURCES
+  ${PROJECT_SOURCE_DIR}/src/core/closed_form.cpp
+  ${PROJECT_SOURCE_DIR}/src/core/voxel_grid.cpp
+  ${PROJECT_SOURCE_DIR}/src/core/range_image.cpp
+  ${PROJECT_SOURCE_DIR}/src/core/aligner.cpp
+  ${PROJECT_SOURCE_DIR}/src/core/motion_model.cpp
+  ${PROJECT_SOURCE_DIR}/src/core/tracker.cpp
+  ${PROJECT_SOURCE_DIR}/src/core/session.cpp
+  ${PROJECT_SOURCE_DIR}/src/core/deskew.cpp
+  ${PROJECT_SOURCE_DIR}/src/core/params.cpp
+  ${PROJECT_SOURCE_DIR}/src/core/map_io.cpp)
+add_library(ll3d_aligner_core STATIC ${LL3D_CORE_SOURCES})
 target_include_directories(ll3d_aligner_core PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
 # Eigen as a system header: GCC 12's -Wmaybe-uninitialized false positive in Eigen's

@@ -19,16 +19,7 @@ endif()
 # nothing of Eigen was inlined any more under the sanitizers.
 set(LL3D_FUZZ_SAN -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer)
 set(LL3D_FUZZ_OPT -O2 -g)
-add_library(ll3d_fuzz_code STATIC
-  ${PROJECT_SOURCE_DIR}/src/core/closed_form.cpp
-  ${PROJECT_SOURCE_DIR}/src/core/voxel_grid.cpp
-  ${PROJECT_SOURCE_DIR}/src/core/aligner.cpp
-  ${PROJECT_SOURCE_DIR}/src/core/motion_model.cpp
-  ${PROJECT_SOURCE_DIR}/src/core/tracker.cpp
-  ${PROJECT_SOURCE_DIR}/src/core/session.cpp
-  ${PROJECT_SOURCE_DIR}/src/core/deskew.cpp
-  ${PROJECT_SOURCE_DIR}/src/core/params.cpp
-  ${PROJECT_SOURCE_DIR}/src/core/map_io.cpp
+add_library(ll3d_fuzz_code STATIC ${LL3D_CORE_SOURCES}
   ${PROJECT_SOURCE_DIR}/src/ros/conversions.cpp)
 target_include_directories(ll3d_fuzz_code PUBLIC ${PROJECT_SOURCE_DIR}/include)
 target_include_directories(ll3d_fuzz_code SYSTEM PUBLIC ${catkin_INCLUDE_DIRS} ${EIGEN3_INCLUDE_DIRS})

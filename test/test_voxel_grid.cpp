@@ -654,6 +654,11 @@ TEST(RangeImage, SeesThroughFreeSpaceOnlyInFrontOfWhatItHit) {
   EXPECT_FALSE(image.seenThrough(Eigen::Vector3d(5.0, 3.0, 0.2), 1.0));  // past its edge: no return
   EXPECT_FALSE(image.seenThrough(Eigen::Vector3d(0.0, 0.0, 0.0), 1.0));
   EXPECT_FALSE(image.seenThrough(Eigen::Vector3d(std::nan(""), 0.0, 0.0), 1.0));
+  // A point a denormal away from the origin (the fuzzer's: h/m overflowed, 0·inf was NaN).
+  EXPECT_FALSE(image.seenThrough(Eigen::Vector3d(1e-42, 0.0, 0.0), 1.0));
+  RangeImage tiny;
+  tiny.build({Eigen::Vector3f(1e-42f, 0.f, 0.f), Eigen::Vector3f(0.f, 1e-40f, 0.f)});
+  EXPECT_FALSE(tiny.seenThrough(Eigen::Vector3d(0.0, 1e-40, 0.0), 1.0));
 }
 
 // GridParams::free_space_hold_sweeps: a surface that appears where the sweeps before saw through

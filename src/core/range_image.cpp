@@ -19,7 +19,8 @@ int RangeImage::binOf(float x, float y, float z, int* face, int* u, int* v) {
   const float a = is_x ? y : x, b = is_x || is_y ? z : y;
   const float sign = is_x ? x : is_y ? y : z;
   *face = (is_x ? 0 : is_y ? 2 : 4) + (sign >= 0.f ? 0 : 1);
-  if (!(m > 0.f)) return -1;
+  // (Nearer than a micrometre is no direction: h/m would overflow to inf, and 0·inf is NaN.)
+  if (!(m > 1e-6f)) return -1;
   // a/m, b/m ∈ [−1, 1]: the bin index in [0, kSide) (1 maps to the last bin; the rounding of
   // h/m may put a value a hair outside, hence the clamps).
   const float h = 0.5f * static_cast<float>(kSide), hm = h / m;
