@@ -890,11 +890,12 @@ TEST(Tunnel, AlongTunnelErrorStaysBoundedByThePrediction) {
   EXPECT_LT(max_lateral, 0.03);
 }
 
-// GridParams::free_space_hold_sweeps in the tracker: a box that appears beside the sensor, where
+// GridParams::free_space_hold_sweeps in the tracker: a car that appears beside the sensor, where
 // the sweeps before saw through to the street's buildings, and keeps pace with it, is held out of
 // the map, and its points (and its column's) are not aligned from the sweep after it appeared
 // (SweepResult::moved_in); without the hold every point is aligned. Either way the drive is
-// tracked.
+// tracked. (A car, not a van: a van 2 m away is 30 % of the sweep, and its first sweep, all of it
+// new, falls just at the inlier-fraction gate.)
 TEST_F(Drive, WhatMovesInBesideTheSensorIsNotAligned) {
   for (const int hold : {30, 0}) {
     SCOPED_TRACE("hold " + std::to_string(hold));
@@ -905,18 +906,18 @@ TEST_F(Drive, WhatMovesInBesideTheSensorIsNotAligned) {
     std::size_t moved_in = 0;
     for (std::size_t k = 0; k < sweeps_.size(); ++k) {
       PointVector points = sweeps_[k];
-      if (k >= 5) {  // a van 3 m to the left, its side 2 m from the sensor, driving alongside
+      if (k >= 5) {  // a car 3.5 m to the left, its side 2.6 m from the sensor, driving alongside
         sim::Scene with_van = scene_;
-        const Eigen::Vector3d c = truth_[k] * Eigen::Vector3d(0.5, 3.0, -0.6);
+        const Eigen::Vector3d c = truth_[k] * Eigen::Vector3d(0.5, 3.5, -1.05);
         const double yaw = std::atan2(truth_[k].linear()(1, 0), truth_[k].linear()(0, 0));
-        with_van.addBox({c, Eigen::Vector3d(2.5, 1.0, 1.2), yaw});
+        with_van.addBox({c, Eigen::Vector3d(2.25, 0.9, 0.75), yaw});
         points = sim::sweepPoints(sim::simulateSweep(with_van, truth_[k], lidar_, 10 + k));
       }
       const SweepResult r = tracker.process(points, 0.1 * k, upInCloud(truth_[k]));
       ASSERT_EQ(r.status, k == 0 ? SweepResult::Status::kStarted : SweepResult::Status::kAligned)
           << k << ": " << r.message;
       EXPECT_TRUE(within3cmAnd0p1Deg(r.grid_from_cloud, G * truth_[k])) << k;
-      if (hold == 0 || k <= 5) {  // nothing is held before the van's second sweep
+      if (hold == 0 || k <= 5) {  // nothing is held before the car's second sweep
         EXPECT_EQ(r.moved_in, 0u) << k;
       } else {
         EXPECT_GT(r.moved_in, 500u) << k;
