@@ -463,7 +463,7 @@ void VoxelGrid::checkFreeSpace(const PointVector& points,
                                const Eigen::Isometry3d& grid_from_cloud) {
   // Each voxel's mean (its first insert's points: on the surface they hit) against the views of
   // the sweeps before its first; "beyond" is more than two voxels further along the ray.
-  const double margin = 2.0 * s_;
+  const double margin = seenThroughMargin();
   const std::uint32_t hold = static_cast<std::uint32_t>(params_.free_space_hold_sweeps);
   for (const std::int32_t v : checking_) {
     Voxel& vox = voxels_[static_cast<std::size_t>(v)];
@@ -519,14 +519,13 @@ void VoxelGrid::checkFreeSpace(const PointVector& points,
   now.insert = inserts_;
 }
 
-bool VoxelGrid::seenThroughOutsideTheMap(const Eigen::Vector3f& q_local) const {
-  const std::int32_t slot = slotOfLocal(q_local);
-  if (slot < 0) return false;
+bool VoxelGrid::seenThroughOutsideTheMap(const Eigen::Vector3f& q_local, std::int32_t slot) const {
   const std::int32_t v = slot_to_voxel_[static_cast<std::size_t>(slot)];
   if (v >= 0 && voxels_[static_cast<std::size_t>(v)].confirmed) return false;
   const Eigen::Vector3d p = q_local.cast<double>() + origin_;
   for (const Seen& seen : seen_) {
-    if (seen.insert != 0 && seen.image.seenThrough(seen.cloud_from_grid * p, 2.0 * s_)) return true;
+    if (seen.insert != 0 && seen.image.seenThrough(seen.cloud_from_grid * p, seenThroughMargin()))
+      return true;
   }
   return false;
 }

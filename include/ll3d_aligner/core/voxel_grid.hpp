@@ -159,7 +159,10 @@ class VoxelGrid {
               cy = columnKey(static_cast<int>(fy) + oy_);
     const HeldColumn& c = held_columns_[columnSlot(cx, cy)];
     if (inserts_ < c.until && c.cx == cx && c.cy == cy) return true;
-    return seenThroughOutsideTheMap(q_local);
+    const float fz = q_local.z() * inv_s_;
+    if (!(fz >= lo_[2] && fz < hi_[2])) return false;
+    return seenThroughOutsideTheMap(
+        q_local, slotOfRelative(static_cast<int>(fx), static_cast<int>(fy), static_cast<int>(fz)));
   }
   /// surfelAtLocal() in its two steps: the slot of a point's voxel (−1 outside the box; a slot
   /// names a voxel until the grid changes), then the surfel there. A caller that looks the same
@@ -391,7 +394,10 @@ class VoxelGrid {
   // seen through is held; one held goes back to tentative. Then this insert's view is kept.
   void checkFreeSpace(const PointVector& points, const Eigen::Isometry3d& grid_from_cloud);
   // movedInAtLocal()'s second case.
-  bool seenThroughOutsideTheMap(const Eigen::Vector3f& q_local) const;
+  // (`slot`: q_local's, in the box.)
+  bool seenThroughOutsideTheMap(const Eigen::Vector3f& q_local, std::int32_t slot) const;
+  // What "seen through" means: every return around the direction more than this beyond.
+  double seenThroughMargin() const { return 2.0 * s_; }
   std::uint32_t inserts_ = 0;  // inserts so far
   std::size_t num_confirmed_ = 0;
   std::size_t num_surfels_ = 0;
