@@ -577,10 +577,24 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   // rejected leaves the map as it was. A window that ends on a rejected sweep waits for the next
   // aligned one (its sweeps counted too).
   if (--hypothesis_sweeps_left_ > 0 || out.status != SweepResult::Status::kAligned) return out;
+  // Hypotheses apart along a direction this sweep's geometry constrains weakly (a street's
+  // length: the information along their difference below kDegenerateRatio of the largest) fit
+  // their maps alike whatever the speed (each map is consistent with its own): the fit cannot
+  // choose, and the published one stays.
+  const Matrix6d& H = out.alignment.information;
+  const double max_info = Eigen::SelfAdjointEigenSolver<Matrix6d>(H).eigenvalues().maxCoeff();
+  auto tellsApart = [&](const Tracker& alt) {
+    Vector6d d = Vector6d::Zero();
+    d.tail<3>() = alt.model_.pose().translation() - model_.pose().translation();
+    const double n = d.norm();
+    if (!(n > 0.0)) return true;
+    d /= n;
+    return d.dot(H * d) >= kDegenerateRatio * max_info;
+  };
   std::size_t best = alternates_.size();
   double best_cost = own_cost_;
   for (std::size_t i = 0; i < alternates_.size(); ++i) {
-    if (alternate_costs_[i] < best_cost * (1.0 - kHypothesisMargin)) {
+    if (alternate_costs_[i] < best_cost * (1.0 - kHypothesisMargin) && tellsApart(alternates_[i])) {
       best = i;
       best_cost = alternate_costs_[i];
     }
