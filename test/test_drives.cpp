@@ -49,14 +49,16 @@ std::string drive(const std::string& name, int seed) {
   return stem;
 }
 
-void expectAccuracy(const std::string& name, bool hint, const Bounds& b, int seed = 1) {
+void expectAccuracy(const std::string& name, bool hint, const Bounds& b, int seed = 1,
+                    const std::string& extra = "") {
   const std::string base = drive(name, seed), tag = base + (hint ? "_hint" : "_cv");
   std::string out;
-  ASSERT_EQ(runTool(std::string(LL3D_ALIGN_BAG) + " " + base + ".bag --out " + tag +
-                        ".tum --params " + LL3D_CONFIG + " --quiet --trace " + tag + ".csv" +
-                        (hint ? " --odom-frame local_utm" : ""),
-                    &out),
-            0)
+  ASSERT_EQ(
+      runTool(std::string(LL3D_ALIGN_BAG) + " " + base + ".bag --out " + tag + ".tum --params " +
+                  LL3D_CONFIG + " --quiet --trace " + tag + ".csv" +
+                  (hint ? " --odom-frame local_utm" : "") + (extra.empty() ? "" : " " + extra),
+              &out),
+      0)
       << out;
   ASSERT_EQ(
       runTool("/usr/bin/python3 " + std::string(LL3D_REPORT) + " --est " + tag + ".tum --gt " +
@@ -118,4 +120,17 @@ TEST(Drives, HardShortWithHint) {
 // Measured: 0.059 %, 0.046°/100 m, ATE 0.037 m, |z| 0.087 m, 0.061° / 0.077°; NEES 4.7.
 TEST(Drives, GnssSeed2TurnEndingInTheOpen) {
   expectAccuracy("gnss", false, {0.09, 0.07, 0.055, 0.13, 0.091, 0.115, 1.5, 12.0}, 2);
+}
+
+// The hard drive of seed 4 (traffic, vegetation, beam calibration error, an open field) starts at
+// 10 m/s in a street whose length its geometry hardly constrains. With the alignment subset of
+// seed 2 the search took 12.6 m/s, and a start hypothesis at 21.4 m/s ended the window 8 % below
+// it: along the street each hypothesis's map is consistent with its own speed. It was kept, and
+// every step was ~1.05 m too long for the rest of the drive (74 %). Where the information along
+// the hypotheses' difference is below kDegenerateRatio of the largest, a switch needs a larger
+// margin (here 22 %; traffic@2's right switch at 38 % with the same weak information stays).
+// Measured: 0.388 %, 0.327°/100 m, ATE 0.351 m, |z| 0.514 m, 0.301° / 0.184°; NEES 2.7.
+TEST(Drives, HardSeed4StartAlongAWeaklyConstrainedStreet) {
+  expectAccuracy("hard", false, {0.58, 0.49, 0.53, 0.77, 0.45, 0.28, 1.5, 12.0}, 4,
+                 "--set subsample_seed=2");
 }

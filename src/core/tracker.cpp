@@ -29,6 +29,8 @@ constexpr double kStructureTie = 0.01;
 // A start hypothesis replaces the one followed only if its summed fit is lower by this fraction
 // (docs/design.md 6.5b: on the drives the right one was 10-50 % lower, a wrong one at most 0.3 %).
 constexpr double kHypothesisMargin = 0.05;
+// ... and at most this much lower where the geometry hardly tells them apart (Tracker::process).
+constexpr double kWeakHypothesisMargin = 0.3;
 // A start hypothesis whose summed fit is above the best one's by this fraction is not followed to
 // the window's end (docs/design.md 6.5b: on KITTI and the drives a wrong speed fit 1.4-217 %
 // worse than the right one on its first window sweep, most by more than this; the right one was
@@ -577,24 +579,27 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   // rejected leaves the map as it was. A window that ends on a rejected sweep waits for the next
   // aligned one (its sweeps counted too).
   if (--hypothesis_sweeps_left_ > 0 || out.status != SweepResult::Status::kAligned) return out;
-  // Hypotheses apart along a direction this sweep's geometry constrains weakly (a street's
-  // length: the information along their difference below kDegenerateRatio of the largest) fit
-  // their maps alike whatever the speed (each map is consistent with its own): the fit cannot
-  // choose, and the published one stays.
+  // Along a direction the geometry constrains weakly (a street's length) a map placed at a wrong
+  // speed is nearly as consistent as the right one's: a fit lower there says less. The margin a
+  // hypothesis needs grows as the information along its difference from the published one
+  // (this sweep's alignment, H) falls below kDegenerateRatio of the largest, up to
+  // kWeakHypothesisMargin.
   const Matrix6d& H = out.alignment.information;
   const double max_info = Eigen::SelfAdjointEigenSolver<Matrix6d>(H).eigenvalues().maxCoeff();
-  auto tellsApart = [&](const Tracker& alt) {
+  auto margin = [&](const Tracker& alt) {
     Vector6d d = Vector6d::Zero();
     d.tail<3>() = alt.model_.pose().translation() - model_.pose().translation();
     const double n = d.norm();
-    if (!(n > 0.0)) return true;
+    if (!(n > 0.0) || !(max_info > 0.0)) return kHypothesisMargin;
     d /= n;
-    return d.dot(H * d) >= kDegenerateRatio * max_info;
+    const double ratio = std::max(d.dot(H * d), 0.0) / max_info;
+    return std::min(kWeakHypothesisMargin,
+                    kHypothesisMargin * std::max(1.0, kDegenerateRatio / std::max(ratio, 1e-12)));
   };
   std::size_t best = alternates_.size();
   double best_cost = own_cost_;
   for (std::size_t i = 0; i < alternates_.size(); ++i) {
-    if (alternate_costs_[i] < best_cost * (1.0 - kHypothesisMargin) && tellsApart(alternates_[i])) {
+    if (alternate_costs_[i] < best_cost * (1.0 - margin(alternates_[i]))) {
       best = i;
       best_cost = alternate_costs_[i];
     }
