@@ -60,6 +60,16 @@ Matrix6d blockRotation(const Eigen::Matrix3d& R) {
   return B;
 }
 
+// The information H (Matrix6d: in ξ = (Lω, τ)) along `direction` (any length) over its largest
+// eigenvalue: about the fraction of the best-constrained direction's; below kDegenerateRatio the
+// geometry constrains it weakly. 1 when H or the direction is zero (no evidence either way).
+double informationRatio(const Matrix6d& H, const Vector6d& direction) {
+  const double n2 = direction.squaredNorm();
+  const double max_info = Eigen::SelfAdjointEigenSolver<Matrix6d>(H).eigenvalues().maxCoeff();
+  if (!(n2 > 0.0) || !(max_info > 0.0)) return 1.0;
+  return std::max(direction.dot(H * direction) / n2, 0.0) / max_info;
+}
+
 // A noise as seen (Tracker::learnPredictionNoise, the hint's in processOne): per component, a
 // running mean of the squared residual over kHintNoiseWindow sweeps, where the measurement's
 // variance `meas` is below a quarter of the `reference` variance (the posterior is then the
@@ -584,15 +594,10 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   // hypothesis needs grows as the information along its difference from the published one
   // (this sweep's alignment, H) falls below kDegenerateRatio of the largest, up to
   // kWeakHypothesisMargin.
-  const Matrix6d& H = out.alignment.information;
-  const double max_info = Eigen::SelfAdjointEigenSolver<Matrix6d>(H).eigenvalues().maxCoeff();
   auto margin = [&](const Tracker& alt) {
     Vector6d d = Vector6d::Zero();
     d.tail<3>() = alt.model_.pose().translation() - model_.pose().translation();
-    const double n = d.norm();
-    if (!(n > 0.0) || !(max_info > 0.0)) return kHypothesisMargin;
-    d /= n;
-    const double ratio = std::max(d.dot(H * d), 0.0) / max_info;
+    const double ratio = informationRatio(out.alignment.information, d);
     return std::min(kWeakHypothesisMargin,
                     kHypothesisMargin * std::max(1.0, kDegenerateRatio / std::max(ratio, 1e-12)));
   };
@@ -867,10 +872,7 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
                   : Eigen::Vector3d::UnitZ();
       Vector6d axis = Vector6d::Zero();
       axis.head<3>() = u;
-      const double yaw_info = axis.dot(best.a.information * axis);
-      const double max_info =
-          Eigen::SelfAdjointEigenSolver<Matrix6d>(best.a.information).eigenvalues().maxCoeff();
-      if (yaw_info < kWeakTurnRatio * max_info) {
+      if (informationRatio(best.a.information, axis) < kWeakTurnRatio) {
         MotionModel ended = before;
         Matrix6d c = Matrix6d::Zero();
         c.diagonal() << 1e-12, 1e-12, 1e-12, kInf, kInf, kInf;
