@@ -60,7 +60,7 @@ max_stamp_gap: 1.0               # a longer forward stamp gap is believed once t
 restart_sweeps: 3                # this many sweeps in a row stamped before the last one restart the grid [count] ([1, 1000])
 redeskew: true                   # a raw sweep deskewed with the predicted motion is deskewed again with the aligned one and aligned once more (true|false)
 measured_pose: true              # on an ordinary sweep the pose and angular velocity come from the update with the alignment's measured covariance, the velocity from the filter's wide one (true|false)
-start_hypotheses: 3              # when the motion is unknown, this many of the search's distinct poses are followed, each with its own map, and the best fitting kept; 1 = the search's [count] ([1, 8])
+start_hypotheses: 5              # when the motion is unknown, this many of the search's distinct poses are followed, each with its own map, and the best fitting kept; 1 = the search's [count] ([1, 8])
 start_hypothesis_sweeps: 3       # sweeps over which the start hypotheses are compared [count] ([1, 20])
 
 # ---- the node and the tools (NodeSettings) ----

@@ -11,12 +11,16 @@
 // slower): accuracy is the optimized build's business, memory errors the other's.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
 #include <iterator>
 #include <limits>
+#include <sstream>
 #include <string>
+#include <vector>
 
 #include "tool_runner.hpp"
 
@@ -124,13 +128,87 @@ TEST(Drives, GnssSeed2TurnEndingInTheOpen) {
 
 // The hard drive of seed 4 (traffic, vegetation, beam calibration error, an open field) starts at
 // 10 m/s in a street whose length its geometry hardly constrains. With the alignment subset of
-// seed 2 the search took 12.6 m/s, and a start hypothesis at 21.4 m/s ended the window 8 % below
-// it: along the street each hypothesis's map is consistent with its own speed. It was kept, and
-// every step was ~1.05 m too long for the rest of the drive (74 %). Where the information along
-// the hypotheses' difference is below kDegenerateRatio of the largest, a switch needs a larger
-// margin (here 22 %; traffic@2's right switch at 38 % with the same weak information stays).
-// Measured: 0.388 %, 0.327°/100 m, ATE 0.351 m, |z| 0.514 m, 0.301° / 0.184°; NEES 2.7.
+// seed 2 (at ef67c85) the search took 12.6 m/s, and a start hypothesis at 21.4 m/s ended the
+// window 8 % below it: along the street each hypothesis's map is consistent with its own speed.
+// It was kept, and every step was ~1.05 m too long for the rest of the drive (74 %). The fit now
+// charges a hypothesis for its points where its own earlier sweeps saw through (docs/design.md
+// 6.5b): the 21.4 m/s map moves the static world through space it saw empty (window sums 2.35
+// against 1.91 with the search of 61fec9f). With this search (votes within 0.15 m, 5 hypotheses)
+// that hypothesis no longer wins even on the fit alone: a regression case, not one part's guard.
+// Measured: 0.220 %, 0.244°/100 m, ATE 0.140 m, |z| 0.441 m, 0.200° / 0.186°; NEES 2.9.
 TEST(Drives, HardSeed4StartAlongAWeaklyConstrainedStreet) {
-  expectAccuracy("hard", false, {0.58, 0.49, 0.53, 0.77, 0.45, 0.28, 1.5, 12.0}, 4,
+  expectAccuracy("hard", false, {0.33, 0.37, 0.21, 0.66, 0.30, 0.28, 1.5, 12.0}, 4,
                  "--set subsample_seed=2");
+}
+
+namespace {
+
+// The positions of a TUM file ('stamp tx ty tz qx qy qz qw' a line, '#' comments).
+std::vector<std::vector<double>> positionsOf(const std::string& tum) {
+  std::vector<std::vector<double>> out;
+  std::ifstream f(tum);
+  std::string line;
+  while (std::getline(f, line)) {
+    if (line.empty() || line[0] == '#') continue;
+    std::istringstream l(line);
+    double stamp, x, y, z;
+    if (l >> stamp >> x >> y >> z) out.push_back({x, y, z});
+  }
+  return out;
+}
+
+}  // namespace
+
+// Short hard drives (`--sweeps N`: a drive of its own, not the first N sweeps of the long one)
+// start at 10 m/s in streets whose length the geometry hardly constrains, among traffic: a lead
+// vehicle keeping pace and oncoming cars make minima of their own, near 0 and 20 m/s. The start
+// hypotheses decide within their window (the steps published before it ends are the search's);
+// every step after it must be the static world's. Each drive guards one part of the choice
+// (docs/design.md 6.5b), measured with it undone (mean / max step length error after the window):
+//   20 sweeps, seed 3: the fit without the free-space term, or with 61fec9f's larger margin for
+//   hypotheses apart along a weak direction, keeps 21 m/s (0.96 / 1.14 m);
+//   28 sweeps, seed 1: votes pooled within 0.3 m keep 13 m/s, 10 m/s pooled into it (0.44 / 0.78
+//   m); 24 sweeps, seed 4: with 3 start hypotheses 10 m/s is not among them (0.57 / 0.61 m); 12
+//   sweeps, seed 2: lost at 61fec9f (0.74 / 0.98 m: its weak-direction margin, 30 %, kept 4.4 m/s
+//   against 10 m/s fitting 19 % better); with any one part undone it passes.
+// Measured: 0.005 / 0.017, 0.009 / 0.051, 0.007 / 0.064, 0.002 / 0.004 m.
+TEST(Drives, ShortHardStartsKeepTheStaticWorldsSpeed) {
+  const struct { int sweeps, seed; } drives[] = {{20, 3}, {28, 1}, {24, 4}, {12, 2}};
+  for (const auto& d : drives) {
+    const std::string stem =
+        kTmp + "/hard_" + std::to_string(d.sweeps) + "@" + std::to_string(d.seed);
+    std::string out;
+    ASSERT_EQ(runTool(std::string(LL3D_SIMULATE_DRIVE) + " --drive hard --sweeps " +
+                          std::to_string(d.sweeps) + " --seed " + std::to_string(d.seed) +
+                          " --bag " + stem + ".bag --truth " + stem + ".tum",
+                      &out),
+              0)
+        << out;
+    ASSERT_EQ(runTool(std::string(LL3D_ALIGN_BAG) + " " + stem + ".bag --out " + stem +
+                          "_est.tum --params " + LL3D_CONFIG + " --quiet",
+                      &out),
+              0)
+        << out;
+    const auto truth = positionsOf(stem + ".tum"), est = positionsOf(stem + "_est.tum");
+    ASSERT_EQ(est.size(), truth.size()) << stem;
+    ASSERT_GT(est.size(), 8u) << stem;
+    auto length = [](const std::vector<double>& a, const std::vector<double>& b) {
+      return std::hypot(b[0] - a[0], b[1] - a[1], b[2] - a[2]);
+    };
+    // Steps from the fifth on (sweeps 5 → 6 ...): the window of start_hypothesis_sweeps (3)
+    // after the second sweep has ended.
+    double sum = 0.0, worst = 0.0;
+    std::size_t n = 0;
+    for (std::size_t k = 5; k < est.size(); ++k, ++n) {
+      const double e = std::abs(length(est[k - 1], est[k]) - length(truth[k - 1], truth[k]));
+      sum += e;
+      worst = std::max(worst, e);
+    }
+    std::printf(
+        "hard, %d sweeps, seed %d: step length error after the window: mean %.3f m, "
+        "max %.3f m\n",
+        d.sweeps, d.seed, sum / static_cast<double>(n), worst);
+    EXPECT_LT(sum / static_cast<double>(n), 0.03) << stem;
+    EXPECT_LT(worst, 0.2) << stem;
+  }
 }

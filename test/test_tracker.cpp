@@ -429,7 +429,7 @@ TEST(ColdStart, WrongStartHypothesesAreDroppedAfterOneSweep) {
 TEST(ColdStart, StartHypothesesKeepTheSpeedTheNextSweepsFit) {
   // The hard-short drive of seed 2 (traffic, vegetation, beam calibration error) at 10 m/s: on
   // its second sweep the search (votes, then the structure's cost, against a one-sweep map) takes
-  // ~16.5 m/s. With start_hypotheses the search's other distinct poses are followed too; over the
+  // ~17.6 m/s. With start_hypotheses the search's other distinct poses are followed too; over the
   // next three sweeps the 10 m/s hypothesis fits its map best and is kept, re-based so that the
   // published pose continues where the followed one was.
   sim::DriveParams p;
@@ -483,9 +483,9 @@ TEST(ColdStart, StartHypothesesKeepTheSpeedTheNextSweepsFit) {
     previous = b.grid_from_cloud;
     followed.push_back(three.hypothesesFollowed());
   }
-  // The 5 m/s hypothesis fits ~27 % worse than the best (10 m/s) on its first window sweep and is
-  // dropped; the followed 16.5 m/s one (~18 % worse) is published and stays until the choice.
-  EXPECT_EQ(followed[1], 3u);
+  // All start_hypotheses (5) are followed; three fit more than 20 % worse than the best (10 m/s) on
+  // the first window sweep and are dropped; the published ~17.6 m/s one stays until the choice.
+  EXPECT_EQ(followed[1], static_cast<std::size_t>(TrackerParams().start_hypotheses));
   EXPECT_EQ(followed[2], 2u);
   EXPECT_EQ(followed[3], 2u);
   EXPECT_EQ(followed[4], 1u);

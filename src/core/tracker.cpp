@@ -29,8 +29,6 @@ constexpr double kStructureTie = 0.01;
 // A start hypothesis replaces the one followed only if its summed fit is lower by this fraction
 // (docs/design.md 6.5b: on the drives the right one was 10-50 % lower, a wrong one at most 0.3 %).
 constexpr double kHypothesisMargin = 0.05;
-// ... and at most this much lower where the geometry hardly tells them apart (Tracker::process).
-constexpr double kWeakHypothesisMargin = 0.3;
 // A start hypothesis whose summed fit is above the best one's by this fraction is not followed to
 // the window's end (docs/design.md 6.5b: on KITTI and the drives a wrong speed fit 1.4-217 %
 // worse than the right one on its first window sweep, most by more than this; the right one was
@@ -42,8 +40,10 @@ constexpr double kHypothesisDrop = 0.2;
 constexpr double kTurningRate = 0.05;
 constexpr double kWeakTurnRatio = 0.1;
 constexpr double kTurnEndedMargin = 0.05;
-/// Candidates closer than this (rotations scaled by kInformationLength) reached the same minimum.
-constexpr double kVoteDistance = 0.3;
+/// Candidates closer than this (rotations scaled by kInformationLength) reached the same minimum
+/// (docs/design.md 6.5b: at 0.3 m, 3 m/s at 10 Hz, a start's right speed and a wrong one 2.5 m/s
+/// off pooled their votes and were one hypothesis).
+constexpr double kVoteDistance = 0.15;
 // See Tracker::process: the hint's σ while the motion is unknown, in multiples of odom_*_sigma.
 constexpr double kUnknownHintScale = 10.0;
 // Sweeps over which the odometry hint's noise is averaged (learnNoise).
@@ -477,9 +477,13 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   // followed by a copy of the tracker as it was before this sweep, which takes that pose. Over
   // the next start_hypothesis_sweeps sweeps every hypothesis aligns each sweep to its own map,
   // and each accepted sweep's fit (the mean cost, eq. 5, of its voxel means against the map
-  // before it is inserted; a rejected sweep costs the most a point can) is summed. With one sweep
-  // in the map its cost cannot tell a speed from its ring-aliased neighbours; a map of two or more
-  // sweeps placed at a wrong speed is itself inconsistent, and the next sweeps show it. The
+  // before it is inserted, plus l² for each of its points where the hypothesis's own earlier
+  // sweeps saw through; a rejected sweep costs the most a fit can) is summed. With one sweep in
+  // the map its cost cannot tell a speed from its ring-aliased neighbours; a map of two or more
+  // sweeps placed at a wrong speed is itself inconsistent, and the next sweeps show it: its
+  // surfaces move through space it saw empty (a wrong speed's smeared map can fit as well as the
+  // right one's; traffic makes minima of its own, at the speed of a lead vehicle or of oncoming
+  // cars, where the static world moves instead). The
   // hypothesis that fits best is kept; if it is not the published one, its map and motion are
   // re-based so that its current pose is the published one (rebase): tf continues, the steps
   // from then on are the better hypothesis's.
@@ -551,7 +555,7 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     endHypotheses();
     return out;
   }
-  const double worst = grid_.diagonalSquared();
+  const double worst = 2.0 * grid_.diagonalSquared();  // a rejected sweep: the most a fit can be
   auto cost = [&](const SweepResult& r, double fit) {
     return r.status == SweepResult::Status::kAligned && std::isfinite(fit) ? fit : worst;
   };
@@ -589,22 +593,10 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   // rejected leaves the map as it was. A window that ends on a rejected sweep waits for the next
   // aligned one (its sweeps counted too).
   if (--hypothesis_sweeps_left_ > 0 || out.status != SweepResult::Status::kAligned) return out;
-  // Along a direction the geometry constrains weakly (a street's length) a map placed at a wrong
-  // speed is nearly as consistent as the right one's: a fit lower there says less. The margin a
-  // hypothesis needs grows as the information along its difference from the published one
-  // (this sweep's alignment, H) falls below kDegenerateRatio of the largest, up to
-  // kWeakHypothesisMargin.
-  auto margin = [&](const Tracker& alt) {
-    Vector6d d = Vector6d::Zero();
-    d.tail<3>() = alt.model_.pose().translation() - model_.pose().translation();
-    const double ratio = informationRatio(out.alignment.information, d);
-    return std::min(kWeakHypothesisMargin,
-                    kHypothesisMargin * std::max(1.0, kDegenerateRatio / std::max(ratio, 1e-12)));
-  };
   std::size_t best = alternates_.size();
   double best_cost = own_cost_;
   for (std::size_t i = 0; i < alternates_.size(); ++i) {
-    if (alternate_costs_[i] < best_cost * (1.0 - margin(alternates_[i]))) {
+    if (alternate_costs_[i] < best_cost * (1.0 - kHypothesisMargin)) {
       best = i;
       best_cost = alternate_costs_[i];
     }
@@ -912,6 +904,11 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
       for (double v = 0.0; v <= params_.max_speed + 1e-9; v += kSpeedStep) {
         Eigen::Isometry3d T = previous;
         T.translation() += previous.linear() * Eigen::Vector3d(v * dt_pred, 0.0, 0.0);
+        // (Not the prediction again: with the motion unknown it is the previous pose, v = 0, and
+        // its second alignment would be a second vote for the same minimum.)
+        if ((T.translation() - out.prediction.translation()).norm() < 1e-6 &&
+            Eigen::AngleAxisd(T.linear() * out.prediction.linear().transpose()).angle() < 1e-9)
+          continue;
         starts.push_back(T);
       }
     } else if (std::isfinite(dt)) {
@@ -1180,7 +1177,12 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
                                 : best.a.inlier_fraction;
     if (is_alternate_ || !alternates_.empty()) {
       if (fit_points_.empty()) fit_points_ = fitPointsOf(points, gravity);
-      last_fit_ = fitOf(fit_points_);
+      // A point where this hypothesis's own earlier sweeps saw through (moved in, at its
+      // prediction) costs what one without a surfel does (l², eq. 2): at a wrong speed the static
+      // world moves through space its map saw empty, at the right one only what really moves.
+      const double moved =
+          use->empty() ? 0.0 : static_cast<double>(out.moved_in) / static_cast<double>(use->size());
+      last_fit_ = fitOf(fit_points_) + grid_.diagonalSquared() * moved;
     }
     grid_.recenter(model_.pose().translation());
     out.inserted = insertLogged(*use, model_.pose());

@@ -104,7 +104,7 @@ struct TrackerParams {
   /// distinct poses are each followed as a hypothesis, with its own map and motion, over the next
   /// start_hypothesis_sweeps sweeps; the one whose sweeps then fit its map best is kept (the
   /// published pose stays continuous: see Tracker::process). 1 = the search's choice alone.
-  int start_hypotheses = 3;
+  int start_hypotheses = 5;
   /// Sweeps after the second over which the start hypotheses are compared [count].
   int start_hypothesis_sweeps = 3;
 };
