@@ -27,7 +27,7 @@ constexpr std::size_t kMinStructurePoints = 300;
 // Structure costs within this fraction of each other do not tell candidates apart.
 constexpr double kStructureTie = 0.01;
 // A start hypothesis replaces the one followed only if its summed fit is lower by this fraction
-// (docs/design.md 6.5b: on the drives the right one was 10-50 % lower, a wrong one at most 0.3 %).
+// (docs/design.md 6.5b: on the drives of docs/results.md the right one was 8-50 % lower).
 constexpr double kHypothesisMargin = 0.05;
 // A start hypothesis whose summed fit is above the best one's by this fraction is not followed to
 // the window's end (docs/design.md 6.5b: on KITTI and the drives a wrong speed fit 1.4-217 %
