@@ -171,7 +171,8 @@ std::vector<std::vector<double>> positionsOf(const std::string& tum) {
 //   m); 24 sweeps, seed 4: with 3 start hypotheses 10 m/s is not among them (0.57 / 0.61 m); 12
 //   sweeps, seed 2: lost at 61fec9f (0.74 / 0.98 m: its weak-direction margin, 30 %, kept 4.4 m/s
 //   against 10 m/s fitting 19 % better); with any one part undone it passes.
-// Measured: 0.005 / 0.017, 0.009 / 0.051, 0.007 / 0.064, 0.002 / 0.004 m.
+// Measured: 0.004 / 0.016, 0.009 / 0.051, 0.003 / 0.012, 0.008 / 0.033 m (each part's guard
+// checked at 23bed55, before the early choice).
 TEST(Drives, ShortHardStartsKeepTheStaticWorldsSpeed) {
   const struct { int sweeps, seed; } drives[] = {{20, 3}, {28, 1}, {24, 4}, {12, 2}};
   for (const auto& d : drives) {

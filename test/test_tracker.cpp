@@ -429,8 +429,8 @@ TEST(ColdStart, WrongStartHypothesesAreDroppedAfterOneSweep) {
 TEST(ColdStart, StartHypothesesKeepTheSpeedTheNextSweepsFit) {
   // The hard-short drive of seed 2 (traffic, vegetation, beam calibration error) at 10 m/s: on
   // its second sweep the search (votes, then the structure's cost, against a one-sweep map) takes
-  // ~17.6 m/s. With start_hypotheses the search's other distinct poses are followed too; over the
-  // next three sweeps the 10 m/s hypothesis fits its map best and is kept, re-based so that the
+  // ~17.6 m/s. With start_hypotheses the search's other distinct poses are followed too; on the
+  // next sweep the 10 m/s hypothesis fits its map best by far and is kept, re-based so that the
   // published pose continues where the followed one was.
   sim::DriveParams p;
   ASSERT_TRUE(sim::namedDrive("hard-short", &p));
@@ -483,12 +483,11 @@ TEST(ColdStart, StartHypothesesKeepTheSpeedTheNextSweepsFit) {
     previous = b.grid_from_cloud;
     followed.push_back(three.hypothesesFollowed());
   }
-  // All start_hypotheses (5) are followed; three fit more than 20 % worse than the best (10 m/s) on
-  // the first window sweep and are dropped; the published ~17.6 m/s one stays until the choice.
+  // All start_hypotheses (5) are followed. On the first window sweep the published ~17.6 m/s one is
+  // more than kHypothesisDrop (20 %) behind the 10 m/s one, as three others are: they are dropped,
+  // and the choice is made at once.
   EXPECT_EQ(followed[1], static_cast<std::size_t>(TrackerParams().start_hypotheses));
-  EXPECT_EQ(followed[2], 2u);
-  EXPECT_EQ(followed[3], 2u);
-  EXPECT_EQ(followed[4], 1u);
+  for (int k = 2; k < n; ++k) EXPECT_EQ(followed[k], 1u) << k;
   const double speed =
       (d.world_from_sensor[n - 1].translation() - d.world_from_sensor[n - 2].translation()).norm() /
       (d.stamps[n - 1] - d.stamps[n - 2]);
@@ -497,7 +496,7 @@ TEST(ColdStart, StartHypothesesKeepTheSpeedTheNextSweepsFit) {
   // The case this test is about: the search alone is wrong here (if it no longer is, this drive
   // does not test the hypotheses: choose another).
   ASSERT_GT(std::abs(one.motion().twist()(3) - speed), 3.0);
-  EXPECT_EQ(switched_at, 1 + TrackerParams().start_hypothesis_sweeps);
+  EXPECT_EQ(switched_at, 2);
   EXPECT_NEAR(three.motion().twist()(3), speed, 0.3);
   EXPECT_EQ(three.hypothesisSwitches(), 1u);
 }

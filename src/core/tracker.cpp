@@ -592,7 +592,11 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   // The choice is made on an aligned sweep: a switch replaces the map, and a sweep the gates
   // rejected leaves the map as it was. A window that ends on a rejected sweep waits for the next
   // aligned one (its sweeps counted too).
-  if (--hypothesis_sweeps_left_ > 0 || out.status != SweepResult::Status::kAligned) return out;
+  // A published hypothesis as far behind as a dropped one is decided against at once: fewer of the
+  // window's steps are published from it.
+  const bool behind = own_cost_ > best_so_far * (1.0 + kHypothesisDrop);
+  if ((--hypothesis_sweeps_left_ > 0 && !behind) || out.status != SweepResult::Status::kAligned)
+    return out;
   std::size_t best = alternates_.size();
   double best_cost = own_cost_;
   for (std::size_t i = 0; i < alternates_.size(); ++i) {
