@@ -430,8 +430,8 @@ TEST(ColdStart, StartHypothesesKeepTheSpeedTheNextSweepsFit) {
   // The hard-short drive of seed 2 (traffic, vegetation, beam calibration error) at 10 m/s: on
   // its second sweep the search (votes, then the structure's cost, against a one-sweep map) takes
   // ~17.6 m/s. With start_hypotheses the search's other distinct poses are followed too; on the
-  // next sweep the 10 m/s hypothesis fits its map best by far and is kept, re-based so that the
-  // published pose continues where the followed one was.
+  // next sweep the 10 m/s hypothesis fits its map best by far and is kept, re-based so that its
+  // pose at the last sweep is the one published then: the step published at the switch is its.
   sim::DriveParams p;
   ASSERT_TRUE(sim::namedDrive("hard-short", &p));
   p.seed = 2;
@@ -461,11 +461,13 @@ TEST(ColdStart, StartHypothesesKeepTheSpeedTheNextSweepsFit) {
       EXPECT_EQ(switched_at, -1) << k;
       switched_at = k;
       EXPECT_NE(b.message.find("start hypothesis switched"), std::string::npos) << b.message;
-      // tf continues: the position exactly where the followed hypothesis put it, the tilt within
-      // what the hypotheses differ by.
-      EXPECT_LT((b.grid_from_cloud.translation() - a.grid_from_cloud.translation()).norm(), 1e-9);
-      EXPECT_LT(rotationError(b.grid_from_cloud, a.grid_from_cloud), 0.1 * kDeg);
-    } else if (switched_at < 0) {
+      // tf continues from the pose published for the last sweep, with this sweep's step already
+      // the chosen hypothesis's (checked below), not the followed one's (~1.76 m).
+      const double followed_step =
+          (a.grid_from_cloud.translation() - previous.translation()).norm();
+      EXPECT_GT(followed_step, 1.5);
+    }
+    if (switched_at < 0) {
       // Until the choice the published pose is the search's, bit for bit; the covariances also
       // hold the hypotheses' spread (~7 m/s, 0.7 m a step).
       EXPECT_EQ(b.grid_from_cloud.matrix(), a.grid_from_cloud.matrix()) << k;
@@ -474,7 +476,7 @@ TEST(ColdStart, StartHypothesesKeepTheSpeedTheNextSweepsFit) {
         EXPECT_GT(b.twist_covariance(3, 3), a.twist_covariance(3, 3) + 5.0) << k;
       }
     } else {
-      // After it: the steps are the truth's, within 5 cm and 0.1°.
+      // From it on (its own step included): the steps are the truth's, within 5 cm and 0.1°.
       const Eigen::Isometry3d step = previous.inverse() * b.grid_from_cloud;
       const Eigen::Isometry3d truth = d.world_from_sensor[k - 1].inverse() * d.world_from_sensor[k];
       EXPECT_LT((step.translation() - truth.translation()).norm(), 0.05) << k;

@@ -447,16 +447,16 @@ double Tracker::fitOf(const PointVector& means) const {
   return Aligner::costOf(grid_, means, model_.pose()) / static_cast<double>(means.size());
 }
 
-void Tracker::rebase(const Eigen::Isometry3d& pose) {
+void Tracker::rebase(const Eigen::Isometry3d& from, const Eigen::Isometry3d& to) {
   // A rotation about the grid's z only (the grid frame stays level: its z is gravity's up, as
-  // the regularizer has it); the position is the published one exactly, the tilt the
+  // the regularizer has it); `from`'s position becomes `to`'s exactly, its tilt stays the
   // hypothesis's own.
-  const Eigen::Matrix3d M = pose.linear() * model_.pose().linear().transpose();
+  const Eigen::Matrix3d M = to.linear() * from.linear().transpose();
   Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
   T.linear() =
       Eigen::AngleAxisd(std::atan2(M(1, 0) - M(0, 1), M(0, 0) + M(1, 1)), Eigen::Vector3d::UnitZ())
           .toRotationMatrix();
-  T.translation() = pose.translation() - T.linear() * model_.pose().translation();
+  T.translation() = to.translation() - T.linear() * from.translation();
   grid_.clear();
   for (auto& [points, at] : log_) {
     at = T * at;
@@ -485,14 +485,15 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   // right one's; traffic makes minima of its own, at the speed of a lead vehicle or of oncoming
   // cars, where the static world moves instead). The
   // hypothesis that fits best is kept; if it is not the published one, its map and motion are
-  // re-based so that its current pose is the published one (rebase): tf continues, the steps
-  // from then on are the better hypothesis's.
+  // re-based so that its pose at the last sweep is the one published then (rebase): tf
+  // continues, the steps from this sweep's on are the better hypothesis's.
   const bool may_start = params_.start_hypotheses > 1 && !is_alternate_ && logging_ && started_ &&
                          !motion_known_ && alternates_.empty();
   std::optional<Tracker> before;
   if (may_start) before.emplace(*this);
   const double last_stamp = last_stamp_;
   const Matrix6d drift_before = drift_;
+  const Eigen::Isometry3d published_before = model_.pose();  // as published for the last sweep
   fit_points_.clear();
   SweepResult out = processOne(points, stamp, up, hint, times);
   // While hypotheses are followed, the published covariances include their spread about the
@@ -562,7 +563,9 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   const bool counted =
       out.status == SweepResult::Status::kAligned || out.status == SweepResult::Status::kRejected;
   if (counted) own_cost_ += cost(out, last_fit_);
+  std::vector<Eigen::Isometry3d> alternates_before(alternates_.size());
   for (std::size_t i = 0; i < alternates_.size(); ++i) {
+    alternates_before[i] = alternates_[i].model_.pose();
     // A sweep without times is the same points for every hypothesis: its voxel means are made
     // once; a raw one is deskewed by each hypothesis's own motion.
     alternates_[i].fit_points_.clear();
@@ -583,6 +586,7 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     if (alternate_costs_[i] > best_so_far * (1.0 + kHypothesisDrop)) {
       alternates_.erase(alternates_.begin() + static_cast<std::ptrdiff_t>(i));
       alternate_costs_.erase(alternate_costs_.begin() + static_cast<std::ptrdiff_t>(i));
+      alternates_before.erase(alternates_before.begin() + static_cast<std::ptrdiff_t>(i));
     }
   }
   if (alternates_.empty()) {
@@ -606,10 +610,12 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     }
   }
   if (best < alternates_.size()) {
-    // The drift goes on from the published one: the steps published so far are this
-    // hypothesis's, their uncertainty (with the hypotheses' spread) stays.
+    // Re-based so that its pose at the last sweep is the one published then: this sweep's
+    // published step is its own (this sweep's pose was not published yet: tf continues). The
+    // drift goes on from the published one: the steps published so far, their uncertainty (with
+    // the hypotheses' spread) stays.
     Tracker chosen = std::move(alternates_[best]);
-    chosen.rebase(model_.pose());
+    chosen.rebase(alternates_before[best], published_before);
     chosen.is_alternate_ = false;
     chosen.aligner_.setParams(chosen.aligner_params_);
     chosen.hypothesis_switches_ = hypothesis_switches_ + 1;
@@ -619,7 +625,7 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     out.hypothesis_switched = true;
     std::ostringstream m;
     m << "start hypothesis switched: " << followed_speed << " -> " << model_.twist()(3)
-      << " m/s forward, its map re-based to the published pose";
+      << " m/s forward, its map re-based to the last published pose";
     out.message = out.message.empty() ? m.str() : out.message + "; " + m.str();
     out.grid_from_cloud = model_.pose();
     out.twist = model_.twist();

@@ -233,10 +233,11 @@ class Tracker {
                          const std::vector<float>* times);
   // Inserts into grid_, and into log_ while logging_.
   std::size_t insertLogged(const PointVector& points, const Eigen::Isometry3d& pose);
-  // This hypothesis, moved so that its current pose is `pose`: the map rebuilt from log_ and
-  // the motion model re-based (the grid frame changes by a rigid transform). The drift (drift_)
-  // is left as it is: the caller gives it the published one's.
-  void rebase(const Eigen::Isometry3d& pose);
+  // This hypothesis moved by the rigid transform T (a rotation about the grid's z and a
+  // translation) that takes `from` (one of its poses) to `to`'s position and heading: the map
+  // rebuilt from log_ and the motion model re-based. The drift (drift_) is left as it is: the
+  // caller gives it the published one's.
+  void rebase(const Eigen::Isometry3d& from, const Eigen::Isometry3d& to);
   // Stops following start hypotheses and logging.
   void endHypotheses();
   // The points whose fit judges the start hypotheses (a sweep's voxel means), and their fit at
