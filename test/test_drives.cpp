@@ -174,7 +174,13 @@ std::vector<std::vector<double>> positionsOf(const std::string& tum) {
 // Measured: 0.004 / 0.016, 0.009 / 0.051, 0.003 / 0.012, 0.008 / 0.033 m (each part's guard
 // checked at 23bed55, before the early choice).
 TEST(Drives, ShortHardStartsKeepTheStaticWorldsSpeed) {
-  const struct { int sweeps, seed; } drives[] = {{20, 3}, {28, 1}, {24, 4}, {12, 2}};
+  // `decided`: the first step published by the hypothesis kept (the switch sweep's step is its
+  // own, Tracker::rebase): h24@4 and h12@2 switch on the first window sweep (step 2), h20@3 on
+  // the second (step 3); h28@1 from step 3 too (its step 2 is 4 cm off, near the bound).
+  const struct {
+    int sweeps, seed;
+    std::size_t decided;
+  } drives[] = {{20, 3, 3}, {28, 1, 3}, {24, 4, 2}, {12, 2, 2}};
   for (const auto& d : drives) {
     const std::string stem =
         kTmp + "/hard_" + std::to_string(d.sweeps) + "@" + std::to_string(d.seed);
@@ -196,6 +202,12 @@ TEST(Drives, ShortHardStartsKeepTheStaticWorldsSpeed) {
     auto length = [](const std::vector<double>& a, const std::vector<double>& b) {
       return std::hypot(b[0] - a[0], b[1] - a[1], b[2] - a[2]);
     };
+    // Step k is sweep k → k + 1 (est[k − 1] → est[k]). From the choice to the window's end
+    // (step 4) every step within 5 cm.
+    for (std::size_t k = d.decided; k <= 4; ++k) {
+      const double e = std::abs(length(est[k - 1], est[k]) - length(truth[k - 1], truth[k]));
+      EXPECT_LT(e, 0.05) << stem << ": step " << k;
+    }
     // Steps from the fifth on (sweeps 5 → 6 ...): the window of start_hypothesis_sweeps (3)
     // after the second sweep has ended.
     double sum = 0.0, worst = 0.0;
