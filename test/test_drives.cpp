@@ -176,11 +176,13 @@ std::vector<std::vector<double>> positionsOf(const std::string& tum) {
 TEST(Drives, ShortHardStartsKeepTheStaticWorldsSpeed) {
   // `decided`: the first step published by the hypothesis kept (the switch sweep's step is its
   // own, Tracker::rebase): h24@4 and h12@2 switch on the first window sweep (step 2), h20@3 on
-  // the second (step 3); h28@1 from step 3 too (its step 2 is 4 cm off, near the bound).
+  // the second (step 3); h28@1 from step 3 too (its step 2 is 4 cm off, near the bound); h20@9
+  // (a speed too high followed, which only the map's seen-through surfaces show: 1.12 m mean
+  // error without them) on the first window sweep.
   const struct {
     int sweeps, seed;
     std::size_t decided;
-  } drives[] = {{20, 3, 3}, {28, 1, 3}, {24, 4, 2}, {12, 2, 2}};
+  } drives[] = {{20, 3, 3}, {28, 1, 3}, {24, 4, 2}, {12, 2, 2}, {20, 9, 2}};
   for (const auto& d : drives) {
     const std::string stem =
         kTmp + "/hard_" + std::to_string(d.sweeps) + "@" + std::to_string(d.seed);

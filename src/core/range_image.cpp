@@ -40,22 +40,22 @@ void RangeImage::build(const PointVector& points) {
   }
 }
 
-bool RangeImage::seenThrough(const Eigen::Vector3d& p, double margin) const {
+int RangeImage::look(const Eigen::Vector3d& p, double margin) const {
   int face, u, v;
   const Eigen::Vector3f q = p.cast<float>();
   const int b = binOf(q.x(), q.y(), q.z(), &face, &u, &v);
-  if (b < 0 || !std::isfinite(r2_[static_cast<std::size_t>(b)])) return false;
+  if (b < 0 || !std::isfinite(r2_[static_cast<std::size_t>(b)])) return -1;
   const double beyond = p.norm() + margin;
   const float limit = static_cast<float>(beyond * beyond);
   // p's own bin first: where the sweep hit a surface, its returns are there (the common case).
-  if (!(r2_[static_cast<std::size_t>(b)] > limit)) return false;
+  if (!(r2_[static_cast<std::size_t>(b)] > limit)) return 0;
   for (int j = std::max(0, v - 1); j <= std::min(kSide - 1, v + 1); ++j) {
     for (int i = std::max(0, u - 1); i <= std::min(kSide - 1, u + 1); ++i) {
       // +inf (no return) passes: only a return nearer than the limit is evidence of a surface.
-      if (!(r2_[static_cast<std::size_t>((face * kSide + j) * kSide + i)] > limit)) return false;
+      if (!(r2_[static_cast<std::size_t>((face * kSide + j) * kSide + i)] > limit)) return 0;
     }
   }
-  return true;
+  return 1;
 }
 
 }  // namespace ll3d_aligner

@@ -34,6 +34,13 @@ constexpr double kHypothesisMargin = 0.05;
 // worse than the right one on its first window sweep, most by more than this; the right one was
 // the best on every sweep).
 constexpr double kHypothesisDrop = 0.2;
+// Free space both ways in a start hypothesis's fit (Tracker::processOne), each in l² (3s², eq. 2)
+// per unit of a fraction: the sweep's points that moved in where the hypothesis's map saw through
+// (a speed too low: the world ahead comes through space seen empty), and, times this weight, the
+// map's voxels the sweep looks at and sees through (a speed too high: the world ahead recedes, and
+// the sweep sees through where the map put it). docs/design.md 6.5b: of 160 short `hard` drives,
+// weights 0, 1, 2, 3, 5, 10 left 21, 15, 13, 8, 7, 7 at a wrong speed.
+constexpr double kSeenThroughMapWeight = 5.0;
 // A turn (|ω_z| above this [rad/s]) in a scene whose information about the rotation about the
 // up axis is below kWeakTurnRatio of the largest: the turn-ended alignment is tried too, and kept
 // if its cost is lower by kTurnEndedMargin.
@@ -1192,7 +1199,17 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
       // world moves through space its map saw empty, at the right one only what really moves.
       const double moved =
           use->empty() ? 0.0 : static_cast<double>(out.moved_in) / static_cast<double>(use->size());
-      last_fit_ = fitOf(fit_points_) + grid_.diagonalSquared() * moved;
+      // And where the map holds a surface this sweep sees through (kSeenThroughMapWeight). (Not
+      // on the search's sweep, whose fit no hypothesis counts: forced_.)
+      double seen_through = 0.0;
+      if (!forced_) {
+        RangeImage view;
+        view.build(*use);
+        seen_through = grid_.seenThroughVoxels(view, model_.pose(),
+                                               static_cast<std::uint32_t>(grid_params_.min_points));
+      }
+      last_fit_ = fitOf(fit_points_) +
+                  grid_.diagonalSquared() * (moved + kSeenThroughMapWeight * seen_through);
     }
     grid_.recenter(model_.pose().translation());
     out.inserted = insertLogged(*use, model_.pose());

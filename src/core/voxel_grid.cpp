@@ -519,6 +519,24 @@ void VoxelGrid::checkFreeSpace(const PointVector& points,
   now.insert = inserts_;
 }
 
+double VoxelGrid::seenThroughVoxels(const RangeImage& image,
+                                    const Eigen::Isometry3d& grid_from_cloud,
+                                    std::uint32_t min_count) const {
+  const Eigen::Isometry3d cloud_from_grid = grid_from_cloud.inverse();
+  const double margin = seenThroughMargin();
+  std::size_t n = 0, through = 0;
+  for (const Voxel& v : voxels_) {
+    if (!v.alive || v.count < min_count) continue;
+    const Eigen::Vector3d mean =
+        (v.key.cast<double>() + Eigen::Vector3d::Constant(0.5)) * s_ + v.mean.cast<double>();
+    const int seen = image.look(cloud_from_grid * mean, margin);
+    if (seen < 0) continue;  // not looked at
+    ++n;
+    if (seen > 0) ++through;
+  }
+  return n == 0 ? 0.0 : static_cast<double>(through) / static_cast<double>(n);
+}
+
 bool VoxelGrid::seenThroughOutsideTheMap(const Eigen::Vector3f& q_local, std::int32_t slot) const {
   const std::int32_t v = slot_to_voxel_[static_cast<std::size_t>(slot)];
   if (v >= 0 && voxels_[static_cast<std::size_t>(v)].confirmed) return false;

@@ -26,7 +26,10 @@ class RangeImage {
   /// same face have returns, all more than `margin` beyond |p|. A return nearer than that, or no
   /// return in p's own bin (no evidence), is false. Conservative by construction: a surface the
   /// sweep hit has its own returns in p's bin, so it is never seen through.
-  bool seenThrough(const Eigen::Vector3d& p, double margin) const;
+  bool seenThrough(const Eigen::Vector3d& p, double margin) const { return look(p, margin) > 0; }
+  /// seenThrough() with its "no evidence" told apart: −1 when p's own bin has no return (the
+  /// sweep did not look there, or p is a zero or non-finite point), 1 when seen through, else 0.
+  int look(const Eigen::Vector3d& p, double margin) const;
 
  private:
   // The bin of direction (x, y, z), or −1 for the zero or a non-finite vector.

@@ -199,6 +199,11 @@ class VoxelGrid {
   }
   bool contains(const Eigen::Vector3i& key) const;
   std::optional<VoxelMoments> moments(const Eigen::Vector3i& key) const;
+  /// The fraction of the voxels holding at least `min_count` points whose mean a sweep with the
+  /// view `image` (its RangeImage, cloud frame) taken at `grid_from_cloud` saw through (a return
+  /// more than two voxels beyond, RangeImage::seenThrough); 0 without such voxels.
+  double seenThroughVoxels(const RangeImage& image, const Eigen::Isometry3d& grid_from_cloud,
+                           std::uint32_t min_count) const;
   /// All voxels (order unspecified).
   std::vector<VoxelMoments> allVoxels() const;
 
