@@ -502,6 +502,7 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
   const Matrix6d drift_before = drift_;
   const Eigen::Isometry3d published_before = model_.pose();  // as published for the last sweep
   fit_points_.clear();
+  fit_view_.reset();
   SweepResult out = processOne(points, stamp, up, hint, times);
   // While hypotheses are followed, the published covariances include their spread about the
   // published one: the twist is one of theirs, the step one of their steps (their twists' spread
@@ -576,7 +577,11 @@ SweepResult Tracker::process(const PointVector& points, double stamp,
     // A sweep without times is the same points for every hypothesis: its voxel means are made
     // once; a raw one is deskewed by each hypothesis's own motion.
     alternates_[i].fit_points_.clear();
-    if (times == nullptr) alternates_[i].fit_points_ = fit_points_;
+    alternates_[i].fit_view_.reset();
+    if (times == nullptr) {
+      alternates_[i].fit_points_ = fit_points_;
+      alternates_[i].fit_view_ = fit_view_;
+    }
     const SweepResult r = alternates_[i].processOne(points, stamp, up, hint, times);
     if (r.reset || !alternates_[i].started_) alternate_costs_[i] = kInf;
     if (counted) alternate_costs_[i] += cost(r, alternates_[i].last_fit_);
@@ -1203,9 +1208,8 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
       // on the search's sweep, whose fit no hypothesis counts: forced_.)
       double seen_through = 0.0;
       if (!forced_) {
-        RangeImage view;
-        view.build(*use);
-        seen_through = grid_.seenThroughVoxels(view, model_.pose(),
+        if (!fit_view_) fit_view_.emplace().build(*use);
+        seen_through = grid_.seenThroughVoxels(*fit_view_, model_.pose(),
                                                static_cast<std::uint32_t>(grid_params_.min_points));
       }
       last_fit_ = fitOf(fit_points_) +

@@ -527,9 +527,7 @@ double VoxelGrid::seenThroughVoxels(const RangeImage& image,
   std::size_t n = 0, through = 0;
   for (const Voxel& v : voxels_) {
     if (!v.alive || v.count < min_count) continue;
-    const Eigen::Vector3d mean =
-        (v.key.cast<double>() + Eigen::Vector3d::Constant(0.5)) * s_ + v.mean.cast<double>();
-    const int seen = image.look(cloud_from_grid * mean, margin);
+    const int seen = image.look(cloud_from_grid * meanOf(v), margin);
     if (seen < 0) continue;  // not looked at
     ++n;
     if (seen > 0) ++through;
@@ -713,7 +711,7 @@ std::optional<VoxelMoments> VoxelGrid::moments(const Eigen::Vector3i& key) const
   VoxelMoments m;
   m.key = vox.key;
   m.count = vox.count;
-  m.mean = (vox.key.cast<double>() + Eigen::Vector3d::Constant(0.5)) * s_ + vox.mean.cast<double>();
+  m.mean = meanOf(vox);
   const float* c = vox.cov;
   m.covariance << c[0], c[1], c[2], c[1], c[3], c[4], c[2], c[4], c[5];
   m.has_surfel = vox.has_surfel;

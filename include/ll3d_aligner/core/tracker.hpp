@@ -317,6 +317,9 @@ class Tracker {
   int hypothesis_sweeps_left_ = 0;
   double last_fit_ = std::numeric_limits<double>::quiet_NaN();  // of the sweep just processed
   PointVector fit_points_;  // its fitPointsOf (empty: not made yet)
+  // The sweep's range image for the fit's seen-through term (none: not made yet); like
+  // fit_points_, made once for every hypothesis when the sweep has no times.
+  std::optional<RangeImage> fit_view_;
   std::uint64_t hypothesis_switches_ = 0;
 };
 

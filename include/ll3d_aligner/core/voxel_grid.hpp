@@ -199,9 +199,10 @@ class VoxelGrid {
   }
   bool contains(const Eigen::Vector3i& key) const;
   std::optional<VoxelMoments> moments(const Eigen::Vector3i& key) const;
-  /// The fraction of the voxels holding at least `min_count` points whose mean a sweep with the
-  /// view `image` (its RangeImage, cloud frame) taken at `grid_from_cloud` saw through (a return
-  /// more than two voxels beyond, RangeImage::seenThrough); 0 without such voxels.
+  /// Of the voxels holding at least `min_count` points whose mean lies in a direction a sweep
+  /// with the view `image` (its RangeImage, cloud frame) taken at `grid_from_cloud` has a return
+  /// in, the fraction it saw through (a return more than two voxels beyond, RangeImage::look); 0
+  /// without such voxels.
   double seenThroughVoxels(const RangeImage& image, const Eigen::Isometry3d& grid_from_cloud,
                            std::uint32_t min_count) const;
   /// All voxels (order unspecified).
@@ -398,6 +399,10 @@ class VoxelGrid {
   // The voxels of checking_ against the views of the kSeenSweeps inserts before their first: one
   // seen through is held; one held goes back to tentative. Then this insert's view is kept.
   void checkFreeSpace(const PointVector& points, const Eigen::Isometry3d& grid_from_cloud);
+  // A voxel's mean in grid coordinates (its centre plus its mean's offset).
+  Eigen::Vector3d meanOf(const Voxel& v) const {
+    return (v.key.cast<double>() + Eigen::Vector3d::Constant(0.5)) * s_ + v.mean.cast<double>();
+  }
   // movedInAtLocal()'s second case.
   // (`slot`: q_local's, in the box.)
   bool seenThroughOutsideTheMap(const Eigen::Vector3f& q_local, std::int32_t slot) const;
