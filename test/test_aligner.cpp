@@ -126,6 +126,37 @@ TEST_F(StructuredScene, NonFinitePointsAreIgnored) {
   EXPECT_EQ(a.num_points, b.num_points);
 }
 
+// Aligner::sampleOf with factor 1 is the alignment's own selection: aligning the sample is
+// aligning the sweep, bit for bit. A factor k sample has up to k·max_alignment_points points,
+// finite ones only.
+TEST_F(StructuredScene, SampleOfIsWhatTheAlignmentSelects) {
+  AlignerParams p;
+  p.max_alignment_points = 4000;
+  Aligner aligner(p);
+  PointVector with_nan = points_;
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  for (std::size_t i = 0; i < with_nan.size(); i += 5) with_nan[i] = {nan, 0.f, 0.f};
+  PointVector one, two;
+  aligner.sampleOf(with_nan, 1, &one);
+  aligner.sampleOf(with_nan, 2, &two);
+  // (A block whose pick and the points after it in the block are NaN gives none.)
+  EXPECT_LE(one.size(), 4000u);
+  EXPECT_GT(one.size(), 3900u);
+  EXPECT_LE(two.size(), 8000u);
+  EXPECT_GT(two.size(), 7800u);
+  for (const Eigen::Vector3f& q : two) EXPECT_TRUE(q.allFinite());
+  const Eigen::Isometry3d init = truth_ * pose(0.4, -0.2, 0.0, 0.0, 0.0, 2.0 * kDeg);
+  const AlignResult a = aligner.align(grid_, with_nan, init);
+  const AlignResult b = Aligner(p).align(grid_, one, init);
+  EXPECT_EQ(a.grid_from_cloud.matrix(), b.grid_from_cloud.matrix());
+  EXPECT_EQ(a.iteration_costs, b.iteration_costs);
+  EXPECT_EQ(a.num_points, b.num_points);
+  // Fewer points than the limit: all the finite ones, in order.
+  PointVector few(with_nan.begin(), with_nan.begin() + 3000), all;
+  aligner.sampleOf(few, 1, &all);
+  EXPECT_EQ(all.size(), 3000u - 600u);
+}
+
 TEST_F(StructuredScene, ResidualScatterIsThePullSummedBySurfel) {
   // Recomputed in double from the grid's surfels: g_v = Σ_{i in voxel v} J_i·d_i, J_i =
   // ((q_i − t) × n / L, n), d_i = n·q_i − offset; scatter = Σ_v g_v g_vᵀ / N², gradient = Σ_v g_v /

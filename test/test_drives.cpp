@@ -135,9 +135,13 @@ TEST(Drives, GnssSeed2TurnEndingInTheOpen) {
 // 6.5b): the 21.4 m/s map moves the static world through space it saw empty (window sums 2.35
 // against 1.91 with the search of 61fec9f). With this search (votes within 0.15 m, 5 hypotheses)
 // that hypothesis no longer wins even on the fit alone: a regression case, not one part's guard.
-// Measured: 0.220 %, 0.244°/100 m, ATE 0.140 m, |z| 0.441 m, 0.200° / 0.186°; NEES 2.9.
+// Its drift after the start is chaotic in the alignment subset: over subset seeds 1-5, at 9e2b895
+// and with the static sample of Tracker::processOne, 0.22-0.65 %, 0.17-0.51°/100 m, ATE
+// 0.14-0.71 m, |z| 0.38-0.46 m, tilt 0.17-0.37° (benchmarks/drives.sh hard@4); the bounds are that
+// spread with a margin, far below the lost start's 74 %.
+// Measured (subset seed 2): 0.298 %, 0.246°/100 m, ATE 0.293 m, |z| 0.422 m, tilt 0.168°.
 TEST(Drives, HardSeed4StartAlongAWeaklyConstrainedStreet) {
-  expectAccuracy("hard", false, {0.33, 0.37, 0.21, 0.66, 0.30, 0.28, 1.5, 12.0}, 4,
+  expectAccuracy("hard", false, {1.0, 0.75, 1.0, 0.66, 0.5, 0.5, 1.5, 12.0}, 4,
                  "--set subsample_seed=2");
 }
 

@@ -920,12 +920,18 @@ TEST_F(Drive, WhatMovesInBesideTheSensorIsNotAligned) {
       EXPECT_TRUE(within3cmAnd0p1Deg(r.grid_from_cloud, G * truth_[k])) << k;
       if (hold == 0 || k <= 5) {  // nothing is held before the car's second sweep
         EXPECT_EQ(r.moved_in, 0u) << k;
+        if (k > 0) {
+          EXPECT_EQ(r.moved_in_tested, points.size()) << k;
+        }
       } else {
+        // Only the fine alignment's sample is tested (twice what it selects from).
+        EXPECT_EQ(r.moved_in_tested, 2u * AlignerParams().max_alignment_points) << k;
         EXPECT_GT(r.moved_in, 500u) << k;
         moved_in += r.moved_in;
       }
     }
-    std::printf("[WhatMovesIn] hold %d: %zu points not aligned over sweeps 6-11\n", hold, moved_in);
+    std::printf("[WhatMovesIn] hold %d: %zu points of the samples not aligned over sweeps 6-11\n",
+                hold, moved_in);
     if (hold > 0) {
       EXPECT_GT(moved_in, 5000u);
     }

@@ -93,23 +93,28 @@ Eigen::Isometry3d translated(const Eigen::Vector3d& shift, const Eigen::Isometry
 
 }  // namespace
 
-void Aligner::selectPoints(const PointVector& points) {
-  selected_.clear();
+void Aligner::sampleOf(const PointVector& points, std::size_t factor, PointVector* out) const {
+  out->clear();
   const std::size_t n = points.size();
-  const std::size_t want =
-      params_.max_alignment_points > 0 ? static_cast<std::size_t>(params_.max_alignment_points) : n;
+  const std::size_t want = params_.max_alignment_points > 0
+                               ? std::max<std::size_t>(1, factor) *
+                                     static_cast<std::size_t>(params_.max_alignment_points)
+                               : n;
   if (n <= want) {
-    selected_.reserve(n);
+    out->reserve(n);
     for (const Eigen::Vector3f& p : points)
-      if (p.allFinite()) selected_.push_back(p);
+      if (p.allFinite()) out->push_back(p);
     return;
   }
   // Jittered stride: one random point out of each of `want` equal blocks, spread over the whole
   // sweep (a plain stride can alias with the ring pattern). A non-finite pick is replaced by the
   // next finite point of its block, so only the picks are visited (not all points).
-  selected_.reserve(want);
+  out->reserve(want);
   const double block = static_cast<double>(n) / static_cast<double>(want);
   std::uint32_t rng = params_.subsample_seed != 0 ? params_.subsample_seed : 1u;
+  // (A sample to be sampled again draws its own offsets.)
+  if (factor > 1) rng = rng * 2654435761u + static_cast<std::uint32_t>(factor);
+  if (rng == 0) rng = 1;
   for (std::size_t j = 0; j < want; ++j) {
     const std::size_t begin = static_cast<std::size_t>(static_cast<double>(j) * block);
     const std::size_t end =
@@ -117,7 +122,7 @@ void Aligner::selectPoints(const PointVector& points) {
     const double u = (xorshift32(rng) & 0xFFFFFF) / static_cast<double>(0x1000000);
     std::size_t i = begin + static_cast<std::size_t>(u * static_cast<double>(end - begin));
     while (i < end && !points[i].allFinite()) ++i;
-    if (i < end) selected_.push_back(points[i]);
+    if (i < end) out->push_back(points[i]);
   }
 }
 

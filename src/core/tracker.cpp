@@ -57,6 +57,10 @@ constexpr double kUnknownHintScale = 10.0;
 constexpr double kHintNoiseWindow = 50.0;
 // At most this factor on the hint's σ per component (Tracker::weighedAgainstPrediction).
 constexpr double kMaxHintWeighing = 1e4;
+// The points tested for moved in (VoxelGrid::movedInAtLocal) for a fine alignment, in units of
+// max_alignment_points: the alignment selects from the static ones among them, as many as from
+// the whole sweep's unless more than half of them moved in (Tracker::processOne).
+constexpr std::size_t kStaticSampleFactor = 2;
 // Sweeps of gravity seen before its noise as seen is trusted (Tracker::gravitySigma).
 constexpr int kGravityNoiseMinSweeps = 10;
 
@@ -803,20 +807,44 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
   // saw through) are not aligned. In a voxel without surfel a point costs l² at most (eq. 2), but
   // near a voxel boundary it crosses into its neighbours as the pose moves: a crowd of them drags
   // the alignment. Every point is inserted.
-  auto staticOf = [&](const PointVector& pts, PointVector* kept) -> const PointVector& {
+  // The test is a few lookups a point (2 ms for a 124k-point sweep), and a fine alignment selects
+  // max_alignment_points of the static points: then only a sample of kStaticSampleFactor times
+  // as many is tested (Aligner::sampleOf), and the alignment selects from its static points.
+  // Every point is tested when all of them are looked at: a start hypothesis's fit (its voxel
+  // means, its fraction moved in) and a wide search (structureOf).
+  auto staticOf = [&](const PointVector& pts, bool all, PointVector* sample,
+                      PointVector* kept) -> const PointVector& {
     if (!grid_.anyHeld()) return pts;
+    const PointVector* from = &pts;
+    if (!all) {
+      aligner_.sampleOf(pts, kStaticSampleFactor, sample);
+      from = sample;
+    }
     const Eigen::Matrix3f Rp = out.prediction.linear().cast<float>();
     const Eigen::Vector3f tp = (out.prediction.translation() - grid_.localOrigin()).cast<float>();
     kept->clear();
-    kept->reserve(pts.size());
-    for (const Eigen::Vector3f& p : pts) {
+    kept->reserve(from->size());
+    for (const Eigen::Vector3f& p : *from) {
       if (!grid_.movedInAtLocal(Rp * p + tp)) kept->push_back(p);
     }
     return *kept;
   };
-  PointVector static_points, static_again;
-  const PointVector& points = staticOf(*use, &static_points);
-  out.moved_in = use->size() - points.size();
+  PointVector sample, static_sample, static_all, static_again;
+  bool every_point = is_alternate_ || !alternates_.empty() || !grid_.anyHeld();
+  // `fine`: what a fine alignment aligns (the static sample, or every static point); allPoints():
+  // every static point.
+  const PointVector* fine = &staticOf(*use, every_point, &sample, &static_sample);
+  out.moved_in_tested = every_point ? use->size() : sample.size();
+  out.moved_in = out.moved_in_tested - fine->size();
+  auto allPoints = [&]() -> const PointVector& {
+    if (!every_point) {
+      fine = &staticOf(*use, true, &sample, &static_all);
+      every_point = true;
+      out.moved_in_tested = use->size();
+      out.moved_in = use->size() - fine->size();
+    }
+    return *fine;
+  };
 
   // ---- gravity, as untrusted as the rest ----
   std::optional<Eigen::Vector3d> gravity;
@@ -874,7 +902,7 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
   bool wide = !motion_known_ || sigma > params_.fine_search_sigma;
   Candidate best;
   if (!wide) {
-    best = align(points, out.prediction, 0, gravity, P);
+    best = align(*fine, out.prediction, 0, gravity, P);
     out.hypotheses = 1;
     // A turn in a scene that hardly constrains the rotation about the up axis (an open stretch):
     // the alignment stays where the prediction put it, and if the turn has ended it goes on
@@ -892,11 +920,13 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
         c.diagonal() << 1e-12, 1e-12, 1e-12, kInf, kInf, kInf;
         ended.updateTwist(Vector6d::Zero(), c);
         ended.predict(dt_pred, processNoise());
-        Candidate e = align(points, ended.pose(), 0, gravity, P);
+        Candidate e = align(*fine, ended.pose(), 0, gravity, P);
         ++out.hypotheses;
         if (e.why.empty()) {
-          const double ce = Aligner::costOf(grid_, points, e.a.grid_from_cloud, 10);
-          const double cb = Aligner::costOf(grid_, points, best.a.grid_from_cloud, 10);
+          // Every 10th point of the sweep, or every point of the static sample (of that order).
+          const std::size_t tenth = every_point ? 10 : 1;
+          const double ce = Aligner::costOf(grid_, *fine, e.a.grid_from_cloud, tenth);
+          const double cb = Aligner::costOf(grid_, *fine, best.a.grid_from_cloud, tenth);
           if (ce < (1.0 - kTurnEndedMargin) * cb) {
             best = std::move(e);
             out.turn_ended = true;
@@ -914,6 +944,7 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
     resolve(&best);
   } else if (wide) {
     out.wide_search = true;
+    const PointVector& points = allPoints();
     int levels = 0;
     if (params_.coarse_levels > 0) {
       const double need = std::max(3.0 * sigma, 2.0 * grid_.voxelSize()) / grid_.voxelSize();
@@ -1079,8 +1110,9 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
       deskewed_ = raw_points;
       bool kept = false;
       if (deskew(&deskewed_, *times, trial.twist())) {
-        Candidate again =
-            align(staticOf(deskewed_, &static_again), best.a.grid_from_cloud, 0, gravity, P);
+        PointVector again_sample;
+        Candidate again = align(staticOf(deskewed_, every_point, &again_sample, &static_again),
+                                best.a.grid_from_cloud, 0, gravity, P);
         if (again.why.empty()) {
           adopt(std::move(again));
           out.redeskewed = true;
@@ -1198,12 +1230,13 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
                                 ? 0.9 * mean_inlier_fraction_ + 0.1 * best.a.inlier_fraction
                                 : best.a.inlier_fraction;
     if (is_alternate_ || !alternates_.empty()) {
-      if (fit_points_.empty()) fit_points_ = fitPointsOf(points, gravity);
+      if (fit_points_.empty()) fit_points_ = fitPointsOf(allPoints(), gravity);
       // A point where this hypothesis's own earlier sweeps saw through (moved in, at its
       // prediction) costs what one without a surfel does (l², eq. 2): at a wrong speed the static
       // world moves through space its map saw empty, at the right one only what really moves.
-      const double moved =
-          use->empty() ? 0.0 : static_cast<double>(out.moved_in) / static_cast<double>(use->size());
+      const double moved = out.moved_in_tested == 0 ? 0.0
+                                                    : static_cast<double>(out.moved_in) /
+                                                          static_cast<double>(out.moved_in_tested);
       // And where the map holds a surface this sweep sees through (kSeenThroughMapWeight). (Not
       // on the search's sweep, whose fit no hypothesis counts: forced_.)
       double seen_through = 0.0;

@@ -110,6 +110,14 @@ class Aligner {
                     const Eigen::Isometry3d& initial_grid_from_cloud,
                     const std::optional<Eigen::Vector3d>& gravity_up_in_cloud = std::nullopt);
 
+  /// At least the points an alignment of `points` selects, `factor` times as many (≥ 1), into
+  /// `out` (replaced): the finite ones when there are at most factor·max_alignment_points (0: no
+  /// limit), else one in each of factor·max_alignment_points equal blocks, at a random place in
+  /// the block (subsample_seed; a non-finite pick replaced by the next finite point of its
+  /// block). factor 1 is the alignment's own selection: align() of it selects all of it, in
+  /// this order.
+  void sampleOf(const PointVector& points, std::size_t factor, PointVector* out) const;
+
   /// C(T) of eq. 5 for the alignment subset of the last call (for tests and tools).
   double cost(const VoxelGrid& grid, const Eigen::Isometry3d& grid_from_cloud) const;
 
@@ -124,7 +132,7 @@ class Aligner {
     double cost = 0.0;           // C(T) of eq. 5, ungated
     std::size_t associated = 0;  // |I| ungated
   };
-  void selectPoints(const PointVector& points);
+  void selectPoints(const PointVector& points) { sampleOf(points, 1, &selected_); }
   std::size_t orderCoarseFirst();  // moves the coarse subset to the front; returns its size
   struct Final {                   // the figures at the result
     double cost = 0.0;             // C(T) of eq. 5

@@ -128,8 +128,12 @@ struct SweepResult {
   AlignResult alignment;                         ///< valid for kAligned and kRejected
   std::size_t inserted = 0;                      ///< points inserted into the grid
   /// Points not aligned (but inserted): where something moved in at the prediction
-  /// (GridParams::free_space_hold_sweeps, VoxelGrid::movedInAtLocal).
+  /// (GridParams::free_space_hold_sweeps, VoxelGrid::movedInAtLocal), of moved_in_tested.
   std::size_t moved_in = 0;
+  /// The points tested for moved_in: every point while something is held out of the map and
+  /// start hypotheses are judged or the search went wide, else the fine alignment's sample
+  /// (Aligner::sampleOf); every point when nothing is held (none is moved in then).
+  std::size_t moved_in_tested = 0;
   bool reset = false;  ///< the grid was rebuilt before this sweep (pose kept)
   /// Why a kSkipped sweep was skipped.
   enum class Skip { kNone, kNoPoints, kNonFiniteStamp, kDuplicateStamp, kEarlierStamp, kStampJump };
