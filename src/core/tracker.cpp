@@ -830,7 +830,9 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
     return *kept;
   };
   PointVector sample, static_sample, static_all, static_again;
-  bool every_point = is_alternate_ || !alternates_.empty() || !grid_.anyHeld();
+  // A start hypothesis's fit is made for this sweep (below, once aligned).
+  const bool judged = is_alternate_ || !alternates_.empty();
+  bool every_point = judged || !grid_.anyHeld();
   // `fine`: what a fine alignment aligns (the static sample, or every static point); allPoints():
   // every static point.
   const PointVector* fine = &staticOf(*use, every_point, &sample, &static_sample);
@@ -1229,7 +1231,7 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
     mean_inlier_fraction_ = mean_inlier_fraction_ > 0.0
                                 ? 0.9 * mean_inlier_fraction_ + 0.1 * best.a.inlier_fraction
                                 : best.a.inlier_fraction;
-    if (is_alternate_ || !alternates_.empty()) {
+    if (judged) {
       if (fit_points_.empty()) fit_points_ = fitPointsOf(allPoints(), gravity);
       // A point where this hypothesis's own earlier sweeps saw through (moved in, at its
       // prediction) costs what one without a surfel does (l², eq. 2): at a wrong speed the static
