@@ -49,6 +49,7 @@ odom_velocity_sigma: 0.3         # odometry hint: sigma of its velocity (raised 
 odom_angular_velocity_sigma: 0.02 # ... of its angular velocity [rad/s] ([1e-05, 10])
 fine_search_sigma: 0.15          # above this predicted position sigma the sweep is aligned coarse-to-fine [m] ([0, 100])
 coarse_levels: 3                 # coarse-to-fine levels at most (grids coarsened by 2..2^L); 0 = off [levels] ([0, 4])
+turn_search_rate: 0.25           # an alignment that did not converge, its residual risen, is tried again from the prediction turned by +/- this x dt (a turn begun); 0 = off [rad/s] ([0, 10])
 innovation_gate: 30.0            # reject an alignment whose squared Mahalanobis distance from the prediction exceeds this (30: p = 4e-5) [chi^2, 6 dof] ([1, 1000000])
 maneuver_factor: 8.0             # an alignment sure the prediction is wrong is judged again with the process noise x this (a turn begun, hard braking); 1 = off ([1, 100])
 min_inlier_fraction: 0.3         # quality gate: |I|/N below this is not inserted ([0, 1])

@@ -145,6 +145,20 @@ TEST(Drives, HardSeed4StartAlongAWeaklyConstrainedStreet) {
                  "--set subsample_seed=2");
 }
 
+// The hard drive of seed 3: at sweep 146, in a stretch that holds the rotation about the up axis
+// loosely, a turn begins at once (0 → 2.3° a sweep). With the alignment subset of seed 2 the
+// alignment from the prediction (no turn) ran out of iterations 2.5° short, its residual RMS
+// 0.018 → 0.049 m, and the next sweeps caught up the rate but never the heading: 6.4° off for
+// the rest of the drive (3.73 %, ATE 3.96 m; subset seed 4: 4.78 %). The alignment from the
+// prediction turned by ± turn_search_rate · Δt is now tried beside it (TrackerParams). Over subset
+// seeds 1-5: 0.225-0.308 %, 0.149-0.270°/100 m, ATE 0.18-0.31 m, |z| 0.35-0.38 m, tilt
+// 0.081-0.097° (benchmarks/drives.sh hard@3); the bounds are that spread with a margin.
+// Measured (subset seed 2): 0.267 %, 0.226°/100 m, ATE 0.307 m, |z| 0.347 m, 0.093° / 0.082°.
+TEST(Drives, HardSeed3TurnBegunAtOnceInALooseStretch) {
+  expectAccuracy("hard", false, {0.5, 0.45, 0.5, 0.6, 0.15, 0.15, 1.5, 12.0}, 3,
+                 "--set subsample_seed=2");
+}
+
 namespace {
 
 // The positions of a TUM file ('stamp tx ty tz qx qy qz qw' a line, '#' comments).

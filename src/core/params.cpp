@@ -131,6 +131,10 @@ std::vector<ParamSpec> makeTable() {
                  "above this predicted position sigma the sweep is aligned coarse-to-fine"),
       LL3D_PARAM(tracker, "tracker", coarse_levels, kInt, "levels", 0, false, 4, false, "",
                  "coarse-to-fine levels at most (grids coarsened by 2..2^L); 0 = off"),
+      LL3D_PARAM(tracker, "tracker", turn_search_rate, kDouble, "rad/s", 0.0, false, 10.0, false,
+                 "",
+                 "an alignment that did not converge, its residual risen, is tried again from the "
+                 "prediction turned by +/- this x dt (a turn begun); 0 = off"),
       LL3D_PARAM(tracker, "tracker", innovation_gate, kDouble, "chi^2, 6 dof", 1.0, false, 1e6,
                  false, "",
                  "reject an alignment whose squared Mahalanobis distance from the prediction "

@@ -126,6 +126,7 @@ SessionResult Session::process(const SweepInput& in) {
     if (r.maneuver) ++counters_.maneuvers;
     if (r.hypothesis_switched) ++counters_.hypothesis_switches;
     if (r.turn_ended) ++counters_.turns_ended;
+    if (r.turn_changed) ++counters_.turns_changed;
     if (r.down_weighted) ++counters_.down_weighted;
     if (!r.weak_directions.empty()) ++counters_.weak_sweeps;
     if (r.time_gap > 0.0) ++counters_.time_gaps;

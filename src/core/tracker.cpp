@@ -47,6 +47,9 @@ constexpr double kSeenThroughMapWeight = 5.0;
 constexpr double kTurningRate = 0.05;
 constexpr double kWeakTurnRatio = 0.1;
 constexpr double kTurnEndedMargin = 0.05;
+// A fine alignment that did not converge with its residual RMS above this factor of the recent
+// sweeps' (mean_residual_rms_) is tried again turned (TrackerParams::turn_search_rate).
+constexpr double kResidualRise = 1.3;
 /// Candidates closer than this (rotations scaled by kInformationLength) reached the same minimum
 /// (docs/design.md 6.5b: at 0.3 m, 3 m/s at 10 Hz, a start's right speed and a wrong one 2.5 m/s
 /// off pooled their votes and were one hypothesis).
@@ -243,6 +246,7 @@ void Tracker::reset() {
   earlier_run_ = 0;
   consecutive_failures_ = 0;
   mean_inlier_fraction_ = 0.0;
+  mean_residual_rms_ = 0.0;
   endHypotheses();
   ++resets_;
 }
@@ -937,6 +941,40 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
       }
     }
     wide = !resolve(&best);  // the first try failed: look wider
+    // A turn begun (or its rate changed) faster than the process noise allows, in a scene that
+    // holds the rotation about the up axis loosely: the alignment stays near the prediction's
+    // heading, runs out of iterations, and its residual rises. Aligned again from the prediction
+    // turned about the up axis by ± turn_search_rate · Δt; the lowest cost (eq. 5) kept if lower
+    // by kTurnEndedMargin.
+    if (!wide && params_.turn_search_rate > 0.0 && !best.a.converged && mean_residual_rms_ > 0.0 &&
+        best.a.residual_rms > kResidualRise * mean_residual_rms_ && std::isfinite(dt_pred) &&
+        dt_pred > 0.0) {
+      const Eigen::Vector3d u =
+          gravity ? Eigen::Vector3d(best.a.grid_from_cloud.linear() * gravity->normalized())
+                  : Eigen::Vector3d::UnitZ();
+      const std::size_t tenth = every_point ? 10 : 1;
+      double lowest = Aligner::costOf(grid_, *fine, best.a.grid_from_cloud, tenth);
+      std::optional<Candidate> turned;
+      for (const double sign : {-1.0, 1.0}) {
+        Eigen::Isometry3d T = out.prediction;
+        T.linear() =
+            Eigen::AngleAxisd(sign * params_.turn_search_rate * dt_pred, u).toRotationMatrix() *
+            T.linear();
+        Candidate c = align(*fine, T, 0, gravity, P);
+        ++out.hypotheses;
+        if (!c.why.empty()) continue;
+        const double cost = Aligner::costOf(grid_, *fine, c.a.grid_from_cloud, tenth);
+        if (cost < (1.0 - kTurnEndedMargin) * lowest) {
+          lowest = cost;
+          turned = std::move(c);
+        }
+      }
+      if (turned) {
+        best = std::move(*turned);
+        out.turn_changed = true;
+        wide = !resolve(&best);
+      }
+    }
   }
   if (wide && forced_) {
     // A start hypothesis followed beside the published one (process): the search's pose it was
@@ -1231,6 +1269,9 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
     mean_inlier_fraction_ = mean_inlier_fraction_ > 0.0
                                 ? 0.9 * mean_inlier_fraction_ + 0.1 * best.a.inlier_fraction
                                 : best.a.inlier_fraction;
+    mean_residual_rms_ = mean_residual_rms_ > 0.0
+                             ? 0.9 * mean_residual_rms_ + 0.1 * best.a.residual_rms
+                             : best.a.residual_rms;
     if (judged) {
       if (fit_points_.empty()) fit_points_ = fitPointsOf(allPoints(), gravity);
       // A point where this hypothesis's own earlier sweeps saw through (moved in, at its

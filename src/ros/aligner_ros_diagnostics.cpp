@@ -92,6 +92,7 @@ void AlignerRos::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
   stat.add("maneuvers", c.maneuvers);
   stat.add("start hypotheses switched", c.hypothesis_switches);
   stat.add("turns ended in weak yaw", c.turns_ended);
+  stat.add("turns begun past the process noise", c.turns_changed);
   stat.add("alignments down-weighted", c.down_weighted);
   stat.add("duplicate stamps skipped", c.duplicate_stamps);
   stat.add("earlier stamps skipped", c.earlier_stamps);

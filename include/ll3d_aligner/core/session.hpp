@@ -61,7 +61,7 @@ struct SessionCounters {
   std::uint64_t duplicate_stamps = 0, earlier_stamps = 0, stamp_jumps = 0, time_gaps = 0;
   std::uint64_t no_gravity = 0, gravity_refused = 0, hints_refused = 0;
   std::uint64_t wide_searches = 0, maneuvers = 0, down_weighted = 0, weak_sweeps = 0;
-  std::uint64_t deskewed = 0, hypothesis_switches = 0, turns_ended = 0;
+  std::uint64_t deskewed = 0, hypothesis_switches = 0, turns_ended = 0, turns_changed = 0;
   /// Sweeps some of whose points were not aligned: where something moved in
   /// (SweepResult::moved_in).
   std::uint64_t with_moved_in = 0;

@@ -66,6 +66,11 @@ struct TrackerParams {
   double fine_search_sigma = 0.15;
   /// Coarse-to-fine: at most this many levels (grids coarsened by 2, 4, ..., 2^L).
   int coarse_levels = 3;
+  /// A fine alignment that did not converge with its residual RMS risen over the recent sweeps'
+  /// (a turn begun or its rate changed faster than the process noise allows) is aligned again
+  /// from the prediction turned about the up axis by ± this × Δt, and the lower cost (eq. 5)
+  /// kept [rad/s] (0 = off).
+  double turn_search_rate = 0.25;
   // ---- gates ----
   /// Reject an alignment whose squared Mahalanobis distance from the prediction exceeds this
   /// (χ², 6 degrees of freedom: 30 is p ≈ 4·10⁻⁵) [-].
@@ -150,6 +155,9 @@ struct SweepResult {
   /// A turn in a scene weak about the up axis: aligned from the prediction with the turn ended
   /// too, and that one kept (its cost lower).
   bool turn_ended = false;
+  /// An alignment that did not converge, its residual risen: aligned from the prediction turned
+  /// by ± TrackerParams::turn_search_rate · Δt too, and one of those kept (its cost lower).
+  bool turn_changed = false;
   bool deskewed = false;    ///< a raw sweep, deskewed with the predicted twist
   bool redeskewed = false;  ///< ... and again with the aligned one
   bool reseeded = false;    ///< the map rebuilt from the first raw sweep deskewed (second sweep)
@@ -306,6 +314,7 @@ class Tracker {
   Eigen::Matrix<bool, 6, 1> prediction_seen_ = Eigen::Matrix<bool, 6, 1>::Constant(false);
   int consecutive_failures_ = 0;
   double mean_inlier_fraction_ = 0.0;  // running mean over accepted sweeps (0 = none yet)
+  double mean_residual_rms_ = 0.0;     // ... of their residual RMS [m]
   std::uint64_t aligned_ = 0, rejected_ = 0, resets_ = 0;
   // ---- start hypotheses (TrackerParams::start_hypotheses) ----
   // While the grid holds only sweeps since a start (logging_), each insertion is kept in log_, so
