@@ -351,14 +351,14 @@ std::string Tracker::gates(const AlignResult& a, double d2) const {
   std::ostringstream why;
   if (a.num_points == 0 || a.num_associated == 0) {
     why << "no point associated";
-  } else if (a.inlier_fraction < params_.min_inlier_fraction) {
+  } else if (!(a.inlier_fraction >= params_.min_inlier_fraction)) {  // (and a NaN)
     why << "|I|/N " << a.inlier_fraction << " < min_inlier_fraction "
         << params_.min_inlier_fraction;
   } else if (relative_gate_ && mean_inlier_fraction_ > 0.0 &&
              a.inlier_fraction < params_.min_relative_inlier_fraction * mean_inlier_fraction_) {
     why << "|I|/N " << a.inlier_fraction << " < " << params_.min_relative_inlier_fraction
         << " of the recent " << mean_inlier_fraction_;
-  } else if (a.residual_rms > params_.max_residual_rms) {
+  } else if (!(a.residual_rms <= params_.max_residual_rms)) {  // (and a NaN)
     why << "residual RMS " << a.residual_rms << " m > max_residual_rms "
         << params_.max_residual_rms;
   } else if (!(d2 <= params_.innovation_gate)) {
@@ -910,67 +910,71 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
   if (!wide) {
     best = align(*fine, out.prediction, 0, gravity, P);
     out.hypotheses = 1;
+    // The two turned starts below: each is aligned from its start and the lowest cost (eq. 5, on
+    // every 10th point of the sweep or every point of the static sample, of that order) is kept
+    // if it is below best's by kTurnEndedMargin. best's cost is computed once. The up axis: the
+    // gravity direction in the grid at best's pose, or the grid's z.
+    const std::size_t tenth = every_point ? 10 : 1;
+    const auto costOf = [&](const Candidate& c) {
+      return Aligner::costOf(grid_, *fine, c.a.grid_from_cloud, tenth);
+    };
+    std::optional<double> best_cost;
+    const auto upAxis = [&]() -> Eigen::Vector3d {
+      return gravity ? Eigen::Vector3d(best.a.grid_from_cloud.linear() * gravity->normalized())
+                     : Eigen::Vector3d::UnitZ();
+    };
+    const auto keepLowest = [&](const std::vector<Eigen::Isometry3d>& starts) {
+      if (!best_cost) best_cost = costOf(best);
+      std::optional<Candidate> kept;
+      double kept_cost = (1.0 - kTurnEndedMargin) * *best_cost;
+      for (const Eigen::Isometry3d& T : starts) {
+        Candidate c = align(*fine, T, 0, gravity, P);
+        ++out.hypotheses;
+        if (!c.why.empty()) continue;
+        const double cost = costOf(c);
+        if (cost < kept_cost) {
+          kept_cost = cost;
+          kept = std::move(c);
+        }
+      }
+      if (!kept) return false;
+      best = std::move(*kept);
+      best_cost = kept_cost;
+      return true;
+    };
     // A turn in a scene that hardly constrains the rotation about the up axis (an open stretch):
     // the alignment stays where the prediction put it, and if the turn has ended it goes on
-    // turning. The prediction with the turn ended (ω = 0) is aligned too, and kept if its cost
-    // (eq. 5, every 10th point) is lower by kTurnEndedMargin.
+    // turning. The prediction with the turn ended (ω = 0) is aligned too.
     if (std::abs(before.twist()(2)) > kTurningRate && best.why.empty()) {
-      const Eigen::Vector3d u =
-          gravity ? Eigen::Vector3d(best.a.grid_from_cloud.linear() * gravity->normalized())
-                  : Eigen::Vector3d::UnitZ();
       Vector6d axis = Vector6d::Zero();
-      axis.head<3>() = u;
+      axis.head<3>() = upAxis();
       if (informationRatio(best.a.information, axis) < kWeakTurnRatio) {
         MotionModel ended = before;
         Matrix6d c = Matrix6d::Zero();
         c.diagonal() << 1e-12, 1e-12, 1e-12, kInf, kInf, kInf;
         ended.updateTwist(Vector6d::Zero(), c);
         ended.predict(dt_pred, processNoise());
-        Candidate e = align(*fine, ended.pose(), 0, gravity, P);
-        ++out.hypotheses;
-        if (e.why.empty()) {
-          // Every 10th point of the sweep, or every point of the static sample (of that order).
-          const std::size_t tenth = every_point ? 10 : 1;
-          const double ce = Aligner::costOf(grid_, *fine, e.a.grid_from_cloud, tenth);
-          const double cb = Aligner::costOf(grid_, *fine, best.a.grid_from_cloud, tenth);
-          if (ce < (1.0 - kTurnEndedMargin) * cb) {
-            best = std::move(e);
-            out.turn_ended = true;
-          }
-        }
+        out.turn_ended = keepLowest({ended.pose()});
       }
     }
     wide = !resolve(&best);  // the first try failed: look wider
     // A turn begun (or its rate changed) faster than the process noise allows, in a scene that
     // holds the rotation about the up axis loosely: the alignment stays near the prediction's
-    // heading, runs out of iterations, and its residual rises. Aligned again from the prediction
-    // turned about the up axis by ± turn_search_rate · Δt; the lowest cost (eq. 5) kept if lower
-    // by kTurnEndedMargin.
+    // heading, runs out of iterations, and its residual rises above the recent sweeps'. Aligned
+    // again from the prediction turned about the up axis by ± turn_search_rate · Δt.
     if (!wide && params_.turn_search_rate > 0.0 && !best.a.converged && mean_residual_rms_ > 0.0 &&
         best.a.residual_rms > kResidualRise * mean_residual_rms_ && std::isfinite(dt_pred) &&
         dt_pred > 0.0) {
-      const Eigen::Vector3d u =
-          gravity ? Eigen::Vector3d(best.a.grid_from_cloud.linear() * gravity->normalized())
-                  : Eigen::Vector3d::UnitZ();
-      const std::size_t tenth = every_point ? 10 : 1;
-      double lowest = Aligner::costOf(grid_, *fine, best.a.grid_from_cloud, tenth);
-      std::optional<Candidate> turned;
+      const Eigen::Vector3d u = upAxis();
+      std::vector<Eigen::Isometry3d> starts;
       for (const double sign : {-1.0, 1.0}) {
         Eigen::Isometry3d T = out.prediction;
         T.linear() =
             Eigen::AngleAxisd(sign * params_.turn_search_rate * dt_pred, u).toRotationMatrix() *
             T.linear();
-        Candidate c = align(*fine, T, 0, gravity, P);
-        ++out.hypotheses;
-        if (!c.why.empty()) continue;
-        const double cost = Aligner::costOf(grid_, *fine, c.a.grid_from_cloud, tenth);
-        if (cost < (1.0 - kTurnEndedMargin) * lowest) {
-          lowest = cost;
-          turned = std::move(c);
-        }
+        starts.push_back(T);
       }
-      if (turned) {
-        best = std::move(*turned);
+      if (keepLowest(starts)) {
         out.turn_changed = true;
         wide = !resolve(&best);
       }
@@ -1266,12 +1270,18 @@ SweepResult Tracker::processOne(const PointVector& raw_points, double stamp,
       interval_ = std::isfinite(interval_) ? std::min(0.9 * interval_ + 0.1 * dt, dt) : dt;
     }
     last_insert_stamp_ = stamp;
-    mean_inlier_fraction_ = mean_inlier_fraction_ > 0.0
-                                ? 0.9 * mean_inlier_fraction_ + 0.1 * best.a.inlier_fraction
-                                : best.a.inlier_fraction;
-    mean_residual_rms_ = mean_residual_rms_ > 0.0
-                             ? 0.9 * mean_residual_rms_ + 0.1 * best.a.residual_rms
-                             : best.a.residual_rms;
+    // Running means over accepted sweeps (weight 0.1); a non-finite figure is not averaged in, so
+    // that it cannot switch the rules that compare against them off until a reset.
+    if (std::isfinite(best.a.inlier_fraction)) {
+      mean_inlier_fraction_ = mean_inlier_fraction_ > 0.0
+                                  ? 0.9 * mean_inlier_fraction_ + 0.1 * best.a.inlier_fraction
+                                  : best.a.inlier_fraction;
+    }
+    if (std::isfinite(best.a.residual_rms)) {
+      mean_residual_rms_ = mean_residual_rms_ > 0.0
+                               ? 0.9 * mean_residual_rms_ + 0.1 * best.a.residual_rms
+                               : best.a.residual_rms;
+    }
     if (judged) {
       if (fit_points_.empty()) fit_points_ = fitPointsOf(allPoints(), gravity);
       // A point where this hypothesis's own earlier sweeps saw through (moved in, at its

@@ -371,8 +371,8 @@ int main(int argc, char** argv) {
       "p95 %.2f ms, p99 %.2f ms, max %.2f ms; aligned %llu, rejected by the quality gate %llu, "
       "messages rejected %llu, "
       "without gravity %zu, grid resets %llu, start hypotheses switched %llu, skipped %llu, "
-      "deskewed %llu, time fields refused %zu, with points not aligned (moved in) %llu; %zu tf "
-      "messages -> %s\n",
+      "deskewed %llu, time fields refused %zu, with points not aligned (moved in) %llu, turns "
+      "ended in weak yaw %llu, turns begun past the process noise %llu; %zu tf messages -> %s\n",
       done, el, done / std::max(1e-9, el), ms.empty() ? 0.0 : ms[ms.size() / 2],
       ms.empty() ? 0.0 : ms[std::min(ms.size() - 1, ms.size() * 95 / 100)],
       ms.empty() ? 0.0 : ms[std::min(ms.size() - 1, ms.size() * 99 / 100)],
@@ -383,6 +383,8 @@ int main(int argc, char** argv) {
       static_cast<unsigned long long>(session.counters().hypothesis_switches),
       static_cast<unsigned long long>(session.counters().skipped),
       static_cast<unsigned long long>(session.counters().deskewed), time_errors,
-      static_cast<unsigned long long>(session.counters().with_moved_in), tf_msgs, out.c_str());
+      static_cast<unsigned long long>(session.counters().with_moved_in),
+      static_cast<unsigned long long>(session.counters().turns_ended),
+      static_cast<unsigned long long>(session.counters().turns_changed), tf_msgs, out.c_str());
   return 0;
 }
