@@ -6,7 +6,11 @@
 #   NEES, tNEES (the mean normalized error of each step's pose, of each sweep's twist, against
 #   the published covariance; honest: 6)
 #
-#   benchmarks/drives.sh [WS (.ws)] [DRIVE[:VARIANT][@SEED] ...]
+#   benchmarks/drives.sh [WS (.ws)] [DRIVE[:VARIANT][@SEED] ... | wide]
+#
+# The last two columns sum each step's error (between consecutive poses, against the truth's
+# step: rotation angle and translation norm); a last line sums the runs. `wide`: the 46 runs of
+# docs/results.md's A/B comparisons (every drive, with other seeds of the hard ones).
 #
 # VARIANT: plain (default), hint (--odom-frame local_utm: the bag's INS / GNSS tf as the motion
 # hint), off (deskew off), auto (deskew auto). SEED: the simulator's --seed (default 1, the
@@ -37,6 +41,14 @@ JOBS=${JOBS:-$(nproc 2>/dev/null || echo 1)}
 BASELINE=${BASELINE:-}
 [ -z "$BASELINE" ] || [ -r "$BASELINE" ] || { echo "BASELINE=$BASELINE: not readable" >&2; exit 2; }
 RUNS=("$@")
+if [ "${RUNS[*]}" = wide ]; then  # the 46 runs of docs/results.md's A/B comparisons
+  RUNS=(default default:hint hard hard-short hard-short:hint traffic vegetation calibration field
+        drops gnss gnss:hint cold-start-10 cold-start-20 standstill raw:off raw:auto hard-raw:off
+        hard-raw:auto default@2 hard@2 hard-short@2 traffic@2 vegetation@2 calibration@2 field@2
+        cold-start-10@2 cold-start-20@2 hard-raw:auto@2 traffic@3 traffic@4 traffic@5 traffic@6
+        hard-short@3 hard-short@4 hard-short@5 hard-short@6 hard@3 hard@4 cold-start-20@3
+        cold-start-20@4 traffic@7 traffic@8 hard@5 hard@6 hard-raw:auto@3)
+fi
 if [ ${#RUNS[@]} -eq 0 ]; then
   RUNS=(default default:hint hard hard-short hard-short:hint traffic vegetation calibration field
         drops gnss gnss:hint cold-start-10 cold-start-20 standstill raw:off raw:auto hard-raw:off
@@ -99,9 +111,16 @@ one_run() {
   fi
   $PY scripts/ll3d_accuracy_report --est "$out.tum" --gt "$truth" --trace "$out.csv" \
     --json "$out.json" >/dev/null
-  $PY - "$out.json" "$out.csv" "$name" "$variant" >"$out.line" <<'EOF'
+  $PY - "$out.json" "$out.csv" "$name" "$variant" "$out.tum" "$truth" >"$out.line" <<'EOF'
 import csv, json, sys
+sys.path.insert(0, "scripts")
+import numpy as np
+import ll3d_trajectory as tr
 r = json.load(open(sys.argv[1]))
+es, ep = tr.read_tum(sys.argv[5])
+gs, gp = tr.read_tum(sys.argv[6])
+ei, gi = tr.associate(es, gs, 0.02)  # as ll3d_accuracy_report's step errors
+_, steps = tr.step_errors(np.asarray(gs)[gi], np.asarray(gp)[gi], np.asarray(ep)[ei])
 rows = list(csv.DictReader(open(sys.argv[2])))
 rejected = sum(1 for row in rows if row["status"] == "2")  # SweepResult::Status::kRejected
 resets = sum(1 for row in rows if row["reset"] == "1")
@@ -109,11 +128,12 @@ ap = r["first_pose_aligned"]
 tilt = max(ap["max_pitch_err_deg"], ap["max_roll_err_deg"])
 nees = r.get("covariance", {}).get("pose", {}).get("mean")
 tnees = r.get("twist_covariance", {}).get("twist", {}).get("mean")
-print("%-14s %-6s %6d %8.0f %10.3f %12.3f %8.3f %8.3f %9.3f %5d/%d %6s %6s" % (
+print("%-14s %-6s %6d %8.0f %10.3f %12.3f %8.3f %8.3f %9.3f %5d/%d %6s %6s %8.2f %7.3f" % (
     sys.argv[3], sys.argv[4], r["poses"]["matched"], r["distance_m"],
     r["relative"]["trans_err_pct"], r["relative"]["rot_err_deg_per_100m"], r["ate"]["rmse_m"],
     ap["max_abs_z_err_m"], tilt, rejected, resets, "%.2f" % nees if nees is not None else "-",
-    "%.2f" % tnees if tnees is not None else "-"))
+    "%.2f" % tnees if tnees is not None else "-", float(steps["step_rot_err"].sum()),
+    float(steps["step_trans_err"].sum())))
 EOF
 }
 
@@ -124,9 +144,9 @@ for run in "${RUNS[@]}"; do
 done
 wait
 
-printf "%-14s %-6s %6s %8s %10s %12s %8s %8s %9s %9s %6s %6s%s\n" drive variant sweeps "dist[m]" \
-  "rel.t[%]" "rel.r[°/100m]" "ATE[m]" "|z|[m]" "tilt[°]" "rej/reset" "NEES" "tNEES" \
-  "${BASELINE:+  ×base}"
+printf "%-14s %-6s %6s %8s %10s %12s %8s %8s %9s %9s %6s %6s %8s %7s%s\n" drive variant sweeps \
+  "dist[m]" "rel.t[%]" "rel.r[°/100m]" "ATE[m]" "|z|[m]" "tilt[°]" "rej/reset" "NEES" "tNEES" \
+  "Σstep[°]" "Σstep[m]" "${BASELINE:+  ×base}"
 for run in "${RUNS[@]}"; do
   parse "$run"
   if [ -s "$CACHE/$name.$variant.line" ]; then
@@ -146,14 +166,21 @@ if baseline:
         except (IndexError, ValueError):
             pass  # the header, a failed run, the summary line
 logs, total, total_base = [], 0.0, 0.0
+runs, sum_t, sum_rot, sum_tr, tilted = 0, 0.0, 0.0, 0.0, 0
 for line in sys.stdin:
     line = line.rstrip("\n")
     f = line.split()
     try:
         key, new = (f[0], f[1]), float(f[4])
+        tilt, step_rot, step_tr = float(f[8]), float(f[12]), float(f[13])
     except (IndexError, ValueError):
         print(line)
         continue
+    runs += 1
+    sum_t += new
+    sum_rot += step_rot
+    sum_tr += step_tr
+    tilted += tilt > 0.1
     if not baseline:
         print(line)
     elif key not in base:
@@ -165,6 +192,9 @@ for line in sys.stdin:
             logs.append(math.log(ratio))
             total += new
             total_base += base[key]
+if runs > 1:
+    print("%d runs: sum of rel.t %.3f %%, of the per-step errors %.1f deg and %.2f m; max tilt "
+          "> 0.1 deg in %d" % (runs, sum_t, sum_rot, sum_tr, tilted))
 if baseline and logs:
     print("%d runs against %s: geometric mean of the rel.t ratios %.3f; sum of rel.t %.3f "
           "(baseline %.3f)" % (len(logs), baseline, math.exp(sum(logs) / len(logs)), total,

@@ -21,6 +21,7 @@ translation_tolerance: 0.0001    # stop when a step moves T by less than this ..
 rotation_tolerance: 1.0e-05      # ... and rotates it by less than this [rad] ((0, 1])
 pitch_roll_weight: 10.0          # lambda of eq. 13; 0 = no regularizer [m^2 per point] ([0, 1000000])
 max_alignment_points: 10000      # points used for alignment (all are inserted); 0 = all [count] ([0, 100000000])
+sample_cube: 0.0                 # alignment sample: one point per cube of this edge (cloud frame), so near surfaces do not outweigh far ones; 0 = off [m] ([0, 100])
 coarse_alignment_points: 2500    # ICP starts on this many of them, then continues on all; 0 = off [count] ([0, 100000000])
 coarse_tolerance_factor: 3.0     # the coarse stage ends when steps < this x the tolerances ([1, 1000000])
 gate_distance: 0.0               # second-stage point-to-surfel gate; 0 = no second stage [m] ([0, 100])

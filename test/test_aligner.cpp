@@ -1,6 +1,9 @@
 // End-to-end alignment on synthetic scenes, the regularizer's effect, and degenerate inputs.
 #include <gtest/gtest.h>
 
+#include <array>
+#include <set>
+
 #include <cmath>
 #include <limits>
 #include <map>
@@ -155,6 +158,63 @@ TEST_F(StructuredScene, SampleOfIsWhatTheAlignmentSelects) {
   PointVector few(with_nan.begin(), with_nan.begin() + 3000), all;
   aligner.sampleOf(few, 1, &all);
   EXPECT_EQ(all.size(), 3000u - 600u);
+}
+
+// sample_cube: at most one point per cube of the cloud frame, so a dense near surface does not
+// outweigh the far ones; the sample of a sample is itself (the alignment selects what sampleOf
+// gives); deterministic.
+TEST(SampleCube, OnePointPerCubeAndNearPointsDoNotDominate) {
+  PointVector points;
+  std::uint32_t s = 7;
+  const auto uniform = [&s]() {
+    s = s * 1664525u + 1013904223u;
+    return static_cast<float>(s >> 8) / static_cast<float>(1u << 24);
+  };
+  // 30000 points in the 1 m cube [2, 3]³ (a vehicle beside the sensor), then 6000 spread over
+  // a 60 m × 60 m × 4 m far volume, interleaved as a sweep's columns would be.
+  for (int i = 0; i < 36000; ++i) {
+    if (i % 6 != 5)
+      points.push_back({2.f + uniform(), 2.f + uniform(), 2.f + uniform()});
+    else
+      points.push_back({-30.f + 60.f * uniform(), -30.f + 60.f * uniform(), 4.f * uniform()});
+  }
+  const auto near = [](const PointVector& v) {
+    std::size_t k = 0;
+    for (const Eigen::Vector3f& q : v) k += (q.array() >= 2.f).all() && (q.array() <= 3.f).all();
+    return k;
+  };
+  AlignerParams p;
+  p.max_alignment_points = 2000;
+  PointVector plain;
+  Aligner(p).sampleOf(points, 1, &plain);
+  ASSERT_EQ(plain.size(), 2000u);
+  EXPECT_GT(near(plain), 1500u);  // the stride: the near cube's share, 5/6
+  p.sample_cube = 0.5;
+  Aligner aligner(p);
+  PointVector cube, again, twice;
+  aligner.sampleOf(points, 1, &cube);
+  aligner.sampleOf(points, 1, &twice);
+  EXPECT_EQ(cube, twice);
+  EXPECT_LE(cube.size(), 2000u);
+  EXPECT_GT(cube.size(), 1200u);  // ~1340: the far points of the 8000 the stride drew, 8 near
+  EXPECT_LE(near(cube), 8u);      // [2, 3]³ spans 2 × 2 × 2 cubes of 0.5 m
+  EXPECT_GE(near(cube), 1u);
+  std::set<std::array<int, 3>> cubes;
+  for (const Eigen::Vector3f& q : cube)
+    EXPECT_TRUE(cubes
+                    .insert({static_cast<int>(std::floor(q.x() / 0.5f)),
+                             static_cast<int>(std::floor(q.y() / 0.5f)),
+                             static_cast<int>(std::floor(q.z() / 0.5f))})
+                    .second);
+  aligner.sampleOf(cube, 1, &again);
+  EXPECT_EQ(again, cube);
+  // Non-finite points are never picked; an empty cloud gives an empty sample.
+  PointVector bad(100, Eigen::Vector3f(std::numeric_limits<float>::quiet_NaN(), 0.f, 0.f)), none;
+  bad.push_back({1.f, 1.f, 1.f});
+  aligner.sampleOf(bad, 1, &none);
+  ASSERT_EQ(none.size(), 1u);
+  aligner.sampleOf(PointVector{}, 1, &none);
+  EXPECT_TRUE(none.empty());
 }
 
 TEST_F(StructuredScene, ResidualScatterIsThePullSummedBySurfel) {

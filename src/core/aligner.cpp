@@ -93,27 +93,16 @@ Eigen::Isometry3d translated(const Eigen::Vector3d& shift, const Eigen::Isometry
 
 }  // namespace
 
-void Aligner::sampleOf(const PointVector& points, std::size_t factor, PointVector* out) const {
-  out->clear();
+namespace {
+
+// Jittered stride: one random point out of each of `want` equal blocks of `points` (n > want),
+// spread over the whole sweep (a plain stride can alias with the ring pattern). A non-finite
+// pick is replaced by the next finite point of its block, so only the picks are visited.
+void jitteredStride(const PointVector& points, std::size_t want, std::uint32_t rng,
+                    PointVector* out) {
   const std::size_t n = points.size();
-  const std::size_t want = params_.max_alignment_points > 0
-                               ? std::max<std::size_t>(1, factor) *
-                                     static_cast<std::size_t>(params_.max_alignment_points)
-                               : n;
-  if (n <= want) {
-    out->reserve(n);
-    for (const Eigen::Vector3f& p : points)
-      if (p.allFinite()) out->push_back(p);
-    return;
-  }
-  // Jittered stride: one random point out of each of `want` equal blocks, spread over the whole
-  // sweep (a plain stride can alias with the ring pattern). A non-finite pick is replaced by the
-  // next finite point of its block, so only the picks are visited (not all points).
-  out->reserve(want);
+  out->reserve(out->size() + want);
   const double block = static_cast<double>(n) / static_cast<double>(want);
-  std::uint32_t rng = params_.subsample_seed != 0 ? params_.subsample_seed : 1u;
-  // (A sample to be sampled again draws its own offsets.)
-  if (factor > 1) rng = rng * 2654435761u + static_cast<std::uint32_t>(factor);
   if (rng == 0) rng = 1;
   for (std::size_t j = 0; j < want; ++j) {
     const std::size_t begin = static_cast<std::size_t>(static_cast<double>(j) * block);
@@ -124,6 +113,72 @@ void Aligner::sampleOf(const PointVector& points, std::size_t factor, PointVecto
     while (i < end && !points[i].allFinite()) ++i;
     if (i < end) out->push_back(points[i]);
   }
+}
+
+// The key of the cube of edge 1/inv holding p (21 bits an axis, wrapping: two cubes 2^21 edges
+// apart share a key, never within a sweep).
+std::uint64_t cubeKey(const Eigen::Vector3f& p, float inv) {
+  const auto axis = [inv](float v) {
+    const float f = std::floor(v * inv);
+    const std::int64_t k = f > -1e9f && f < 1e9f ? static_cast<std::int64_t>(f) : 0;
+    return static_cast<std::uint64_t>(k) & 0x1FFFFFu;
+  };
+  return (axis(p.x()) << 42) | (axis(p.y()) << 21) | axis(p.z());
+}
+
+}  // namespace
+
+void Aligner::sampleOf(const PointVector& points, std::size_t factor, PointVector* out) const {
+  out->clear();
+  const std::size_t n = points.size();
+  const std::size_t want = params_.max_alignment_points > 0
+                               ? std::max<std::size_t>(1, factor) *
+                                     static_cast<std::size_t>(params_.max_alignment_points)
+                               : n;
+  std::uint32_t rng = params_.subsample_seed != 0 ? params_.subsample_seed : 1u;
+  // (A sample to be sampled again draws its own offsets.)
+  if (factor > 1) rng = rng * 2654435761u + static_cast<std::uint32_t>(factor);
+  if (!(params_.sample_cube > 0.0)) {
+    if (n <= want) {
+      out->reserve(n);
+      for (const Eigen::Vector3f& p : points)
+        if (p.allFinite()) out->push_back(p);
+      return;
+    }
+    jitteredStride(points, want, rng, out);
+    return;
+  }
+  // sample_cube: 4·want by the stride (all finite points when fewer), one per cube, strided to
+  // want.
+  PointVector& pre = sample_pre_;
+  pre.clear();
+  if (n <= 4 * want) {
+    pre.reserve(n);
+    for (const Eigen::Vector3f& p : points)
+      if (p.allFinite()) pre.push_back(p);
+  } else {
+    jitteredStride(points, 4 * want, rng, &pre);
+  }
+  std::size_t cap = 16;
+  while (cap < 2 * pre.size()) cap <<= 1;
+  constexpr std::uint64_t kEmpty = ~std::uint64_t{0};  // no cube key (bit 63 is never set)
+  cube_keys_.assign(cap, kEmpty);
+  const float inv = static_cast<float>(1.0 / params_.sample_cube);
+  std::size_t kept = 0;
+  for (const Eigen::Vector3f& p : pre) {
+    const std::uint64_t key = cubeKey(p, inv);
+    std::size_t h = static_cast<std::size_t>((key * 0x9E3779B97F4A7C15ull) >> 24) & (cap - 1);
+    while (cube_keys_[h] != kEmpty && cube_keys_[h] != key) h = (h + 1) & (cap - 1);
+    if (cube_keys_[h] == key) continue;
+    cube_keys_[h] = key;
+    pre[kept++] = p;  // in place: kept ≤ the index read
+  }
+  pre.resize(kept);
+  if (kept <= want) {
+    out->swap(pre);
+    return;
+  }
+  jitteredStride(pre, want, rng * 2246822519u + 1u, out);
 }
 
 std::size_t Aligner::orderCoarseFirst() {

@@ -67,6 +67,9 @@ std::vector<ParamSpec> makeTable() {
                  false, "", "lambda of eq. 13; 0 = no regularizer"),
       LL3D_PARAM(aligner, "icp", max_alignment_points, kInt, "count", 0, false, 100000000, false,
                  "", "points used for alignment (all are inserted); 0 = all"),
+      LL3D_PARAM(aligner, "icp", sample_cube, kDouble, "m", 0.0, false, 100.0, false, "",
+                 "alignment sample: one point per cube of this edge (cloud frame), so near "
+                 "surfaces do not outweigh far ones; 0 = off"),
       LL3D_PARAM(aligner, "icp", coarse_alignment_points, kInt, "count", 0, false, 100000000, false,
                  "", "ICP starts on this many of them, then continues on all; 0 = off"),
       LL3D_PARAM(aligner, "icp", coarse_tolerance_factor, kDouble, "-", 1.0, false, 1e6, false, "",

@@ -24,6 +24,12 @@ struct AlignerParams {
   /// Points used for alignment (a spread random subset; all points are still inserted).
   /// 0 uses every point.
   int max_alignment_points = 10000;
+  /// Spatially even alignment sample [m]: the jittered stride first draws 4× the points it
+  /// keeps, then keeps one point per cube of this edge in the cloud frame, then strides the
+  /// survivors to max_alignment_points. A sweep's point density falls with range squared, so a
+  /// plain stride gives a surface 2 m away ~100× the say of one at 20 m; a vehicle beside the
+  /// sensor can then hold half the sample. Per cube, every surface counts by its area. 0 = off.
+  double sample_cube = 0.0;
   /// Coarse stage: ICP first runs on this many of the alignment points (spread over the sweep)
   /// until its steps fall below coarse_tolerance_factor × the tolerances, then continues on all
   /// of them. The fixed point is that of the full subset; the coarse stage only makes the first,
@@ -114,8 +120,9 @@ class Aligner {
   /// `out` (replaced): the finite ones when there are at most factor·max_alignment_points (0: no
   /// limit), else one in each of factor·max_alignment_points equal blocks, at a random place in
   /// the block (subsample_seed; a non-finite pick replaced by the next finite point of its
-  /// block). factor 1 is the alignment's own selection: align() of it selects all of it, in
-  /// this order.
+  /// block). With sample_cube > 0: 4·factor·max_alignment_points so drawn (all finite ones when
+  /// fewer), the first in each cube kept, those strided to factor·max_alignment_points. factor 1
+  /// is the alignment's own selection: align() of it selects all of it, in this order.
   void sampleOf(const PointVector& points, std::size_t factor, PointVector* out) const;
 
   /// C(T) of eq. 5 for the alignment subset of the last call (for tests and tools).
@@ -157,6 +164,8 @@ class Aligner {
   const Surfel* lookup(const VoxelGrid& grid, const Eigen::Vector3f& q, std::size_t i) const;
   AlignerParams params_;
   PointVector selected_, scratch_;
+  mutable PointVector sample_pre_;                // sampleOf's first stride (sample_cube)
+  mutable std::vector<std::uint64_t> cube_keys_;  // sampleOf's open-addressing cube table
   // Per selected point: the slot of its voxel at the last lookup and that voxel's surfel (NaN
   // normal: none), valid during one align() (the grid is const there). Written by lookup(); the
   // association threads write disjoint ranges.
