@@ -119,7 +119,7 @@ void jitteredStride(const PointVector& points, std::size_t want, std::uint32_t r
 // apart share a key, never within a sweep).
 std::uint64_t cubeKey(const Eigen::Vector3f& p, float inv) {
   const auto axis = [inv](float v) {
-    const float f = std::floor(v * inv);
+    const float f = std::floor(v * inv);  // ±inf past float's range; the test below drops it
     const std::int64_t k = f > -1e9f && f < 1e9f ? static_cast<std::int64_t>(f) : 0;
     return static_cast<std::uint64_t>(k) & 0x1FFFFFu;
   };
@@ -163,7 +163,7 @@ void Aligner::sampleOf(const PointVector& points, std::size_t factor, PointVecto
   while (cap < 2 * pre.size()) cap <<= 1;
   constexpr std::uint64_t kEmpty = ~std::uint64_t{0};  // no cube key (bit 63 is never set)
   cube_keys_.assign(cap, kEmpty);
-  const float inv = static_cast<float>(1.0 / params_.sample_cube);
+  const float inv = static_cast<float>(1.0 / std::max(params_.sample_cube, 1e-6));  // finite
   std::size_t kept = 0;
   for (const Eigen::Vector3f& p : pre) {
     const std::uint64_t key = cubeKey(p, inv);
