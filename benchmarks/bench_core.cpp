@@ -298,6 +298,35 @@ void runMicro(const std::vector<PointVector>& kitti, const Config& cfg) {
       kitti.back().size(), percentile(ins, 0.5), percentile(ins, 0.0), percentile(refr, 0.5),
       percentile(refr, 0.0), refreshed);
 
+  // The alignment sample (Aligner::sampleOf) of a KITTI sweep: the plain stride and sample_cube
+  // 0.35 m, each at factor 1 (the alignment's) and 2 (the moved-in test's), in alternated rounds.
+  {
+    AlignerParams cube_params = cfg.aligner;
+    cube_params.sample_cube = 0.35;
+    const Aligner plain(cfg.aligner), cube(cube_params);
+    PointVector out;
+    for (const std::size_t factor : {std::size_t{1}, std::size_t{2}}) {
+      std::vector<double> plain_us, cube_us;
+      std::size_t plain_n = 0, cube_n = 0;
+      for (int round = 0; round < 31; ++round) {
+        auto t0 = Clock::now();
+        plain.sampleOf(kitti.back(), factor, &out);
+        plain_us.push_back(std::chrono::duration<double, std::micro>(Clock::now() - t0).count());
+        plain_n = out.size();
+        t0 = Clock::now();
+        cube.sampleOf(kitti.back(), factor, &out);
+        cube_us.push_back(std::chrono::duration<double, std::micro>(Clock::now() - t0).count());
+        cube_n = out.size();
+      }
+      std::printf(
+          "sample micro (KITTI, %zu points, factor %zu, 31 alternated rounds): plain stride "
+          "median %.0f us (%zu points), sample_cube 0.35 m median %.0f us (%zu points), ratio "
+          "%.1f\n",
+          kitti.back().size(), factor, percentile(plain_us, 0.5), plain_n, percentile(cube_us, 0.5),
+          cube_n, percentile(cube_us, 0.5) / percentile(plain_us, 0.5));
+    }
+  }
+
   // Deskew (issue 13's budget: 1 ms a 120k-point sweep, one thread): a KITTI sweep with times
   // from its azimuths, moved under a 10 m/s, 0.3 rad/s twist, binned (default) and exact. One
   // round = one pass over the points (what each re-deskew costs); a fresh copy each round (the

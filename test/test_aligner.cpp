@@ -217,6 +217,38 @@ TEST(SampleCube, OnePointPerCubeAndNearPointsDoNotDominate) {
   EXPECT_TRUE(none.empty());
 }
 
+// The cube table grows past its first size (set for max_alignment_points cubes) without losing a
+// cube: 40000 cubes on both sides of every axis' zero, each point first at the cube's centre, then
+// a second in the same cube after all the centres (after the table has doubled). Every second is
+// a duplicate, so the 40000 kept are the centres and the sample strides those.
+TEST(SampleCube, TableGrowsWithoutLosingACube) {
+  constexpr float kEdge = 0.5f;
+  PointVector points;
+  for (int pass = 0; pass < 2; ++pass)
+    for (int i = -20; i < 20; ++i)
+      for (int j = -20; j < 20; ++j)
+        for (int k = -12; k < 13; ++k)
+          points.push_back(Eigen::Vector3f(i + 0.5f, j + 0.5f, k + 0.5f) * kEdge +
+                           Eigen::Vector3f::Constant(pass == 0 ? 0.f : 0.1f));
+  ASSERT_EQ(points.size(), 80000u);
+  AlignerParams p;
+  p.max_alignment_points = 20000;  // 4× = every point is looked at
+  p.sample_cube = kEdge;
+  PointVector sample;
+  Aligner(p).sampleOf(points, 1, &sample);
+  ASSERT_EQ(sample.size(), 20000u);
+  std::set<std::array<int, 3>> cubes;
+  for (const Eigen::Vector3f& q : sample) {
+    const Eigen::Vector3f c = q / kEdge - Eigen::Vector3f::Constant(0.5f);  // integral: a centre
+    EXPECT_EQ(c, c.array().round().matrix()) << q.transpose();
+    EXPECT_TRUE(cubes
+                    .insert({static_cast<int>(std::floor(q.x() / kEdge)),
+                             static_cast<int>(std::floor(q.y() / kEdge)),
+                             static_cast<int>(std::floor(q.z() / kEdge))})
+                    .second);
+  }
+}
+
 TEST_F(StructuredScene, ResidualScatterIsThePullSummedBySurfel) {
   // Recomputed in double from the grid's surfels: g_v = Σ_{i in voxel v} J_i·d_i, J_i =
   // ((q_i − t) × n / L, n), d_i = n·q_i − offset; scatter = Σ_v g_v g_vᵀ / N², gradient = Σ_v g_v /

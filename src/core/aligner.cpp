@@ -95,6 +95,12 @@ Eigen::Isometry3d translated(const Eigen::Vector3d& shift, const Eigen::Isometry
 
 namespace {
 
+void appendFinite(const PointVector& points, PointVector* out) {
+  out->reserve(out->size() + points.size());
+  for (const Eigen::Vector3f& p : points)
+    if (p.allFinite()) out->push_back(p);
+}
+
 // Jittered stride: one random point out of each of `want` equal blocks of `points` (n > want),
 // spread over the whole sweep (a plain stride can alias with the ring pattern). A non-finite
 // pick is replaced by the next finite point of its block, so only the picks are visited.
@@ -126,6 +132,47 @@ std::uint64_t cubeKey(const Eigen::Vector3f& p, float inv) {
   return (axis(p.x()) << 42) | (axis(p.y()) << 21) | axis(p.z());
 }
 
+// An open-addressing set of cube keys held in `table` (reused between calls): a power of two in
+// size, at most half full (it doubles when it would be more), sized first for `expected` keys so
+// that a sweep's set stays in the cache when its cubes are few.
+class CubeSet {
+ public:
+  CubeSet(std::vector<std::uint64_t>* table, std::size_t expected) : table_(*table) {
+    while ((std::size_t{1} << bits_) < 2 * expected) ++bits_;
+    table_.assign(std::size_t{1} << bits_, kEmpty);
+  }
+  // True when `key` was not in the set (it is now).
+  bool insert(std::uint64_t key) {
+    if (2 * (size_ + 1) > table_.size()) grow();
+    std::uint64_t* slot = find(key);
+    if (*slot == key) return false;
+    *slot = key;
+    ++size_;
+    return true;
+  }
+
+ private:
+  static constexpr std::uint64_t kEmpty = ~std::uint64_t{0};  // no cube key (bit 63 is never set)
+  // The slot of `key`, or the empty one where it would go. Fibonacci hashing: the product's top
+  // bits depend on every bit of the key (its low bits do not: they would ignore x).
+  std::uint64_t* find(std::uint64_t key) {
+    const std::size_t mask = table_.size() - 1;
+    std::size_t h = static_cast<std::size_t>((key * 0x9E3779B97F4A7C15ull) >> (64 - bits_));
+    while (table_[h] != kEmpty && table_[h] != key) h = (h + 1) & mask;
+    return &table_[h];
+  }
+  void grow() {
+    std::vector<std::uint64_t> old(table_.size() * 2, kEmpty);
+    old.swap(table_);
+    ++bits_;
+    for (const std::uint64_t key : old)
+      if (key != kEmpty) *find(key) = key;
+  }
+  std::vector<std::uint64_t>& table_;
+  int bits_ = 4;
+  std::size_t size_ = 0;
+};
+
 }  // namespace
 
 void Aligner::sampleOf(const PointVector& points, std::size_t factor, PointVector* out) const {
@@ -140,9 +187,7 @@ void Aligner::sampleOf(const PointVector& points, std::size_t factor, PointVecto
   if (factor > 1) rng = rng * 2654435761u + static_cast<std::uint32_t>(factor);
   if (!(params_.sample_cube > 0.0)) {
     if (n <= want) {
-      out->reserve(n);
-      for (const Eigen::Vector3f& p : points)
-        if (p.allFinite()) out->push_back(p);
+      appendFinite(points, out);
       return;
     }
     jitteredStride(points, want, rng, out);
@@ -153,25 +198,15 @@ void Aligner::sampleOf(const PointVector& points, std::size_t factor, PointVecto
   PointVector& pre = sample_pre_;
   pre.clear();
   if (n <= 4 * want) {
-    pre.reserve(n);
-    for (const Eigen::Vector3f& p : points)
-      if (p.allFinite()) pre.push_back(p);
+    appendFinite(points, &pre);
   } else {
     jitteredStride(points, 4 * want, rng, &pre);
   }
-  std::size_t cap = 16;
-  while (cap < 2 * pre.size()) cap <<= 1;
-  constexpr std::uint64_t kEmpty = ~std::uint64_t{0};  // no cube key (bit 63 is never set)
-  cube_keys_.assign(cap, kEmpty);
+  CubeSet cubes(&cube_keys_, std::min(pre.size(), want));
   const float inv = static_cast<float>(1.0 / std::max(params_.sample_cube, 1e-6));  // finite
   std::size_t kept = 0;
   for (const Eigen::Vector3f& p : pre) {
-    const std::uint64_t key = cubeKey(p, inv);
-    std::size_t h = static_cast<std::size_t>((key * 0x9E3779B97F4A7C15ull) >> 24) & (cap - 1);
-    while (cube_keys_[h] != kEmpty && cube_keys_[h] != key) h = (h + 1) & (cap - 1);
-    if (cube_keys_[h] == key) continue;
-    cube_keys_[h] = key;
-    pre[kept++] = p;  // in place: kept ≤ the index read
+    if (cubes.insert(cubeKey(p, inv))) pre[kept++] = p;  // in place: kept ≤ the index read
   }
   pre.resize(kept);
   if (kept <= want) {
