@@ -80,6 +80,11 @@ inline bool readCoord(const std::vector<std::uint8_t>& data, std::uint64_t pos, 
   return true;
 }
 
+// All three coordinates finite: x − x is 0 for a finite x and NaN for ±inf or NaN (no sum of
+// the coordinates themselves, which could overflow). Inline, unlike Eigen's allFinite(), which a
+// 120k-point loop paid a call for each point.
+inline bool finite3(float x, float y, float z) { return (x - x) + (y - y) + (z - z) == 0.f; }
+
 }  // namespace
 
 std::string readPointCloud2(const sensor_msgs::PointCloud2& msg, PointVector* out,
@@ -117,8 +122,32 @@ std::string readPointCloud2(const sensor_msgs::PointCloud2& msg, PointVector* ou
     return e.str();
   }
 
-  out->reserve(static_cast<std::size_t>(num_points));
   std::size_t skipped = 0;
+  if (fx.datatype == sensor_msgs::PointField::FLOAT32 &&
+      fy.datatype == sensor_msgs::PointField::FLOAT32 &&
+      fz.datatype == sensor_msgs::PointField::FLOAT32) {
+    // What drivers publish. The checks above bound every read: a field's offset + 4 <=
+    // point_step, width * point_step <= row_step and row_step * height <= data.size(). Each point
+    // is written at the next free place and the place kept only when it is finite (no branch).
+    out->resize(static_cast<std::size_t>(num_points));
+    Eigen::Vector3f* dst = out->data();
+    std::size_t kept = 0;
+    for (std::uint64_t r = 0; r < msg.height; ++r) {
+      const std::uint8_t* q = msg.data.data() + r * msg.row_step;
+      for (std::uint64_t c = 0; c < msg.width; ++c, q += msg.point_step) {
+        float x, y, z;
+        std::memcpy(&x, q + fx.offset, sizeof(float));
+        std::memcpy(&y, q + fy.offset, sizeof(float));
+        std::memcpy(&z, q + fz.offset, sizeof(float));
+        dst[kept] = Eigen::Vector3f(x, y, z);
+        kept += finite3(x, y, z) ? 1 : 0;
+      }
+    }
+    out->resize(kept);
+    if (skipped_non_finite) *skipped_non_finite = static_cast<std::size_t>(num_points) - kept;
+    return "";
+  }
+  out->reserve(static_cast<std::size_t>(num_points));
   for (std::uint64_t r = 0; r < msg.height; ++r) {
     std::uint64_t pos = r * msg.row_step;
     for (std::uint64_t c = 0; c < msg.width; ++c, pos += msg.point_step) {
@@ -129,7 +158,7 @@ std::string readPointCloud2(const sensor_msgs::PointCloud2& msg, PointVector* ou
         out->clear();
         return "internal: a read fell outside the data (layout check missed it)";
       }
-      if (p.allFinite()) {
+      if (finite3(p.x(), p.y(), p.z())) {
         out->push_back(p);
       } else {
         ++skipped;
@@ -399,7 +428,8 @@ std::string readPointTimes(const sensor_msgs::PointCloud2& msg, const PointTimeO
           !readTime(msg.data, pos + ft.offset, ft, &t)) {
         return "internal: a read fell outside the data (layout check missed it)";
       }
-      if (!p.allFinite()) continue;  // skipped by readPointCloud2: its time is not used
+      if (!finite3(p.x(), p.y(), p.z()))
+        continue;  // skipped by readPointCloud2: its time is not used
       if (!std::isfinite(t)) {
         std::ostringstream e;
         e << "time field '" << info->field << "' holds a non-finite value (" << t << ") at point "

@@ -85,6 +85,24 @@ TEST(ReadPointCloud2, SkipsNonFinitePoints) {
   EXPECT_EQ(out.size(), 3u);
 }
 
+TEST(ReadPointCloud2, KeepsTheLargestFiniteFloats) {
+  // Finite coordinates whose sum overflows to inf (a finiteness test on the sum would drop them),
+  // in both the FLOAT32 and the FLOAT64 layout.
+  PointVector in = samplePoints(3);
+  const float big = 2e38f;  // 3 big > FLT_MAX; within the FLOAT64 reader's 3e38 bound
+  in[1] = Eigen::Vector3f(big, big, big);
+  in[2] = Eigen::Vector3f(-big, -big, std::numeric_limits<float>::denorm_min());
+  for (const bool float64 : {false, true}) {
+    const sensor_msgs::PointCloud2 msg = makeCloud(in, 3, 1, float64);
+    PointVector out;
+    std::size_t skipped = 99;
+    EXPECT_EQ(readPointCloud2(msg, &out, &skipped), "");
+    EXPECT_EQ(skipped, 0u);
+    ASSERT_EQ(out.size(), 3u);
+    for (std::size_t i = 0; i < 3; ++i) EXPECT_EQ(out[i], in[i]) << "point " << i;
+  }
+}
+
 TEST(ReadPointCloud2, ClearsTheOutput) {
   const sensor_msgs::PointCloud2 msg = makeCloud(samplePoints(2), 2, 1);
   PointVector out = samplePoints(50);
