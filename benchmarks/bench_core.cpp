@@ -282,21 +282,24 @@ void runMicro(const std::vector<PointVector>& kitti, const Config& cfg) {
   VoxelGrid base(cfg.grid);
   for (std::size_t k = 0; k + 1 < kitti.size(); ++k)
     base.insert(kitti[k], Eigen::Isometry3d::Identity());
-  std::vector<double> ins, refr;
+  std::vector<double> ins, free_space, refr;
   std::size_t refreshed = 0;
   for (int round = 0; round < 15; ++round) {
     VoxelGrid g = base;
     g.insert(kitti.back(), Eigen::Isometry3d::Identity());
-    ins.push_back(1e9 * g.lastInsertStats().insert_seconds /
+    const VoxelGrid::InsertStats& st = g.lastInsertStats();
+    ins.push_back(1e9 * (st.insert_seconds - st.free_space_seconds) /
                   static_cast<double>(kitti.back().size()));
-    refr.push_back(1e3 * g.lastInsertStats().refresh_seconds);
-    refreshed = g.lastInsertStats().refreshed;
+    free_space.push_back(1e3 * st.free_space_seconds);
+    refr.push_back(1e3 * st.refresh_seconds);
+    refreshed = st.refreshed;
   }
   std::printf(
       "insert micro (KITTI, %zu points into a 5-sweep map, 15 rounds): moments median %.2f ns per "
-      "point, min %.2f; surfel refresh median %.3f ms, min %.3f (%zu voxels)\n",
-      kitti.back().size(), percentile(ins, 0.5), percentile(ins, 0.0), percentile(refr, 0.5),
-      percentile(refr, 0.0), refreshed);
+      "point, min %.2f; free-space check median %.3f ms, min %.3f; surfel refresh median %.3f ms, "
+      "min %.3f (%zu voxels)\n",
+      kitti.back().size(), percentile(ins, 0.5), percentile(ins, 0.0), percentile(free_space, 0.5),
+      percentile(free_space, 0.0), percentile(refr, 0.5), percentile(refr, 0.0), refreshed);
 
   // The alignment sample (Aligner::sampleOf) of a KITTI sweep: the plain stride and sample_cube
   // 0.35 m, each at factor 1 (the alignment's) and 2 (the moved-in test's), in alternated rounds.

@@ -426,8 +426,10 @@ std::size_t VoxelGrid::insertImpl(const PointVector& points,
       dirty_.push_back(v);
     }
   }
+  const auto t_moments = Clock::now();
   if (params_.free_space_hold_sweeps > 0) checkFreeSpace(points, grid_from_cloud);
   const auto t1 = Clock::now();
+  stats_.free_space_seconds = std::chrono::duration<double>(t1 - t_moments).count();
   const float lazy = static_cast<float>(params_.surfel_refresh_fraction);
   std::size_t refreshed = 0;
   for (const std::int32_t v : dirty_) {

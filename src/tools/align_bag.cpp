@@ -48,7 +48,11 @@ void usage() {
       "    previous sweep's ((dtheta, dp), grid frame), S = the alignment's residual scatter (its\n"
       "    pull summed by surfel, in H's units), each its 21 upper-triangle values row by row;\n"
       "    twist = (omega, v) in the cloud frame [rad/s, m/s], twist_cov its covariance (21);\n"
-      "    gravity_sigma = the gravity noise step_cov assumed [rad]\n"
+      "    gravity_sigma = the gravity noise step_cov assumed [rad]; process_ms = the sweep's\n"
+      "    wall time in the session [ms], align_ms of it the kept alignment's lookups and steps\n"
+      "    (not the other hypotheses'), insert_ms the insert's (free_space_ms of it the\n"
+      "    free-space check, refresh_ms the surfels' refresh); moved_in of moved_in_tested\n"
+      "    points were held out of the alignment (something moved in at them)\n"
       "    (ll3d_accuracy_report --trace checks step_cov and twist_cov against the truth).\n");
 }
 
@@ -212,7 +216,8 @@ int main(int argc, char** argv) {
         << "stamp,status,skip,wide,hypotheses,mahalanobis2,inlier_fraction,residual_rms,"
            "iterations,position_sigma,rotation_sigma_deg,v_x,v_y,v_z,w_z,weak,gravity_refused,"
            "hint_refused,reset,icp_tx,icp_ty,icp_tz,icp_qx,icp_qy,icp_qz,icp_qw,H,step_cov,S,twist,"
-           "twist_cov,gravity_sigma,message\n";
+           "twist_cov,gravity_sigma,process_ms,align_ms,insert_ms,free_space_ms,refresh_ms,moved_"
+           "in,moved_in_tested,message\n";
     trace.precision(9);
   }
   rosbag::View clouds(bag, rosbag::TopicQuery(topic));
@@ -220,7 +225,7 @@ int main(int argc, char** argv) {
   Session session(params);
   PointVector points;
   std::vector<float> times;
-  std::vector<double> ms;
+  std::vector<double> ms, convert_ms;
   std::size_t done = 0, no_gravity = 0, time_errors = 0;
   const auto t_start = Clock::now();
   try {
@@ -243,6 +248,7 @@ int main(int argc, char** argv) {
         // reference and the odometry pose at the stamp, then one session step.
         std::size_t skipped = 0;
         SweepInput in;
+        const auto t_convert = Clock::now();
         in.refused = readPointCloud2(*cloud, &points, &skipped);
         in.points = &points;
         const ros::Time bag_stamp = cloud->header.stamp;
@@ -253,6 +259,8 @@ int main(int argc, char** argv) {
         if (in.refused.empty()) {
           sweepTimes(*cloud, points, params.node, &times, &time_source, &time_problem);
           if (!time_problem.empty()) ++time_errors;
+          convert_ms.push_back(
+              std::chrono::duration<double, std::milli>(Clock::now() - t_convert).count());
           in.times = &times;
           if (!gravity_frame.empty()) {
             if (const auto T = lookup(tf, gravity_frame, cloud->header.frame_id, bag_stamp)) {
@@ -272,7 +280,9 @@ int main(int argc, char** argv) {
                        res.message.c_str());
           continue;
         }
-        ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
+        const double sweep_ms =
+            std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+        ms.push_back(sweep_ms);
         const SweepResult& r = res.sweep;
         if (r.reset && !quiet) std::fprintf(stderr, "\nll3d_align_bag: %s\n", r.message.c_str());
         if (trace.is_open()) {
@@ -309,7 +319,13 @@ int main(int argc, char** argv) {
           trace << ',';
           for (int i = 0; i < 6; ++i)
             for (int j = i; j < 6; ++j) trace << (i + j ? " " : "") << r.twist_covariance(i, j);
-          trace << ',' << r.gravity_sigma << ',' << msg << '\n';
+          const VoxelGrid::InsertStats& ins = session.tracker().grid().lastInsertStats();
+          trace << ',' << r.gravity_sigma << ',' << sweep_ms << ','
+                << 1e3 * (r.alignment.association_seconds + r.alignment.solve_seconds) << ','
+                << (r.inserted > 0 ? 1e3 * (ins.insert_seconds + ins.refresh_seconds) : 0.0) << ','
+                << (r.inserted > 0 ? 1e3 * ins.free_space_seconds : 0.0) << ','
+                << (r.inserted > 0 ? 1e3 * ins.refresh_seconds : 0.0) << ',' << r.moved_in << ','
+                << r.moved_in_tested << ',' << msg << '\n';
         }
         if (!res.publish) continue;
         const Eigen::Isometry3d& T = r.grid_from_cloud;
@@ -364,11 +380,13 @@ int main(int argc, char** argv) {
     if (const std::string e = f->commit(); !e.empty()) return fail(e);
   }
   std::sort(ms.begin(), ms.end());
+  std::sort(convert_ms.begin(), convert_ms.end());
   const double el = std::chrono::duration<double>(Clock::now() - t_start).count();
   std::fprintf(
       stderr,
       "\nll3d_align_bag: %zu sweeps in %.1f s (%.1f sweeps/s); per sweep median %.2f ms, "
-      "p95 %.2f ms, p99 %.2f ms, max %.2f ms; aligned %llu, rejected by the quality gate %llu, "
+      "p95 %.2f ms, p99 %.2f ms, max %.2f ms (the message's points and times read: median %.2f "
+      "ms more); aligned %llu, rejected by the quality gate %llu, "
       "messages rejected %llu, "
       "without gravity %zu, grid resets %llu, start hypotheses switched %llu, skipped %llu, "
       "deskewed %llu, time fields refused %zu, with points not aligned (moved in) %llu, turns "
@@ -376,7 +394,8 @@ int main(int argc, char** argv) {
       done, el, done / std::max(1e-9, el), ms.empty() ? 0.0 : ms[ms.size() / 2],
       ms.empty() ? 0.0 : ms[std::min(ms.size() - 1, ms.size() * 95 / 100)],
       ms.empty() ? 0.0 : ms[std::min(ms.size() - 1, ms.size() * 99 / 100)],
-      ms.empty() ? 0.0 : ms.back(), static_cast<unsigned long long>(session.counters().aligned),
+      ms.empty() ? 0.0 : ms.back(), convert_ms.empty() ? 0.0 : convert_ms[convert_ms.size() / 2],
+      static_cast<unsigned long long>(session.counters().aligned),
       static_cast<unsigned long long>(session.counters().predicted),
       static_cast<unsigned long long>(session.counters().refused), no_gravity,
       static_cast<unsigned long long>(session.counters().resets),

@@ -264,9 +264,10 @@ class VoxelGrid {
 
   /// Timing of the last insert() (for benchmarks and diagnostics).
   struct InsertStats {
-    double insert_seconds = 0.0;   ///< the points' moments, by voxel
-    double refresh_seconds = 0.0;  ///< their merge into the voxels, and the surfel refresh
-    std::size_t refreshed = 0;     ///< voxels refreshed
+    double insert_seconds = 0.0;      ///< the points' moments, by voxel, and the free-space check
+    double free_space_seconds = 0.0;  ///< of insert_seconds, the free-space check and its view
+    double refresh_seconds = 0.0;     ///< their merge into the voxels, and the surfel refresh
+    std::size_t refreshed = 0;        ///< voxels refreshed
   };
   const InsertStats& lastInsertStats() const { return stats_; }
 
