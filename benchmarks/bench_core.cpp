@@ -16,6 +16,7 @@
 
 #include "ll3d_aligner/core/deskew.hpp"
 #include "ll3d_aligner/core/params.hpp"
+#include "ll3d_aligner/core/range_image.hpp"
 #include "ll3d_aligner/core/tracker.hpp"
 #include "ll3d_aligner/io/kitti_bin.hpp"
 #include "ll3d_aligner/sim/drive.hpp"
@@ -300,6 +301,26 @@ void runMicro(const std::vector<PointVector>& kitti, const Config& cfg) {
       "min %.3f (%zu voxels)\n",
       kitti.back().size(), percentile(ins, 0.5), percentile(ins, 0.0), percentile(free_space, 0.5),
       percentile(free_space, 0.0), percentile(refr, 0.5), percentile(refr, 0.0), refreshed);
+
+  // The free-space check's view of a sweep (RangeImage::build, four points at a time under SSE2)
+  // against its one-at-a-time form, in alternated rounds.
+  {
+    RangeImage image;
+    std::vector<double> simd_us, portable_us;
+    for (int round = 0; round < 31; ++round) {
+      auto t0 = Clock::now();
+      image.build(kitti.back());
+      simd_us.push_back(std::chrono::duration<double, std::micro>(Clock::now() - t0).count());
+      t0 = Clock::now();
+      image.buildPortable(kitti.back());
+      portable_us.push_back(std::chrono::duration<double, std::micro>(Clock::now() - t0).count());
+    }
+    std::printf(
+        "range image micro (KITTI, %zu points, 31 alternated rounds): build median %.0f us, one "
+        "point at a time median %.0f us, ratio %.2f\n",
+        kitti.back().size(), percentile(simd_us, 0.5), percentile(portable_us, 0.5),
+        percentile(simd_us, 0.5) / percentile(portable_us, 0.5));
+  }
 
   // The alignment sample (Aligner::sampleOf) of a KITTI sweep: the plain stride and sample_cube
   // 0.35 m, each at factor 1 (the alignment's) and 2 (the moved-in test's), in alternated rounds.

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <map>
 #include <random>
@@ -659,6 +660,56 @@ TEST(RangeImage, SeesThroughFreeSpaceOnlyInFrontOfWhatItHit) {
   RangeImage tiny;
   tiny.build({Eigen::Vector3f(1e-42f, 0.f, 0.f), Eigen::Vector3f(0.f, 1e-40f, 0.f)});
   EXPECT_FALSE(tiny.seenThrough(Eigen::Vector3d(0.0, 1e-40, 0.0), 1.0));
+}
+
+// RangeImage::build (four points at a time under SSE2) and buildPortable (one at a time) make the
+// same image, bit for bit: random directions and ranges, and every edge of binOf (the faces'
+// diagonals, ±0, a denormal, non-finite coordinates, a sum that overflows, counts not a multiple
+// of 4).
+TEST(RangeImage, FourAtATimeIsBitIdenticalToOneAtATime) {
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<float> dir(-1.f, 1.f), range(0.f, 120.f);
+  PointVector pts;
+  for (int i = 0; i < 200000; ++i) {
+    Eigen::Vector3f d(dir(rng), dir(rng), dir(rng));
+    if (i % 7 == 0) d.z() *= 0.05f;  // near the horizon, as a sweep is
+    pts.push_back(d * range(rng));
+  }
+  const float inf = std::numeric_limits<float>::infinity(), nan = std::nanf("");
+  const float big = std::numeric_limits<float>::max();
+  for (const Eigen::Vector3f& e :
+       {Eigen::Vector3f(1, 1, 1), Eigen::Vector3f(-1, 1, -1), Eigen::Vector3f(2, -2, 0.5f),
+        Eigen::Vector3f(0.5f, 3, -3), Eigen::Vector3f(-0.f, 0.f, 5), Eigen::Vector3f(0, 0, -0.f),
+        Eigen::Vector3f(0.f, -0.f, 0.f), Eigen::Vector3f(1e-42f, 0, 0),
+        Eigen::Vector3f(1e-6f, 0, 0), Eigen::Vector3f(nan, 1, 1), Eigen::Vector3f(1, inf, 1),
+        Eigen::Vector3f(1, 1, -inf), Eigen::Vector3f(big, big, 1), Eigen::Vector3f(big, -big, 1),
+        Eigen::Vector3f(4, 1e-30f, -4), Eigen::Vector3f(-7, 7, 7)}) {
+    pts.push_back(e);
+  }
+  for (std::size_t n :
+       {pts.size(), pts.size() - 1, pts.size() - 2, pts.size() - 3, std::size_t{3}}) {
+    const PointVector sub(pts.begin(), pts.begin() + static_cast<std::ptrdiff_t>(n));
+    RangeImage a, b;
+    a.build(sub);
+    b.buildPortable(sub);
+    ASSERT_EQ(a.squaredRanges().size(), b.squaredRanges().size());
+    EXPECT_EQ(std::memcmp(a.squaredRanges().data(), b.squaredRanges().data(),
+                          a.squaredRanges().size() * sizeof(float)),
+              0)
+        << n << " points";
+  }
+  // The edge cases alone, at every position modulo 4.
+  for (std::size_t shift = 0; shift < 4; ++shift) {
+    PointVector sub(pts.begin(), pts.begin() + static_cast<std::ptrdiff_t>(shift));
+    sub.insert(sub.end(), pts.end() - 16, pts.end());
+    RangeImage a, b;
+    a.build(sub);
+    b.buildPortable(sub);
+    EXPECT_EQ(std::memcmp(a.squaredRanges().data(), b.squaredRanges().data(),
+                          a.squaredRanges().size() * sizeof(float)),
+              0)
+        << "shift " << shift;
+  }
 }
 
 // GridParams::free_space_hold_sweeps: a surface that appears where the sweeps before saw through

@@ -16,12 +16,19 @@ namespace ll3d_aligner {
 /// No trigonometry: a point's bin is its two minor coordinates over its major one.
 class RangeImage {
  public:
-  static constexpr int kSide = 128;
+  static constexpr int kSideBits = 7;
+  static constexpr int kSide = 1 << kSideBits;
   static constexpr std::size_t kBytes = sizeof(float) * 6 * kSide * kSide;  ///< the image's heap
 
   RangeImage();
   /// Rebuilds the image from `points` (cloud frame); non-finite and zero points are skipped.
+  /// Four points' bins at a time where SSE2 is there, with the scalar form's arithmetic
+  /// operation by operation: the same image as buildPortable() (tested).
   void build(const PointVector& points);
+  /// build() one point at a time (the reference of the test).
+  void buildPortable(const PointVector& points);
+  /// The image: 6·kSide² nearest squared ranges, face-major, then v, then u (+inf: no return).
+  const std::vector<float>& squaredRanges() const { return r2_; }
   /// True when the sweep saw through `p` (cloud frame): its bin and the bins around it on the
   /// same face have returns, all more than `margin` beyond |p|. A return nearer than that, or no
   /// return in p's own bin (no evidence), is false. Conservative by construction: a surface the
