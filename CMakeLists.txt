@@ -109,10 +109,44 @@ if(CATKIN_ENABLE_TESTING)
     catkin_add_gtest(${name} test/${name}.cpp)
     target_link_libraries(${name} ${ARGN} GTest::gtest_main)
   endfunction()
+  # One gtest executable run as several ctest tests, so that `ctest -j` runs its slow parts side
+  # by side: one test per gtest filter in FILTERS, or SHARDS round-robin shards of gtest's own
+  # (GTEST_TOTAL_SHARDS). Each writes gtest-<name>-<k>.xml; COST (seconds, about) makes ctest start
+  # the shards before the short tests (it runs the costliest first when it has no timing yet).
+  function(ll3d_add_gtest_parts name)
+    cmake_parse_arguments(ARG "" "SHARDS;COST" "SOURCES;LIBS;FILTERS" ${ARGN})
+    catkin_add_executable_with_gtest(${name} ${ARG_SOURCES} EXCLUDE_FROM_ALL)
+    target_link_libraries(${name} ${ARG_LIBS} GTest::gtest_main)
+    add_dependencies(tests ${name})
+    set(runs ${ARG_FILTERS})
+    if(ARG_SHARDS)
+      math(EXPR last "${ARG_SHARDS} - 1")
+      foreach(k RANGE ${last})
+        list(APPEND runs "shard ${k}")
+      endforeach()
+    endif()
+    set(k 0)
+    foreach(run IN LISTS runs)
+      set(xml gtest-${name}-${k}.xml)
+      if(ARG_SHARDS)
+        set(how "GTEST_TOTAL_SHARDS=${ARG_SHARDS} GTEST_SHARD_INDEX=${k}")
+      else()
+        set(how "GTEST_FILTER='${run}'")
+      endif()
+      catkin_run_tests_target("gtest" ${name}-${k} ${xml} DEPENDENCIES ${name} COMMAND
+        "${how} $<TARGET_FILE:${name}> --gtest_output=xml:${CATKIN_TEST_RESULTS_DIR}/${PROJECT_NAME}/${xml}")
+      if(ARG_COST)
+        set_tests_properties(_ctest_${PROJECT_NAME}_gtest_${name}-${k} PROPERTIES COST ${ARG_COST})
+      endif()
+      math(EXPR k "${k} + 1")
+    endforeach()
+  endfunction()
   ll3d_add_gtest(test_closed_form ll3d_aligner_core)
   ll3d_add_gtest(test_voxel_grid ll3d_aligner_core ll3d_aligner_sim)
   ll3d_add_gtest(test_aligner ll3d_aligner_core ll3d_aligner_sim)
-  ll3d_add_gtest(test_tracker ll3d_aligner_core ll3d_aligner_sim)
+  # The slowest gtest under the sanitizers (~4 min): two shards.
+  ll3d_add_gtest_parts(test_tracker SOURCES test/test_tracker.cpp
+    LIBS ll3d_aligner_core ll3d_aligner_sim SHARDS 2 COST 200)
   # Map save/load; its PCD export is read back with PCL's own reader.
   ll3d_add_gtest(test_map_io ll3d_aligner_core ll3d_aligner_sim ${LL3D_PCL_LIBS})
   target_include_directories(test_map_io SYSTEM PRIVATE ${PCL_INCLUDE_DIR})
@@ -155,9 +189,11 @@ if(CATKIN_ENABLE_TESTING)
   target_compile_definitions(test_tools PRIVATE ${LL3D_TOOL_DEFS})
   add_dependencies(test_tools ll3d_simulate_drive ll3d_align_bag ll3d_kitti_to_bag)
   if(NOT LL3D_SANITIZE)
-    # Accuracy on the built-in drives (~2 min: two drives generated, four runs).
-    catkin_add_gtest(test_drives test/test_drives.cpp)
-    target_link_libraries(test_drives GTest::gtest_main)
+    # Accuracy on the built-in drives (~9 min, most of it simulating the drives): the two long
+    # hard drives in one part, the rest (each drive it simulates used by its tests only) in the
+    # other.
+    ll3d_add_gtest_parts(test_drives SOURCES test/test_drives.cpp
+      FILTERS "Drives.HardSeed*" "-Drives.HardSeed*" COST 300)
     target_compile_definitions(test_drives PRIVATE ${LL3D_TOOL_DEFS})
     add_dependencies(test_drives ll3d_simulate_drive ll3d_align_bag)
     target_compile_definitions(test_kitti PRIVATE ${LL3D_TOOL_DEFS})
