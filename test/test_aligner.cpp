@@ -29,6 +29,24 @@ double tiltDeg(const Eigen::Isometry3d& grid_from_cloud, const Eigen::Vector3d& 
 
 }  // namespace
 
+// finitePoint is Eigen's allFinite() for every class of float in every coordinate: finite ones
+// up to the largest (whose sum would overflow), subnormals, ±0, ±inf and NaN.
+TEST(Types, FinitePointIsAllFinite) {
+  using L = std::numeric_limits<float>;
+  const float values[] = {0.f,           -0.f,           1.f,           -3.5e7f,
+                          L::max(),      -L::max(),      L::min(),      L::denorm_min(),
+                          L::infinity(), -L::infinity(), L::quiet_NaN()};
+  int finite = 0;
+  for (float x : values)
+    for (float y : values)
+      for (float z : values) {
+        const Eigen::Vector3f p(x, y, z);
+        EXPECT_EQ(finitePoint(p), p.allFinite()) << x << " " << y << " " << z;
+        finite += finitePoint(p) ? 1 : 0;
+      }
+  EXPECT_EQ(finite, 8 * 8 * 8);
+}
+
 TEST(Aligner, ParamsValidation) {
   EXPECT_EQ(validate(AlignerParams()), "");
   AlignerParams p;

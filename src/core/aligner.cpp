@@ -98,7 +98,7 @@ namespace {
 void appendFinite(const PointVector& points, PointVector* out) {
   out->reserve(out->size() + points.size());
   for (const Eigen::Vector3f& p : points)
-    if (p.allFinite()) out->push_back(p);
+    if (finitePoint(p)) out->push_back(p);
 }
 
 // Jittered stride: one random point out of each of `want` equal blocks of `points` (n > want),
@@ -116,7 +116,7 @@ void jitteredStride(const PointVector& points, std::size_t want, std::uint32_t r
         std::min(n, static_cast<std::size_t>(static_cast<double>(j + 1) * block));
     const double u = (xorshift32(rng) & 0xFFFFFF) / static_cast<double>(0x1000000);
     std::size_t i = begin + static_cast<std::size_t>(u * static_cast<double>(end - begin));
-    while (i < end && !points[i].allFinite()) ++i;
+    while (i < end && !finitePoint(points[i])) ++i;
     if (i < end) out->push_back(points[i]);
   }
 }
@@ -459,7 +459,7 @@ double Aligner::costOf(const VoxelGrid& grid, const PointVector& points, const E
   stride = std::max<std::size_t>(stride, 1);
   for (std::size_t i = 0; i < points.size(); i += stride) {
     const Eigen::Vector3f& p = points[i];
-    if (!p.allFinite()) continue;
+    if (!finitePoint(p)) continue;
     const Eigen::Vector3f q = R * p + t;
     const Surfel* s = grid.surfelAtLocal(q);
     if (s == nullptr) {

@@ -282,7 +282,7 @@ void timesFromAzimuth(const PointVector& points, double period, SpinDirection sp
   std::size_t first = points.size();
   for (std::size_t i = 0; i < points.size(); ++i) {
     const Eigen::Vector3f& p = points[i];
-    if (p.allFinite() && (p.x() != 0.0f || p.y() != 0.0f)) {
+    if (finitePoint(p) && (p.x() != 0.0f || p.y() != 0.0f)) {
       first = i;
       break;
     }
@@ -296,7 +296,7 @@ void timesFromAzimuth(const PointVector& points, double period, SpinDirection sp
   const float below_period = std::nextafter(static_cast<float>(period), 0.0f);
   for (std::size_t i = 0; i < points.size(); ++i) {
     const Eigen::Vector3f& p = points[i];
-    if (!p.allFinite()) continue;
+    if (!finitePoint(p)) continue;
     const double a = std::atan2(static_cast<double>(p.y()), static_cast<double>(p.x()));
     double d = sign * (a - a0);  // in (−2π, 2π)
     if (d < 0.0) d += two_pi;

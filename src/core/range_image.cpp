@@ -33,15 +33,20 @@ int RangeImage::binOf(float x, float y, float z, int* face, int* u, int* v) {
   return (*face * kSide + *v) * kSide + *u;
 }
 
-void RangeImage::buildPortable(const PointVector& points) {
-  std::fill(r2_.begin(), r2_.end(), std::numeric_limits<float>::infinity());
+void RangeImage::addOneAtATime(const PointVector& points, std::size_t from) {
   int face, u, v;
-  for (const Eigen::Vector3f& p : points) {
+  for (std::size_t i = from; i < points.size(); ++i) {
+    const Eigen::Vector3f& p = points[i];
     const int b = binOf(p.x(), p.y(), p.z(), &face, &u, &v);
     if (b < 0) continue;
     float& r = r2_[static_cast<std::size_t>(b)];
     r = std::min(r, p.squaredNorm());
   }
+}
+
+void RangeImage::buildPortable(const PointVector& points) {
+  std::fill(r2_.begin(), r2_.end(), std::numeric_limits<float>::infinity());
+  addOneAtATime(points, 0);
 }
 
 void RangeImage::build(const PointVector& points) {
@@ -101,14 +106,7 @@ void RangeImage::build(const PointVector& points) {
       r = std::min(r, r2s[k]);
     }
   }
-  int face, u, v;
-  for (; i < n; ++i) {
-    const Eigen::Vector3f& p = points[i];
-    const int b = binOf(p.x(), p.y(), p.z(), &face, &u, &v);
-    if (b < 0) continue;
-    float& r = r2_[static_cast<std::size_t>(b)];
-    r = std::min(r, p.squaredNorm());
-  }
+  addOneAtATime(points, i);  // the last n mod 4
 #else
   buildPortable(points);
 #endif

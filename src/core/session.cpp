@@ -49,7 +49,7 @@ SessionResult Session::process(const SweepInput& in) {
   }
   if (in.points == nullptr ||
       std::none_of(in.points->begin(), in.points->end(),
-                   [](const Eigen::Vector3f& p) { return p.allFinite(); })) {
+                   [](const Eigen::Vector3f& p) { return finitePoint(p); })) {
     // Nothing to align or insert: not given to the tracker, so that it neither publishes a
     // dead-reckoned pose nor counts a failure.
     return refuse("no finite point");

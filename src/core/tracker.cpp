@@ -109,7 +109,7 @@ VoxelGrid sweepGrid(const PointVector& points, const GridParams& params) {
   Eigen::Vector3f lo = Eigen::Vector3f::Constant(std::numeric_limits<float>::max());
   Eigen::Vector3f hi = -lo;
   for (const Eigen::Vector3f& p : points) {
-    if (!p.allFinite()) continue;
+    if (!finitePoint(p)) continue;
     lo = lo.cwiseMin(p);
     hi = hi.cwiseMax(p);
   }
@@ -151,8 +151,8 @@ PointVector structureOf(const PointVector& points, const Eigen::Vector3d& up,
   const VoxelGrid self = sweepGrid(points, params);
   PointVector out;
   for (std::size_t i = 0; i < points.size(); i += stride) {
+    if (!finitePoint(points[i])) continue;
     const Eigen::Vector3d p = points[i].cast<double>();
-    if (!p.allFinite()) continue;
     if (const std::optional<Eigen::Vector4d> plane = self.surfelPlaneAt(p)) {
       if (levelPlane(plane->head<3>(), up)) continue;
     } else {

@@ -80,11 +80,6 @@ inline bool readCoord(const std::vector<std::uint8_t>& data, std::uint64_t pos, 
   return true;
 }
 
-// All three coordinates finite: x − x is 0 for a finite x and NaN for ±inf or NaN (no sum of
-// the coordinates themselves, which could overflow). Inline, unlike Eigen's allFinite(), which a
-// 120k-point loop paid a call for each point.
-inline bool finite3(float x, float y, float z) { return (x - x) + (y - y) + (z - z) == 0.f; }
-
 }  // namespace
 
 std::string readPointCloud2(const sensor_msgs::PointCloud2& msg, PointVector* out,
@@ -140,7 +135,7 @@ std::string readPointCloud2(const sensor_msgs::PointCloud2& msg, PointVector* ou
         std::memcpy(&y, q + fy.offset, sizeof(float));
         std::memcpy(&z, q + fz.offset, sizeof(float));
         dst[kept] = Eigen::Vector3f(x, y, z);
-        kept += finite3(x, y, z) ? 1 : 0;
+        kept += finitePoint(dst[kept]) ? 1 : 0;
       }
     }
     out->resize(kept);
@@ -158,7 +153,7 @@ std::string readPointCloud2(const sensor_msgs::PointCloud2& msg, PointVector* ou
         out->clear();
         return "internal: a read fell outside the data (layout check missed it)";
       }
-      if (finite3(p.x(), p.y(), p.z())) {
+      if (finitePoint(p)) {
         out->push_back(p);
       } else {
         ++skipped;
@@ -428,8 +423,7 @@ std::string readPointTimes(const sensor_msgs::PointCloud2& msg, const PointTimeO
           !readTime(msg.data, pos + ft.offset, ft, &t)) {
         return "internal: a read fell outside the data (layout check missed it)";
       }
-      if (!finite3(p.x(), p.y(), p.z()))
-        continue;  // skipped by readPointCloud2: its time is not used
+      if (!finitePoint(p)) continue;  // skipped by readPointCloud2: its time is not used
       if (!std::isfinite(t)) {
         std::ostringstream e;
         e << "time field '" << info->field << "' holds a non-finite value (" << t << ") at point "

@@ -41,6 +41,8 @@ class RangeImage {
  private:
   // The bin of direction (x, y, z), or −1 for the zero or a non-finite vector.
   static int binOf(float x, float y, float z, int* face, int* u, int* v);
+  // Points [from, end) into the image one at a time (binOf, squaredNorm).
+  void addOneAtATime(const PointVector& points, std::size_t from);
   std::vector<float> r2_;  // 6·kSide² nearest squared ranges, face-major, then v, then u
 };
 
