@@ -319,13 +319,15 @@ int main(int argc, char** argv) {
           trace << ',';
           for (int i = 0; i < 6; ++i)
             for (int j = i; j < 6; ++j) trace << (i + j ? " " : "") << r.twist_covariance(i, j);
-          const VoxelGrid::InsertStats& ins = session.tracker().grid().lastInsertStats();
+          // The grid's stats are the last insert's: this sweep's only when it inserted.
+          const VoxelGrid::InsertStats none;
+          const VoxelGrid::InsertStats& ins =
+              r.inserted > 0 ? session.tracker().grid().lastInsertStats() : none;
           trace << ',' << r.gravity_sigma << ',' << sweep_ms << ','
                 << 1e3 * (r.alignment.association_seconds + r.alignment.solve_seconds) << ','
-                << (r.inserted > 0 ? 1e3 * (ins.insert_seconds + ins.refresh_seconds) : 0.0) << ','
-                << (r.inserted > 0 ? 1e3 * ins.free_space_seconds : 0.0) << ','
-                << (r.inserted > 0 ? 1e3 * ins.refresh_seconds : 0.0) << ',' << r.moved_in << ','
-                << r.moved_in_tested << ',' << msg << '\n';
+                << 1e3 * (ins.insert_seconds + ins.refresh_seconds) << ','
+                << 1e3 * ins.free_space_seconds << ',' << 1e3 * ins.refresh_seconds << ','
+                << r.moved_in << ',' << r.moved_in_tested << ',' << msg << '\n';
         }
         if (!res.publish) continue;
         const Eigen::Isometry3d& T = r.grid_from_cloud;
@@ -381,6 +383,10 @@ int main(int argc, char** argv) {
   }
   std::sort(ms.begin(), ms.end());
   std::sort(convert_ms.begin(), convert_ms.end());
+  // The value at percent `pct` of a sorted sample (0 when it is empty; 100: the largest).
+  const auto at = [](const std::vector<double>& v, std::size_t pct) {
+    return v.empty() ? 0.0 : v[std::min(v.size() - 1, v.size() * pct / 100)];
+  };
   const double el = std::chrono::duration<double>(Clock::now() - t_start).count();
   std::fprintf(
       stderr,
@@ -391,11 +397,8 @@ int main(int argc, char** argv) {
       "without gravity %zu, grid resets %llu, start hypotheses switched %llu, skipped %llu, "
       "deskewed %llu, time fields refused %zu, with points not aligned (moved in) %llu, turns "
       "ended in weak yaw %llu, turns begun past the process noise %llu; %zu tf messages -> %s\n",
-      done, el, done / std::max(1e-9, el), ms.empty() ? 0.0 : ms[ms.size() / 2],
-      ms.empty() ? 0.0 : ms[std::min(ms.size() - 1, ms.size() * 95 / 100)],
-      ms.empty() ? 0.0 : ms[std::min(ms.size() - 1, ms.size() * 99 / 100)],
-      ms.empty() ? 0.0 : ms.back(), convert_ms.empty() ? 0.0 : convert_ms[convert_ms.size() / 2],
-      static_cast<unsigned long long>(session.counters().aligned),
+      done, el, done / std::max(1e-9, el), at(ms, 50), at(ms, 95), at(ms, 99), at(ms, 100),
+      at(convert_ms, 50), static_cast<unsigned long long>(session.counters().aligned),
       static_cast<unsigned long long>(session.counters().predicted),
       static_cast<unsigned long long>(session.counters().refused), no_gravity,
       static_cast<unsigned long long>(session.counters().resets),
