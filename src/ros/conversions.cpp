@@ -80,95 +80,9 @@ inline bool readCoord(const std::vector<std::uint8_t>& data, std::uint64_t pos, 
   return true;
 }
 
-}  // namespace
-
-std::string readPointCloud2(const sensor_msgs::PointCloud2& msg, PointVector* out,
-                            std::size_t* skipped_non_finite) {
-  out->clear();
-  if (skipped_non_finite) *skipped_non_finite = 0;
-  std::ostringstream e;
-  std::uint64_t num_points = 0;
-  if (!multiplyChecked(msg.width, msg.height, &num_points) ||
-      num_points > std::numeric_limits<std::size_t>::max() / sizeof(Eigen::Vector3f)) {
-    e << "width*height overflows (width " << msg.width << ", height " << msg.height << ")";
-    return e.str();
-  }
-  if (num_points == 0) return "";  // no point: nothing can be misread
-  if (msg.is_bigendian) return "is_bigendian is set: big-endian clouds are not supported";
-  if (msg.point_step == 0) {
-    e << "point_step is 0 with width*height = " << num_points << " points";
-    return e.str();
-  }
-  CoordField fx, fy, fz;
-  for (const auto& [name, field] :
-       {std::make_pair("x", &fx), std::make_pair("y", &fy), std::make_pair("z", &fz)}) {
-    const std::string err = findField(msg, name, field);
-    if (!err.empty()) return err;
-  }
-  std::uint64_t min_row_step = 0, needed = 0;
-  if (!multiplyChecked(msg.width, msg.point_step, &min_row_step) || msg.row_step < min_row_step) {
-    e << "row_step " << msg.row_step << " < width*point_step (" << msg.width << "*"
-      << msg.point_step << ")";
-    return e.str();
-  }
-  if (!multiplyChecked(msg.row_step, msg.height, &needed) || msg.data.size() < needed) {
-    e << "data holds " << msg.data.size() << " bytes, less than row_step*height (" << msg.row_step
-      << "*" << msg.height << ")";
-    return e.str();
-  }
-
-  std::size_t skipped = 0;
-  if (fx.datatype == sensor_msgs::PointField::FLOAT32 &&
-      fy.datatype == sensor_msgs::PointField::FLOAT32 &&
-      fz.datatype == sensor_msgs::PointField::FLOAT32) {
-    // What drivers publish. The checks above bound every read: a field's offset + 4 <=
-    // point_step, width * point_step <= row_step and row_step * height <= data.size(). Each point
-    // is written at the next free place and the place kept only when it is finite (no branch).
-    out->resize(static_cast<std::size_t>(num_points));
-    Eigen::Vector3f* dst = out->data();
-    std::size_t kept = 0;
-    for (std::uint64_t r = 0; r < msg.height; ++r) {
-      const std::uint8_t* q = msg.data.data() + r * msg.row_step;
-      for (std::uint64_t c = 0; c < msg.width; ++c, q += msg.point_step) {
-        float x, y, z;
-        std::memcpy(&x, q + fx.offset, sizeof(float));
-        std::memcpy(&y, q + fy.offset, sizeof(float));
-        std::memcpy(&z, q + fz.offset, sizeof(float));
-        dst[kept] = Eigen::Vector3f(x, y, z);
-        kept += finitePoint(dst[kept]) ? 1 : 0;
-      }
-    }
-    out->resize(kept);
-    if (skipped_non_finite) *skipped_non_finite = static_cast<std::size_t>(num_points) - kept;
-    return "";
-  }
-  out->reserve(static_cast<std::size_t>(num_points));
-  for (std::uint64_t r = 0; r < msg.height; ++r) {
-    std::uint64_t pos = r * msg.row_step;
-    for (std::uint64_t c = 0; c < msg.width; ++c, pos += msg.point_step) {
-      Eigen::Vector3f p;
-      if (!readCoord(msg.data, pos + fx.offset, fx, &p.x()) ||
-          !readCoord(msg.data, pos + fy.offset, fy, &p.y()) ||
-          !readCoord(msg.data, pos + fz.offset, fz, &p.z())) {
-        out->clear();
-        return "internal: a read fell outside the data (layout check missed it)";
-      }
-      if (finitePoint(p)) {
-        out->push_back(p);
-      } else {
-        ++skipped;
-      }
-    }
-  }
-  if (skipped_non_finite) *skipped_non_finite = skipped;
-  return "";
-}
-
-namespace {
-
-// readPointCloud2's layout checks, in its order and with its messages (readPointCloud2 itself is
-// kept as it was): "" with the x/y/z fields and the number of points, else the error. A cloud
-// without points passes with *num_points = 0 (whatever its fields).
+// The layout checks of readPointCloud2 and readPointTimes, before any byte is read: "" with the
+// x/y/z fields and the number of points, else the error. A cloud without points passes with
+// *num_points = 0 (whatever its fields).
 std::string checkXyzLayout(const sensor_msgs::PointCloud2& msg, CoordField* fx, CoordField* fy,
                            CoordField* fz, std::uint64_t* num_points) {
   std::ostringstream e;
@@ -204,6 +118,78 @@ std::string checkXyzLayout(const sensor_msgs::PointCloud2& msg, CoordField* fx, 
   *num_points = n;
   return "";
 }
+
+// Calls visit(p, pos, r, c) for every point of a cloud that passed checkXyzLayout, row by row:
+// p its x/y/z as read (non-finite ones included), pos the byte offset of its start in msg.data.
+// Stops with false when visit returns false, or when a read falls outside the data (the layout
+// check missed it). With three FLOAT32 coordinates (what drivers publish) the reads are plain
+// copies: the checks bound them (offset + 4 <= point_step, width * point_step <= row_step,
+// row_step * height <= data.size()).
+template <typename Visit>
+bool forEachPoint(const sensor_msgs::PointCloud2& msg, const CoordField& fx, const CoordField& fy,
+                  const CoordField& fz, Visit&& visit) {
+  const std::uint8_t* data = msg.data.data();
+  if (fx.datatype == sensor_msgs::PointField::FLOAT32 &&
+      fy.datatype == sensor_msgs::PointField::FLOAT32 &&
+      fz.datatype == sensor_msgs::PointField::FLOAT32) {
+    const std::uint8_t *x = data + fx.offset, *y = data + fy.offset, *z = data + fz.offset;
+    for (std::uint64_t r = 0; r < msg.height; ++r) {
+      std::uint64_t pos = r * msg.row_step;
+      for (std::uint64_t c = 0; c < msg.width; ++c, pos += msg.point_step) {
+        float px, py, pz;
+        std::memcpy(&px, x + pos, sizeof(float));
+        std::memcpy(&py, y + pos, sizeof(float));
+        std::memcpy(&pz, z + pos, sizeof(float));
+        if (!visit(Eigen::Vector3f(px, py, pz), pos, r, c)) return false;
+      }
+    }
+    return true;
+  }
+  for (std::uint64_t r = 0; r < msg.height; ++r) {
+    std::uint64_t pos = r * msg.row_step;
+    for (std::uint64_t c = 0; c < msg.width; ++c, pos += msg.point_step) {
+      Eigen::Vector3f p;
+      if (!readCoord(msg.data, pos + fx.offset, fx, &p.x()) ||
+          !readCoord(msg.data, pos + fy.offset, fy, &p.y()) ||
+          !readCoord(msg.data, pos + fz.offset, fz, &p.z()) || !visit(p, pos, r, c)) {
+        return false;
+      }
+    }
+  }
+  return true;
+}
+
+}  // namespace
+
+std::string readPointCloud2(const sensor_msgs::PointCloud2& msg, PointVector* out,
+                            std::size_t* skipped_non_finite) {
+  out->clear();
+  if (skipped_non_finite) *skipped_non_finite = 0;
+  CoordField fx, fy, fz;
+  std::uint64_t num_points = 0;
+  const std::string layout = checkXyzLayout(msg, &fx, &fy, &fz, &num_points);
+  if (!layout.empty() || num_points == 0) return layout;
+  // Each point is written at the next free place and the place kept only when it is finite (no
+  // branch).
+  out->resize(static_cast<std::size_t>(num_points));
+  Eigen::Vector3f* dst = out->data();
+  std::size_t kept = 0;
+  const bool read = forEachPoint(
+      msg, fx, fy, fz, [&](const Eigen::Vector3f& p, std::uint64_t, std::uint64_t, std::uint64_t) {
+        dst[kept] = p;
+        kept += finitePoint(p) ? 1 : 0;
+        return true;
+      });
+  if (!read) {
+    out->clear();
+    return "internal: a read fell outside the data (layout check missed it)";
+  }
+  out->resize(kept);
+  if (skipped_non_finite) *skipped_non_finite = static_cast<std::size_t>(num_points) - kept;
+  return "";
+}
+
+namespace {
 
 // The time fields the drivers publish, in the order they are looked for.
 struct TimeFieldKind {
@@ -410,29 +396,38 @@ std::string readPointTimes(const sensor_msgs::PointCloud2& msg, const PointTimeO
   info->driver = driver;
 
   // The raw values of the points readPointCloud2 keeps, in its order.
-  std::vector<double> raw;
-  raw.reserve(static_cast<std::size_t>(num_points));
-  for (std::uint64_t r = 0; r < msg.height; ++r) {
-    std::uint64_t pos = r * msg.row_step;
-    for (std::uint64_t c = 0; c < msg.width; ++c, pos += msg.point_step) {
-      Eigen::Vector3f p;
-      double t = 0.0;
-      if (!readCoord(msg.data, pos + fx.offset, fx, &p.x()) ||
-          !readCoord(msg.data, pos + fy.offset, fy, &p.y()) ||
-          !readCoord(msg.data, pos + fz.offset, fz, &p.z()) ||
-          !readTime(msg.data, pos + ft.offset, ft, &t)) {
-        return "internal: a read fell outside the data (layout check missed it)";
-      }
-      if (!finitePoint(p)) continue;  // skipped by readPointCloud2: its time is not used
-      if (!std::isfinite(t)) {
-        std::ostringstream e;
-        e << "time field '" << info->field << "' holds a non-finite value (" << t << ") at point "
-          << raw.size() << " (row " << r << ", column " << c << ")";
-        return e.str();
-      }
-      raw.push_back(t);
-    }
+  // Each time is written at the next free place and the place kept when its point is finite (no
+  // branch, as readPointCloud2).
+  std::vector<double> raw(static_cast<std::size_t>(num_points));
+  double* dst = raw.data();
+  std::size_t kept = 0;
+  struct {
+    bool found = false;
+    double value = 0.0;
+    std::uint64_t index = 0, row = 0, column = 0;
+  } bad;  // the first non-finite time (the message is written outside the per-point loop)
+  const bool read = forEachPoint(
+      msg, fx, fy, fz,
+      [&](const Eigen::Vector3f& p, std::uint64_t pos, std::uint64_t r, std::uint64_t c) {
+        double t = 0.0;
+        if (!readTime(msg.data, pos + ft.offset, ft, &t)) return false;
+        const bool keep = finitePoint(p);  // else skipped by readPointCloud2: t is not used
+        if (keep && !std::isfinite(t)) {
+          bad = {true, t, kept, r, c};
+          return false;
+        }
+        dst[kept] = t;
+        kept += keep ? 1 : 0;
+        return true;
+      });
+  raw.resize(kept);
+  if (bad.found) {
+    std::ostringstream e;
+    e << "time field '" << info->field << "' holds a non-finite value (" << bad.value
+      << ") at point " << bad.index << " (row " << bad.row << ", column " << bad.column << ")";
+    return e.str();
   }
+  if (!read) return "internal: a read fell outside the data (layout check missed it)";
   if (raw.empty()) return "";  // every point skipped
   const auto [lo_it, hi_it] = std::minmax_element(raw.begin(), raw.end());
   const double lo = *lo_it, hi = *hi_it, mid = 0.5 * (lo + hi);
