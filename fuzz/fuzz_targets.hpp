@@ -471,20 +471,16 @@ class SweepHarness {
             "the aligned cloud does not read back");
     // ~surfels (AlignerRos::publishSurfels): every surfel of the grid as a square in its plane.
     const VoxelGrid& grid = session_->tracker().grid();
-    const double half = 0.4 * grid.voxelSize();
-    std::size_t corners = 0;
-    for (const VoxelMoments& v : grid.allVoxels()) {
-      if (!v.has_surfel) continue;
-      const std::optional<Eigen::Vector4d> plane = grid.surfelPlaneAt(v.mean);
-      if (!plane) continue;
-      const Eigen::Vector3d n = plane->head<3>();
-      const Eigen::Vector3d c = v.mean - (n.dot(v.mean) - (*plane)[3]) * n;
-      const Eigen::Vector3d a = n.unitOrthogonal() * half;
-      const Eigen::Vector3d b = n.cross(a);
-      require((c + a + b).allFinite(), "a surfel marker is not finite");
-      corners += 6;
+    visualization_msgs::Marker marker;
+    surfelMarker(grid, header, &marker);
+    require(marker.points.size() == marker.colors.size() && marker.points.size() % 6 == 0,
+            "a surfel marker's points and colours do not pair up in triangles");
+    require(marker.points.size() <= 6 * grid.numSurfels(),
+            "more surfels drawn than the grid counts");
+    for (const geometry_msgs::Point& q : marker.points) {
+      require(std::isfinite(q.x) && std::isfinite(q.y) && std::isfinite(q.z),
+              "a surfel marker is not finite");
     }
-    require(corners <= 6 * grid.numSurfels(), "more surfels drawn than the grid counts");
     require(grid.numVoxels() <= kFuzzGridSlots, "more voxels than the bounded volume holds");
   }
 

@@ -499,50 +499,12 @@ void AlignerRos::publishOdometry(const std_msgs::Header& header, const std::stri
 }
 
 void AlignerRos::publishSurfels(const ros::Time& stamp) {
-  // One TRIANGLE_LIST marker: each surfel is a square of 0.8·s in its plane, centred on the
-  // voxel's mean projected onto the plane, coloured by |normal| (x red, y green, z blue).
-  const VoxelGrid& grid = session_.tracker().grid();
   auto array = boost::make_shared<visualization_msgs::MarkerArray>();
   array->markers.resize(1);
-  visualization_msgs::Marker& m = array->markers[0];
-  m.header.stamp = stamp;
-  m.header.frame_id = settings_.grid_frame;
-  m.ns = "surfels";
-  m.id = 0;
-  m.type = visualization_msgs::Marker::TRIANGLE_LIST;
-  m.pose.orientation.w = 1.0;
-  m.scale.x = m.scale.y = m.scale.z = 1.0;
-  m.color.r = m.color.g = m.color.b = m.color.a = 1.0;
-  const double half = 0.4 * grid.voxelSize();
-  const std::vector<VoxelMoments> voxels = grid.allVoxels();
-  m.points.reserve(6 * grid.numSurfels());
-  m.colors.reserve(6 * grid.numSurfels());
-  for (const VoxelMoments& v : voxels) {
-    if (!v.has_surfel) continue;
-    const std::optional<Eigen::Vector4d> plane = grid.surfelPlaneAt(v.mean);
-    if (!plane) continue;
-    const Eigen::Vector3d n = plane->head<3>();
-    const Eigen::Vector3d c = v.mean - (n.dot(v.mean) - (*plane)[3]) * n;
-    const Eigen::Vector3d a = n.unitOrthogonal() * half;
-    const Eigen::Vector3d b = n.cross(a);
-    const Eigen::Vector3d corners[6] = {c - a - b, c + a - b, c + a + b,
-                                        c - a - b, c + a + b, c - a + b};
-    std_msgs::ColorRGBA color;
-    color.r = static_cast<float>(std::fabs(n.x()));
-    color.g = static_cast<float>(std::fabs(n.y()));
-    color.b = static_cast<float>(std::fabs(n.z()));
-    color.a = 1.0f;
-    for (const Eigen::Vector3d& q : corners) {
-      geometry_msgs::Point p;
-      p.x = q.x();
-      p.y = q.y();
-      p.z = q.z();
-      m.points.push_back(p);
-      m.colors.push_back(color);
-    }
-  }
-  m.action =
-      m.points.empty() ? visualization_msgs::Marker::DELETE : visualization_msgs::Marker::ADD;
+  std_msgs::Header header;
+  header.stamp = stamp;
+  header.frame_id = settings_.grid_frame;
+  surfelMarker(session_.tracker().grid(), header, &array->markers[0]);
   surfels_pub_.publish(array);
 }
 

@@ -1,6 +1,7 @@
 #include "ll3d_aligner/ros/conversions.hpp"
 
 #include "ll3d_aligner/core/deskew.hpp"
+#include "ll3d_aligner/core/voxel_grid.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -632,6 +633,47 @@ geometry_msgs::Transform toTransformMsg(const Eigen::Isometry3d& T) {
 }
 
 geometry_msgs::Pose toPoseMsg(const Eigen::Isometry3d& T) { return tf2::toMsg(T); }
+
+void surfelMarker(const VoxelGrid& grid, const std_msgs::Header& header,
+                  visualization_msgs::Marker* m) {
+  *m = visualization_msgs::Marker();
+  m->header = header;
+  m->ns = "surfels";
+  m->id = 0;
+  m->type = visualization_msgs::Marker::TRIANGLE_LIST;
+  m->pose.orientation.w = 1.0;
+  m->scale.x = m->scale.y = m->scale.z = 1.0;
+  m->color.r = m->color.g = m->color.b = m->color.a = 1.0;
+  const double half = 0.4 * grid.voxelSize();
+  m->points.reserve(6 * grid.numSurfels());
+  m->colors.reserve(6 * grid.numSurfels());
+  for (const VoxelMoments& v : grid.allVoxels()) {
+    if (!v.has_surfel) continue;
+    const std::optional<Eigen::Vector4d> plane = grid.surfelPlaneAt(v.mean);
+    if (!plane) continue;
+    const Eigen::Vector3d n = plane->head<3>();
+    const Eigen::Vector3d c = v.mean - (n.dot(v.mean) - (*plane)[3]) * n;
+    const Eigen::Vector3d a = n.unitOrthogonal() * half;
+    const Eigen::Vector3d b = n.cross(a);
+    const Eigen::Vector3d corners[6] = {c - a - b, c + a - b, c + a + b,
+                                        c - a - b, c + a + b, c - a + b};
+    std_msgs::ColorRGBA color;
+    color.r = static_cast<float>(std::fabs(n.x()));
+    color.g = static_cast<float>(std::fabs(n.y()));
+    color.b = static_cast<float>(std::fabs(n.z()));
+    color.a = 1.0f;
+    for (const Eigen::Vector3d& q : corners) {
+      geometry_msgs::Point p;
+      p.x = q.x();
+      p.y = q.y();
+      p.z = q.z();
+      m->points.push_back(p);
+      m->colors.push_back(color);
+    }
+  }
+  m->action =
+      m->points.empty() ? visualization_msgs::Marker::DELETE : visualization_msgs::Marker::ADD;
+}
 
 void sweepTimes(const sensor_msgs::PointCloud2& msg, const PointVector& points,
                 const NodeSettings& settings, std::vector<float>* times, std::string* source,

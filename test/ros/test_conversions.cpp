@@ -5,6 +5,7 @@
 #include <limits>
 
 #include "cloud_builder.hpp"
+#include "ll3d_aligner/core/voxel_grid.hpp"
 #include "ll3d_aligner/ros/conversions.hpp"
 
 using namespace ll3d_aligner;
@@ -154,4 +155,49 @@ TEST(Transforms, NormalizesTheQuaternion) {
   const Eigen::Isometry3d P = toEigen(p);
   EXPECT_TRUE(P.linear().isApprox(
       Eigen::AngleAxisd(M_PI, Eigen::Vector3d::UnitZ()).toRotationMatrix(), 1e-12));
+}
+
+TEST(SurfelMarker, SquaresInTheirPlanesOnePerSurfel) {
+  GridParams params;
+  VoxelGrid grid(params);
+  std_msgs::Header header;
+  header.frame_id = "grid";
+  header.stamp.sec = 7;
+  visualization_msgs::Marker m;
+  surfelMarker(grid, header, &m);
+  EXPECT_EQ(m.action, visualization_msgs::Marker::DELETE);  // no surfel: the old one removed
+  EXPECT_TRUE(m.points.empty());
+
+  // The plane z = 0.3 over 3 x 2 m, points every 5 cm: every touched voxel holds a surfel.
+  PointVector points;
+  for (int i = 0; i < 60; ++i) {
+    for (int j = 0; j < 40; ++j) points.emplace_back(0.05f * i, 0.05f * j, 0.3f);
+  }
+  grid.insert(points, Eigen::Isometry3d::Identity());
+  ASSERT_GT(grid.numSurfels(), 0u);
+  surfelMarker(grid, header, &m);
+  EXPECT_EQ(m.header.frame_id, "grid");
+  EXPECT_EQ(m.header.stamp.sec, 7u);
+  EXPECT_EQ(m.ns, "surfels");
+  EXPECT_EQ(m.type, visualization_msgs::Marker::TRIANGLE_LIST);
+  EXPECT_EQ(m.action, visualization_msgs::Marker::ADD);
+  ASSERT_EQ(m.points.size(), 6 * grid.numSurfels());
+  ASSERT_EQ(m.colors.size(), m.points.size());
+  const double half = 0.4 * grid.voxelSize();
+  for (std::size_t k = 0; k < m.points.size(); k += 6) {
+    Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+    for (std::size_t i = k; i < k + 6; ++i) {
+      EXPECT_NEAR(m.points[i].z, 0.3, 1e-6) << "corner " << i << " off the plane";
+      EXPECT_NEAR(m.colors[i].b, 1.0, 1e-6);  // |normal| = z: blue
+      EXPECT_NEAR(m.colors[i].r + m.colors[i].g, 0.0, 1e-3);
+      mean += Eigen::Vector3d(m.points[i].x, m.points[i].y, m.points[i].z);
+    }
+    // Two triangles of a square of side 2·half: corners 0 and 2 (and 3 and 4) are the diagonal.
+    const Eigen::Vector3d p0(m.points[k].x, m.points[k].y, m.points[k].z);
+    const Eigen::Vector3d p2(m.points[k + 2].x, m.points[k + 2].y, m.points[k + 2].z);
+    EXPECT_NEAR((p2 - p0).norm(), 2.0 * std::sqrt(2.0) * half, 1e-6);
+    mean /= 6.0;
+    // The square's centre (its voxel's mean on the plane) lies in a voxel with a surfel.
+    EXPECT_TRUE(grid.surfelPlaneAt(mean).has_value()) << "square " << k / 6;
+  }
 }

@@ -11,11 +11,14 @@
 #include <geometry_msgs/Transform.h>
 #include <sensor_msgs/PointCloud2.h>
 #include <std_msgs/Header.h>
+#include <visualization_msgs/Marker.h>
 
 #include "ll3d_aligner/core/params.hpp"
 #include "ll3d_aligner/core/types.hpp"
 
 namespace ll3d_aligner {
+
+class VoxelGrid;
 /// Reads the x/y/z fields (FLOAT32 or FLOAT64, count 1; other fields ignored) of `msg` into
 /// `out`, skipping non-finite points (their number goes to `skipped_non_finite` when non-null).
 /// Returns "" on success, else a message naming the problem, with `out` left empty. The layout
@@ -132,6 +135,13 @@ inline sensor_msgs::PointField pointField(const std::string& name, std::uint32_t
 /// Writes `points` transformed by `transform` as a dense x/y/z FLOAT32 cloud (height 1).
 void writePointCloud2(const PointVector& points, const Eigen::Isometry3d& transform,
                       const std_msgs::Header& header, sensor_msgs::PointCloud2* msg);
+
+/// The grid's surfels as one rviz TRIANGLE_LIST marker (ns "surfels", id 0, in `header`'s frame,
+/// identity pose): each surfel a square of 0.8·s in its plane (s the voxel size) centred on its
+/// voxel's mean projected onto the plane, as two triangles (6 points), coloured by |normal| (x
+/// red, y green, z blue). Action DELETE when there is no surfel (the previous one is removed).
+void surfelMarker(const VoxelGrid& grid, const std_msgs::Header& header,
+                  visualization_msgs::Marker* m);
 
 /// Rigid transforms. The quaternion of a message is normalized on the way in (a slightly
 /// non-unit quaternion from a hand-written tf must not shear the points).
