@@ -19,6 +19,7 @@
 namespace ll3d_aligner {
 
 class VoxelGrid;
+
 /// Reads the x/y/z fields (FLOAT32 or FLOAT64, count 1; other fields ignored) of `msg` into
 /// `out`, skipping non-finite points (their number goes to `skipped_non_finite` when non-null).
 /// Returns "" on success, else a message naming the problem, with `out` left empty. The layout
