@@ -29,11 +29,10 @@ def split(est_path, gt_path, rate_change, max_dt=0.02):
     gs, g = T.read_tum(gt_path)
     ei, gi = T.associate(s, gs, max_dt)
     e, g, st = e[ei], g[gi], s[ei]
+    _, steps = T.step_errors(st, g, e)  # the per-step errors of drives.sh's last two columns
+    rot, trans = steps["step_rot_err"], steps["step_trans_err"]
     dg = T.between(g[:-1], g[1:])
-    E = T.between(dg, T.between(e[:-1], e[1:]))
     yaw_rate = np.array([T.rot_log(x[:3, :3])[2] for x in dg]) / np.maximum(np.diff(st), 1e-9)
-    rot = np.degrees(T.rotation_angle(E[:, :3, :3]))
-    trans = np.linalg.norm(E[:, :3, 3], axis=1)
     onset = np.zeros(len(dg), bool)
     for k in np.nonzero(np.abs(np.diff(yaw_rate)) > rate_change)[0]:
         onset[max(0, k - 1):k + 4] = True  # change between steps k and k+1: k-1 .. k+3
