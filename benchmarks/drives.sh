@@ -8,8 +8,11 @@
 #
 #   benchmarks/drives.sh [WS (.ws)] [DRIVE[:VARIANT][@SEED] ... | wide]
 #
-# The last two columns sum each step's error (between consecutive poses, against the truth's
-# step: rotation angle and translation norm); a last line sums the runs. `wide`: the 46 runs of
+# Σstep: each step's error summed (between consecutive poses, against the truth's step: rotation
+# angle and translation norm). up: the max tilt again with the grid's own z taken as up (no
+# first-pose alignment: "max tilt" adds the first pose's tilt error, one sample of the gravity
+# reference's noise, to every pose; ll3d_accuracy_report's "EST's frame taken as level"). A last
+# line sums the runs. `wide`: the 46 runs of
 # docs/results.md's A/B comparisons (every drive, with other seeds of the hard ones).
 #
 # VARIANT: plain (default), hint (--odom-frame local_utm: the bag's INS / GNSS tf as the motion
@@ -126,14 +129,15 @@ rejected = sum(1 for row in rows if row["status"] == "2")  # SweepResult::Status
 resets = sum(1 for row in rows if row["reset"] == "1")
 ap = r["first_pose_aligned"]
 tilt = max(ap["max_pitch_err_deg"], ap["max_roll_err_deg"])
+lv = r["levelled"]
 nees = r.get("covariance", {}).get("pose", {}).get("mean")
 tnees = r.get("twist_covariance", {}).get("twist", {}).get("mean")
-print("%-14s %-6s %6d %8.0f %10.3f %12.3f %8.3f %8.3f %9.3f %5d/%d %6s %6s %8.2f %7.3f" % (
+print("%-14s %-6s %6d %8.0f %10.3f %12.3f %8.3f %8.3f %9.3f %5d/%d %6s %6s %8.2f %7.3f %6.3f" % (
     sys.argv[3], sys.argv[4], r["poses"]["matched"], r["distance_m"],
     r["relative"]["trans_err_pct"], r["relative"]["rot_err_deg_per_100m"], r["ate"]["rmse_m"],
     ap["max_abs_z_err_m"], tilt, rejected, resets, "%.2f" % nees if nees is not None else "-",
     "%.2f" % tnees if tnees is not None else "-", float(steps["step_rot_err"].sum()),
-    float(steps["step_trans_err"].sum())))
+    float(steps["step_trans_err"].sum()), max(lv["max_pitch_err_deg"], lv["max_roll_err_deg"])))
 EOF
 }
 
@@ -144,9 +148,9 @@ for run in "${RUNS[@]}"; do
 done
 wait
 
-printf "%-14s %-6s %6s %8s %10s %12s %8s %8s %9s %9s %6s %6s %8s %7s%s\n" drive variant sweeps \
-  "dist[m]" "rel.t[%]" "rel.r[°/100m]" "ATE[m]" "|z|[m]" "tilt[°]" "rej/reset" "NEES" "tNEES" \
-  "Σstep[°]" "Σstep[m]" "${BASELINE:+  ×base}"
+printf "%-14s %-6s %6s %8s %10s %12s %8s %8s %9s %9s %6s %6s %8s %7s %6s%s\n" drive variant \
+  sweeps "dist[m]" "rel.t[%]" "rel.r[°/100m]" "ATE[m]" "|z|[m]" "tilt[°]" "rej/reset" "NEES" \
+  "tNEES" "Σstep[°]" "Σstep[m]" "up[°]" "${BASELINE:+  ×base}"
 for run in "${RUNS[@]}"; do
   parse "$run"
   if [ -s "$CACHE/$name.$variant.line" ]; then
@@ -166,13 +170,13 @@ if baseline:
         except (IndexError, ValueError):
             pass  # the header, a failed run, the summary line
 logs, total, total_base = [], 0.0, 0.0
-runs, sum_t, sum_rot, sum_tr, tilted = 0, 0.0, 0.0, 0.0, 0
+runs, sum_t, sum_rot, sum_tr, tilted, tilted_level = 0, 0.0, 0.0, 0.0, 0, 0
 for line in sys.stdin:
     line = line.rstrip("\n")
     f = line.split()
     try:
         key, new = (f[0], f[1]), float(f[4])
-        tilt, step_rot, step_tr = float(f[8]), float(f[12]), float(f[13])
+        tilt, step_rot, step_tr, up = float(f[8]), float(f[12]), float(f[13]), float(f[14])
     except (IndexError, ValueError):
         print(line)
         continue
@@ -181,6 +185,7 @@ for line in sys.stdin:
     sum_rot += step_rot
     sum_tr += step_tr
     tilted += tilt > 0.1
+    tilted_level += up > 0.1
     if not baseline:
         print(line)
     elif key not in base:
@@ -194,7 +199,8 @@ for line in sys.stdin:
             total_base += base[key]
 if runs > 1:
     print("%d runs: sum of rel.t %.3f %%, of the per-step errors %.1f deg and %.2f m; max tilt "
-          "> 0.1 deg in %d" % (runs, sum_t, sum_rot, sum_tr, tilted))
+          "> 0.1 deg in %d (in the levelled frame: %d)" % (runs, sum_t, sum_rot, sum_tr, tilted,
+                                                         tilted_level))
 if baseline and logs:
     print("%d runs against %s: geometric mean of the rel.t ratios %.3f; sum of rel.t %.3f "
           "(baseline %.3f)" % (len(logs), baseline, math.exp(sum(logs) / len(logs)), total,

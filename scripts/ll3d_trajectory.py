@@ -364,6 +364,26 @@ def first_pose_errors(gt, est):
     return summary, arrays
 
 
+def levelled_tilt_errors(gt, est):
+    """Pitch and roll errors of EST against GT with EST's own frame taken as level (its z up, as
+    GT's world frame), no alignment: for an estimator whose frame is levelled by gravity
+    (ll3d_aligner with a gravity_frame: the grid's z is the gravity reference's up), whose first
+    pose then carries that reference's noise. first_pose_errors instead aligns EST's first pose
+    to GT's, which adds the first pose's own tilt error to every pose. Pitch and roll are
+    invariant to a rotation of either frame about its z. Returns (summary dict, arrays dict)."""
+    pe, re = pitch_roll(np.asarray(est)[:, :3, :3])
+    pg, rg = pitch_roll(np.asarray(gt)[:, :3, :3])
+    dpitch = np.degrees(wrap_angle(pe - pg))
+    droll = np.degrees(wrap_angle(re - rg))
+    summary = {
+        "max_pitch_err_deg": float(np.abs(dpitch).max()),
+        "max_roll_err_deg": float(np.abs(droll).max()),
+        "first_pitch_err_deg": float(dpitch[0]),
+        "first_roll_err_deg": float(droll[0]),
+    }
+    return summary, {"levelled_pitch_err_deg": dpitch, "levelled_roll_err_deg": droll}
+
+
 def step_errors(stamps, gt, est, worst=5):
     """Errors of each step between consecutive matched poses: E = (GT_{k-1}^-1 GT_k)^-1
     (EST_{k-1}^-1 EST_k); |t(E)| [m] and angle(E) [deg]. Returns (summary dict with the median,
@@ -403,6 +423,7 @@ def evaluate(est_stamps, est_poses, gt_stamps, gt_poses, max_dt=0.02, step=10):
     rel = relative_errors(gt, est, step=step, distances=dist)
     ate_summary, ate_err = ate(gt, est)
     fp_summary, fp = first_pose_errors(gt, est)
+    lv_summary, lv = levelled_tilt_errors(gt, est)
     steps_summary, steps = step_errors(stamps, gt, est)
     report = {
         "poses": {"est": int(len(est_stamps)), "gt": int(len(gt_stamps)), "matched": int(len(ei))},
@@ -413,10 +434,12 @@ def evaluate(est_stamps, est_poses, gt_stamps, gt_poses, max_dt=0.02, step=10):
         "relative": rel,
         "ate": ate_summary,
         "first_pose_aligned": fp_summary,
+        "levelled": lv_summary,
         "steps": steps_summary,
     }
     data = {"stamps": stamps, "gt": gt, "est": est, "distance": dist, "ate_err": ate_err}
     data.update(fp)
+    data.update(lv)
     data.update(steps)
     return report, data
 

@@ -199,6 +199,34 @@ def roll_drift_and_signed_pitch_directly():
 
 
 @test
+def levelled_frame_tilt_is_the_frame_own():
+    # EST in a level grid (z up, any yaw and origin): no tilt error either way. EST in a grid
+    # tilted by eps about the world's x (a first gravity sample off by eps): the first-pose
+    # aligned errors are still 0 (a rigid grid transform), the levelled ones are the grid's tilt
+    # as each pose sees it.
+    s, gt = curvy_drive(n=600)
+    level = tr.make_pose(Rz(1.234), [-51.25, 32.5, -7.75])
+    rep, out = run_json(write_tum("level_est.tum", s, np.einsum("ij,njk->nik", level, gt)),
+                        write_tum("level_gt.tum", s, gt))
+    for k, v in rep["levelled"].items():
+        check_close("level " + k, v, 0.0, 1e-9)
+    assert "EST's frame taken as level" in out
+    eps = math.radians(0.05)
+    tilted = tr.make_pose(Rx(eps), [0, 0, 0]) @ level
+    est = np.einsum("ij,njk->nik", tilted, gt)
+    rep, _ = run_json(write_tum("tilted_est.tum", s, est), write_tum("tilted_gt.tum", s, gt))
+    for k in ("max_pitch_err_deg", "max_roll_err_deg"):
+        check_close("first-pose aligned " + k, rep["first_pose_aligned"][k], 0.0, 1e-9)
+    lv = rep["levelled"]
+    pe, re = tr.pitch_roll(est[0, :3, :3])
+    pg, rg = tr.pitch_roll(gt[0, :3, :3])
+    check_close("first pitch", lv["first_pitch_err_deg"], math.degrees(pe - pg), 1e-12)
+    check_close("first roll", lv["first_roll_err_deg"], math.degrees(re - rg), 1e-12)
+    tilt = max(lv["max_pitch_err_deg"], lv["max_roll_err_deg"])
+    assert 0.9 * 0.05 < tilt < 0.05 + 1e-6, lv  # the heading swings: each axis sees most of it
+
+
+@test
 def malformed_line_is_named():
     s, gt = curvy_drive(n=50)
     g = write_tum("bad_gt.tum", s, gt)
