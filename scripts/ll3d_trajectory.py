@@ -369,8 +369,9 @@ def levelled_tilt_errors(gt, est):
     GT's world frame), no alignment: for an estimator whose frame is levelled by gravity
     (ll3d_aligner with a gravity_frame: the grid's z is the gravity reference's up), whose first
     pose then carries that reference's noise. first_pose_errors instead aligns EST's first pose
-    to GT's, which adds the first pose's own tilt error to every pose. Pitch and roll are
-    invariant to a rotation of either frame about its z. Returns (summary dict, arrays dict)."""
+    to GT's, which adds the first pose's own tilt error to every pose. Pitch and roll do not
+    depend on the heading of EST's or GT's world frame (a rotation of it about its z). Returns
+    (summary dict, arrays dict)."""
     pe, re = pitch_roll(np.asarray(est)[:, :3, :3])
     pg, rg = pitch_roll(np.asarray(gt)[:, :3, :3])
     dpitch = np.degrees(wrap_angle(pe - pg))

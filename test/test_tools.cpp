@@ -7,6 +7,7 @@
 #include <fstream>
 #include <limits>
 #include <string>
+#include <vector>
 
 #include "ll3d_aligner/io/kitti_bin.hpp"
 #include "tool_runner.hpp"
@@ -47,6 +48,49 @@ TEST(Tools, SampleDriveThroughTheOfflineAlignerIsAccurate) {
   EXPECT_LT(jsonValue(json, "['first_pose_aligned']['max_abs_z_err_m']"), 0.05);
   EXPECT_LT(jsonValue(json, "['first_pose_aligned']['max_pitch_err_deg']"), 0.2);
   EXPECT_LT(jsonValue(json, "['first_pose_aligned']['max_roll_err_deg']"), 0.2);
+}
+
+// A bag stamped at an epoch time, as every recorded one is: the trajectory, the trace and the
+// truth keep each sweep's own stamp (a stream's default precision wrote all as "1.7e+09", and
+// nothing could be matched to the truth).
+TEST(Tools, EpochStampsKeepEachSweepApartInTheOutputs) {
+  const std::string bag = kTmp + "/epoch.bag", truth = kTmp + "/epoch_truth.tum",
+                    est = kTmp + "/epoch_est.tum", trace = kTmp + "/epoch.csv",
+                    json = kTmp + "/epoch.json";
+  std::string out;
+  ASSERT_EQ(runTool(std::string(LL3D_SIMULATE_DRIVE) + " --bag " + bag + " --truth " + truth +
+                        " --sweeps 12 --start-stamp 1700000000.05",
+                    &out),
+            0)
+      << out;
+  ASSERT_EQ(runTool(std::string(LL3D_ALIGN_BAG) + " " + bag + " --out " + est + " --trace " +
+                        trace + " --params " + LL3D_CONFIG + " --quiet",
+                    &out),
+            0)
+      << out;
+  // Each sweep's stamp (the bag's: the double 1700000000.05 + k/10 to the nanosecond), 0.1 s
+  // apart.
+  std::ifstream f(est);
+  std::string line;
+  std::getline(f, line);  // the header
+  std::vector<double> stamps;
+  while (std::getline(f, line)) stamps.push_back(std::stod(line.substr(0, line.find(' '))));
+  ASSERT_EQ(stamps.size(), 12u);
+  EXPECT_NEAR(stamps[0], 1700000000.05, 1e-6);
+  for (std::size_t k = 1; k < stamps.size(); ++k)
+    EXPECT_NEAR(stamps[k] - stamps[k - 1], 0.1, 1e-6) << k;
+  std::ifstream t(trace);
+  std::getline(t, line);  // the header
+  ASSERT_TRUE(std::getline(t, line));
+  EXPECT_NEAR(std::stod(line.substr(0, line.find(','))), 1700000000.05, 1e-6) << line;
+  ASSERT_EQ(runTool("/usr/bin/python3 " + std::string(LL3D_REPORT) + " --est " + est + " --gt " +
+                        truth + " --trace " + trace + " --json " + json,
+                    &out),
+            0)
+      << out;
+  EXPECT_EQ(jsonValue(json, "['poses']['matched']"), 12.0);
+  EXPECT_LT(jsonValue(json, "['max_matched_dt_s']"), 1e-6);
+  EXPECT_EQ(jsonValue(json, "['covariance']['pose']['steps']"), 11.0);
 }
 
 TEST(Tools, ClearErrorsForBadInput) {

@@ -291,9 +291,9 @@ int main(int argc, char** argv) {
           const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> ps(
               r.pose_covariance.bottomRightCorner<3, 3>()),
               rs(r.pose_covariance.topLeftCorner<3, 3>());
-          trace << stamp.toSec() << ',' << static_cast<int>(r.status) << ','
-                << static_cast<int>(r.skip) << ',' << r.wide_search << ',' << r.hypotheses << ','
-                << r.mahalanobis2 << ',' << r.alignment.inlier_fraction << ','
+          trace << tools::stampText(stamp.sec, stamp.nsec) << ',' << static_cast<int>(r.status)
+                << ',' << static_cast<int>(r.skip) << ',' << r.wide_search << ',' << r.hypotheses
+                << ',' << r.mahalanobis2 << ',' << r.alignment.inlier_fraction << ','
                 << r.alignment.residual_rms << ',' << r.alignment.iterations << ','
                 << std::sqrt(std::max(0.0, ps.eigenvalues().maxCoeff())) << ','
                 << std::sqrt(std::max(0.0, rs.eigenvalues().maxCoeff())) * 180.0 / M_PI << ','
@@ -332,9 +332,9 @@ int main(int argc, char** argv) {
         if (!res.publish) continue;
         const Eigen::Isometry3d& T = r.grid_from_cloud;
         const Eigen::Quaterniond q(T.linear());
-        traj << stamp.toSec() << ' ' << T.translation().x() << ' ' << T.translation().y() << ' '
-             << T.translation().z() << ' ' << q.x() << ' ' << q.y() << ' ' << q.z() << ' ' << q.w()
-             << '\n';
+        traj << tools::stampText(stamp.sec, stamp.nsec) << ' ' << T.translation().x() << ' '
+             << T.translation().y() << ' ' << T.translation().z() << ' ' << q.x() << ' ' << q.y()
+             << ' ' << q.z() << ' ' << q.w() << '\n';
         if (obag.isOpen()) {
           tf2_msgs::TFMessage tfm;
           geometry_msgs::TransformStamped ts;

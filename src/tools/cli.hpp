@@ -2,6 +2,7 @@
 // ll3d_kitti_to_bag): the argv loop, errors, outputs that appear only when complete.
 #pragma once
 
+#include <cstdint>
 #include <cstdio>
 #include <cstdlib>
 #include <exception>
@@ -40,6 +41,24 @@ class Args {
 inline int fail(const char* tool, const std::string& message) {
   std::fprintf(stderr, "%s: %s\n", tool, message.c_str());
   return 1;
+}
+
+/// A stamp as a trajectory file's first column, exact to the nanosecond ("1700000000.050000000").
+/// (A stream's default precision would write an epoch stamp as "1.7e+09", every sweep alike.)
+/// An nsec of a second or more (a message's stamp is not normalized) carries into sec.
+inline std::string stampText(std::uint32_t sec, std::uint32_t nsec) {
+  const std::uint64_t s = std::uint64_t{sec} + nsec / 1000000000u;
+  char text[32];
+  std::snprintf(text, sizeof text, "%llu.%09u", static_cast<unsigned long long>(s),
+                static_cast<unsigned>(nsec % 1000000000u));
+  return text;
+}
+
+/// A stamp in seconds (finite, ≥ 0) as text with nine decimals.
+inline std::string stampText(double seconds) {
+  char text[48];
+  std::snprintf(text, sizeof text, "%.9f", seconds);
+  return text;
 }
 
 /// What a failed bag read means to a user: a bag cut short (a recorder killed) has no index.

@@ -14,6 +14,8 @@
 #include <string>
 #include <utility>
 
+#include "cli.hpp"
+
 int main(int argc, char** argv) {
   ros::init(argc, argv, "ll3d_record_tf");
   ros::NodeHandle nh, pnh("~");
@@ -61,9 +63,9 @@ int main(int argc, char** argv) {
           const auto& [stamp, frame] = pending.front();
           try {
             const auto t = buffer.lookupTransform(target, frame, stamp).transform;
-            f << stamp.toSec() << ' ' << t.translation.x << ' ' << t.translation.y << ' '
-              << t.translation.z << ' ' << t.rotation.x << ' ' << t.rotation.y << ' '
-              << t.rotation.z << ' ' << t.rotation.w << '\n';
+            f << ll3d_aligner::tools::stampText(stamp.sec, stamp.nsec) << ' ' << t.translation.x
+              << ' ' << t.translation.y << ' ' << t.translation.z << ' ' << t.rotation.x << ' '
+              << t.rotation.y << ' ' << t.rotation.z << ' ' << t.rotation.w << '\n';
             ++written;
           } catch (const tf2::TransformException&) {
             // Not yet there: wait, unless it is older than max_wait (then it never came).

@@ -30,7 +30,7 @@ void usage() {
       "         [--no-open-stretch] [--movers N] [--vegetation none|low|medium|high]\n"
       "         [--beam-calibration-error] [--open-field L] [--motion-distortion]\n"
       "         [--speed V] [--start-speed V] [--drop-every K] [--gaps] [--prior-noise]\n"
-      "         [--labels OUT.labels]\n"
+      "         [--start-stamp S (1000)] [--labels OUT.labels]\n"
       "  --drive NAME: one of the named drives (%s); the options after it change it.\n"
       "  Stamps and the truth are the start of each spin; with --motion-distortion each column\n"
       "  fires at stamp + its 'time' field, its points in the sensor frame of that instant.\n"
@@ -122,8 +122,15 @@ int main(int argc, char** argv) {
       dp.prior_noise = true;
     else if (a == "--labels")
       labels_path = next();
-    else if (a == "--movers" || a == "--open-field" || a == "--speed" || a == "--start-speed" ||
-             a == "--drop-every") {
+    else if (a == "--start-stamp") {
+      double v = 0.0;
+      if (!number(next(), &v) || v < 0.0 || v > 4e9) {
+        std::fprintf(stderr, "ll3d_simulate_drive: --start-stamp needs seconds in [0, 4e9]\n");
+        return 2;
+      }
+      dp.start_stamp = v;
+    } else if (a == "--movers" || a == "--open-field" || a == "--speed" || a == "--start-speed" ||
+               a == "--drop-every") {
       double v = 0.0;
       if (!number(next(), &v) || v < 0.0 || v > 1e6) {
         std::fprintf(stderr, "ll3d_simulate_drive: %s needs a number >= 0\n", a.c_str());
@@ -213,9 +220,9 @@ int main(int argc, char** argv) {
         for (const sim::SimPoint& sp : batch[j]) ++counts[static_cast<int>(sp.label) & 3];
         const Eigen::Isometry3d& T = d.world_from_sensor[i];
         const Eigen::Quaterniond q(T.linear());
-        truth << stamp << ' ' << T.translation().x() << ' ' << T.translation().y() << ' '
-              << T.translation().z() << ' ' << q.x() << ' ' << q.y() << ' ' << q.z() << ' ' << q.w()
-              << '\n';
+        truth << tools::stampText(stamp) << ' ' << T.translation().x() << ' ' << T.translation().y()
+              << ' ' << T.translation().z() << ' ' << q.x() << ' ' << q.y() << ' ' << q.z() << ' '
+              << q.w() << '\n';
       }
       if (i + 1 < n) {
         tf2_msgs::TFMessage mid;
