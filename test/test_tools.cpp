@@ -51,8 +51,8 @@ TEST(Tools, SampleDriveThroughTheOfflineAlignerIsAccurate) {
 }
 
 // A bag stamped at an epoch time, as every recorded one is: the trajectory, the trace and the
-// truth keep each sweep's own stamp (a stream's default precision wrote all as "1.7e+09", and
-// nothing could be matched to the truth).
+// truth keep each sweep's own stamp, and the report matches them (at a stream's default precision
+// every stamp is "1.7e+09" and nothing matches).
 TEST(Tools, EpochStampsKeepEachSweepApartInTheOutputs) {
   const std::string bag = kTmp + "/epoch.bag", truth = kTmp + "/epoch_truth.tum",
                     est = kTmp + "/epoch_est.tum", trace = kTmp + "/epoch.csv",

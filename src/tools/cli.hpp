@@ -43,9 +43,9 @@ inline int fail(const char* tool, const std::string& message) {
   return 1;
 }
 
-/// A stamp as a trajectory file's first column, exact to the nanosecond ("1700000000.050000000").
-/// (A stream's default precision would write an epoch stamp as "1.7e+09", every sweep alike.)
-/// An nsec of a second or more (a message's stamp is not normalized) carries into sec.
+/// A stamp as a trajectory file's first column, exact to the nanosecond ("1700000000.050000000";
+/// at a stream's default precision every epoch stamp is "1.7e+09"). An nsec of a second or more
+/// (a message's stamp is not normalized) carries into sec.
 inline std::string stampText(std::uint32_t sec, std::uint32_t nsec) {
   const std::uint64_t s = std::uint64_t{sec} + nsec / 1000000000u;
   char text[32];
