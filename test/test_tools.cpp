@@ -100,6 +100,23 @@ TEST(Tools, ClearErrorsForBadInput) {
   EXPECT_NE(out.find("cannot open bag"), std::string::npos) << out;
   EXPECT_EQ(runTool(std::string(LL3D_KITTI_TO_BAG) + " /nonexistent " + kTmp + "/y.bag", &out), 1);
   EXPECT_EQ(runTool(std::string(LL3D_ALIGN_BAG), &out), 2);  // usage
+  // A stamp a bag cannot hold, or not a number: a usage error, not an exception.
+  for (const char* start : {"-5", "0", "abc", "5e9", "1000x"}) {
+    EXPECT_EQ(runTool(std::string(LL3D_KITTI_TO_BAG) + " /nonexistent " + kTmp + "/y.bag --start " +
+                          start,
+                      &out),
+              2)
+        << start << ": " << out;
+    EXPECT_NE(out.find("--start"), std::string::npos) << out;
+    EXPECT_EQ(runTool(std::string(LL3D_SIMULATE_DRIVE) + " --bag " + kTmp + "/s.bag --truth " +
+                          kTmp + "/s.tum --sweeps 2 --start-stamp " + start,
+                      &out),
+              2)
+        << start << ": " << out;
+  }
+  EXPECT_EQ(
+      runTool(std::string(LL3D_KITTI_TO_BAG) + " /nonexistent " + kTmp + "/y.bag --rate 0", &out),
+      2);
   // The rest on a bag of the real KITTI scans (io::sharedDataDir(), LL3D_DATA_DIR).
   const std::string missing = ll3d_aligner::io::missingSharedData("kitti_00_scans");
   if (!missing.empty()) GTEST_SKIP() << missing;

@@ -2,6 +2,7 @@
 // ll3d_kitti_to_bag): the argv loop, errors, outputs that appear only when complete.
 #pragma once
 
+#include <cmath>
 #include <cstdint>
 #include <cstdio>
 #include <cstdlib>
@@ -42,6 +43,16 @@ inline int fail(const char* tool, const std::string& message) {
   std::fprintf(stderr, "%s: %s\n", tool, message.c_str());
   return 1;
 }
+
+/// `text` as a finite number, all of it (no trailing characters); false otherwise.
+inline bool parseNumber(const std::string& text, double* out) {
+  char* end = nullptr;
+  *out = std::strtod(text.c_str(), &end);
+  return end != text.c_str() && *end == '\0' && std::isfinite(*out);
+}
+
+/// The stamps a bag can hold: ros::Time is 32-bit seconds, and rosbag refuses time 0 [s].
+constexpr double kMinBagStamp = 1.0, kMaxBagStamp = 4e9;
 
 /// A stamp as a trajectory file's first column, exact to the nanosecond ("1700000000.050000000";
 /// at a stream's default precision every epoch stamp is "1.7e+09"). An nsec of a second or more

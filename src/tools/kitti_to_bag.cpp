@@ -32,10 +32,19 @@ int main(int argc, char** argv) {
     const std::string a = args.next();
     if (a == "--frame") {
       frame = args.value();
-    } else if (a == "--rate") {
-      rate = std::atof(args.value().c_str());
-    } else if (a == "--start") {
-      start = std::atof(args.value().c_str());
+    } else if (a == "--rate" || a == "--start") {
+      const std::string v = args.value();
+      double x = 0.0;
+      const bool ok = tools::parseNumber(v, &x) &&
+                      (a == "--rate" ? x > 0.0 && x <= 1e6
+                                     : x >= tools::kMinBagStamp && x <= tools::kMaxBagStamp);
+      if (!ok) {
+        std::fprintf(stderr, "ll3d_kitti_to_bag: %s '%s': %s\n", a.c_str(), v.c_str(),
+                     a == "--rate" ? "a rate in (0, 1e6] Hz is needed"
+                                   : "a stamp in [1, 4e9] s is needed (a bag's time range)");
+        return 2;
+      }
+      (a == "--rate" ? rate : start) = x;
     } else if (a == "-h" || a == "--help") {
       usage();
       return 0;
@@ -59,6 +68,8 @@ int main(int argc, char** argv) {
   if (ec) return fail("cannot read '" + dir + "': " + ec.message());
   if (files.empty()) return fail("no .bin file in '" + dir + "'");
   std::sort(files.begin(), files.end());
+  if (start + static_cast<double>(files.size() - 1) / rate > 4294967295.0)
+    return fail("the last sweep's stamp (--start + its index / --rate) is past a bag's time range");
   // Written under a temporary name: a bad .bin leaves no partial bag.
   tools::AtomicOutput out_file(out);
   rosbag::Bag bag;

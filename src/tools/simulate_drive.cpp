@@ -68,11 +68,7 @@ int fail(const std::string& m) { return tools::fail("ll3d_simulate_drive", m); }
 int main(int argc, char** argv) {
   std::string bag_path, truth_path, labels_path, frame = "velodyne", gravity_frame = "local_utm";
   sim::DriveParams dp;
-  auto number = [](const std::string& v, double* out) {
-    char* end = nullptr;
-    *out = std::strtod(v.c_str(), &end);
-    return end != v.c_str() && *end == '\0' && std::isfinite(*out);
-  };
+  const auto number = tools::parseNumber;
   tools::Args args(argc, argv, usage);
   while (args.more()) {
     const std::string a = args.next();
@@ -81,11 +77,21 @@ int main(int argc, char** argv) {
       bag_path = next();
     else if (a == "--truth")
       truth_path = next();
-    else if (a == "--sweeps")
-      dp.sweeps = std::atoi(next().c_str());
-    else if (a == "--seed")
-      dp.seed = static_cast<std::uint32_t>(std::atoi(next().c_str()));
-    else if (a == "--frame")
+    else if (a == "--sweeps") {
+      double v = 0.0;
+      if (!number(next(), &v) || v != std::floor(v) || v < 2.0 || v > 1e6) {
+        std::fprintf(stderr, "ll3d_simulate_drive: --sweeps needs a whole number in [2, 1e6]\n");
+        return 2;
+      }
+      dp.sweeps = static_cast<int>(v);
+    } else if (a == "--seed") {
+      double v = 0.0;
+      if (!number(next(), &v) || v != std::floor(v) || v < 0.0 || v > 4294967295.0) {
+        std::fprintf(stderr, "ll3d_simulate_drive: --seed needs a whole number in [0, 2^32)\n");
+        return 2;
+      }
+      dp.seed = static_cast<std::uint32_t>(v);
+    } else if (a == "--frame")
       frame = next();
     else if (a == "--gravity-frame")
       gravity_frame = next();
@@ -124,8 +130,8 @@ int main(int argc, char** argv) {
       labels_path = next();
     else if (a == "--start-stamp") {
       double v = 0.0;
-      if (!number(next(), &v) || v < 0.0 || v > 4e9) {
-        std::fprintf(stderr, "ll3d_simulate_drive: --start-stamp needs seconds in [0, 4e9]\n");
+      if (!number(next(), &v) || v < tools::kMinBagStamp || v > tools::kMaxBagStamp) {
+        std::fprintf(stderr, "ll3d_simulate_drive: --start-stamp needs seconds in [1, 4e9]\n");
         return 2;
       }
       dp.start_stamp = v;
