@@ -40,12 +40,15 @@ def cause(est_path, gt_path, trace_path, bound, window, rate_change, max_dt=0.02
         return None
     k0 = int(over[0])
     with open(trace_path) as f:
-        rows = {round(float(r["stamp"]), 6): r for r in csv.DictReader(f)}
+        rows = list(csv.DictReader(f))
+    # Each matched pose's trace row, by nearest stamp (as the poses are matched to the truth).
+    pi, ri = T.associate(s[ei], [float(r["stamp"]) for r in rows], max_dt)
+    row_of = dict(zip(pi.tolist(), ri.tolist()))
     truth = T.true_twists(gs, g)
     worst, onset = None, False
     for k in range(max(1, k0 - window + 1), k0 + 1):
         j = int(gi[k])
-        row = rows.get(round(float(s[ei[k]]), 6))
+        row = rows[row_of[k]] if k in row_of else None
         if j not in truth or row is None or not row["twist"].strip():
             continue
         w_z = float(row["twist"].split()[2])

@@ -336,6 +336,14 @@ def first_pose_aligned(gt, est):
     return np.einsum("ij,njk->nik", np.asarray(gt)[0], between(est[0], est))
 
 
+def tilt_errors(gt, est):
+    """Pitch and roll errors [deg] of the poses EST against GT, each frame's z taken as up:
+    pitch_roll(EST) - pitch_roll(GT), wrapped to +-180 deg."""
+    pe, re = pitch_roll(np.asarray(est)[:, :3, :3])
+    pg, rg = pitch_roll(np.asarray(gt)[:, :3, :3])
+    return np.degrees(wrap_angle(pe - pg)), np.degrees(wrap_angle(re - rg))
+
+
 def first_pose_errors(gt, est):
     """Per-pose errors of EST (first-pose aligned) vs GT. Returns (summary dict, arrays dict)."""
     gt = np.asarray(gt)
@@ -345,10 +353,7 @@ def first_pose_errors(gt, est):
           - (gt[:, :3, 3] - gt[0, :3, 3]))
     trans = np.linalg.norm(dp, axis=1)
     z = dp[:, 2]
-    pe, re = pitch_roll(est_w[:, :3, :3])
-    pg, rg = pitch_roll(gt[:, :3, :3])
-    dpitch = np.degrees(wrap_angle(pe - pg))
-    droll = np.degrees(wrap_angle(re - rg))
+    dpitch, droll = tilt_errors(gt, est_w)
     att = np.degrees(rotation_angle(np.einsum("nji,njk->nik", gt[:, :3, :3], est_w[:, :3, :3])))
     summary = {
         "final_z_err_m": float(z[-1]),
@@ -372,10 +377,7 @@ def levelled_tilt_errors(gt, est):
     to GT's, which adds the first pose's own tilt error to every pose. Pitch and roll do not
     depend on the heading of EST's or GT's world frame (a rotation of it about its z). Returns
     (summary dict, arrays dict)."""
-    pe, re = pitch_roll(np.asarray(est)[:, :3, :3])
-    pg, rg = pitch_roll(np.asarray(gt)[:, :3, :3])
-    dpitch = np.degrees(wrap_angle(pe - pg))
-    droll = np.degrees(wrap_angle(re - rg))
+    dpitch, droll = tilt_errors(gt, est)
     summary = {
         "max_pitch_err_deg": float(np.abs(dpitch).max()),
         "max_roll_err_deg": float(np.abs(droll).max()),

@@ -57,7 +57,7 @@ int main(int argc, char** argv) {
       return 2;
     }
   }
-  if (dir.empty() || out.empty() || !(rate > 0.0)) {
+  if (dir.empty() || out.empty()) {
     usage();
     return 2;
   }
